@@ -1,0 +1,13 @@
+"""Errors the CLI reports as one line instead of a traceback."""
+
+from __future__ import annotations
+
+
+class UserError(Exception):
+    """Invalid input or a condition the user can fix; the message names what and why."""
+
+
+#: Exception types the CLI reports without a traceback (set ``LAYERED3D_DEBUG=1`` to see it).
+#: Libraries validate their inputs and raise ``ValueError`` (or a subclass) naming the input;
+#: file problems surface as ``OSError``.
+REPORTED_ERRORS: tuple[type[BaseException], ...] = (UserError, ValueError, OSError)
