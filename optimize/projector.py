@@ -1,0 +1,295 @@
+"""The propagation matrix ``P`` as a linear operator, in two implementations.
+
+``P`` maps the absorbance of every layer pixel (``alpha``, shape ``(N, H, W, C)``) to the
+log-domain attenuation of every ray (shape ``(U, V, S, T, C)``): the displayed light field is
+``exp(−P alpha)``. Channels share one ``P``.
+
+* :class:`MatrixFreeProjector` (default) computes ``P x`` and ``Pᵀ y`` from the per-axis
+  tables with compiled kernels and stores no matrix.
+* :class:`ExplicitProjector` builds ``P`` as a ``scipy.sparse`` CSR matrix (small problems,
+  verification, export).
+
+Both implement :class:`Projector`; solvers only see that interface.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import LinearOperator
+
+from optimize import kernels
+from optimize.display import Display
+from optimize.lightfield import Geometry
+from optimize.rays import Interpolation, RayLayout, ray_layout
+
+
+@dataclass(frozen=True)
+class PassResult:
+    """Outcome of one residual back projection (see :meth:`Projector.residual_backprojection`).
+
+    Attributes
+    ----------
+    backprojection
+        ``Pᵀ R (target − P alpha)``, shape ``(N, H, W, C)``.
+    squared_error
+        ``Σ (exp(−P alpha) − linear)²`` over all rays and channels (float64).
+    weighted_residual
+        ``Σ (target − P alpha)² / r`` over rays with row sum ``r > 0`` (float64).
+    """
+
+    backprojection: np.ndarray
+    squared_error: float
+    weighted_residual: float
+
+
+class Projector(ABC):
+    """Interface of the propagation matrix; see the module docstring."""
+
+    def __init__(self, layout: RayLayout, dtype: type = np.float32) -> None:
+        self.layout = layout
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.float32, np.float64):
+            raise ValueError(f"dtype must be float32 or float64, got {self.dtype}")
+        self._row_sums: np.ndarray | None = None
+        self._column_sums: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ shapes
+    @property
+    def display(self) -> Display:
+        """The display whose layers are the unknowns."""
+        return self.layout.display
+
+    @property
+    def layer_shape(self) -> tuple[int, int, int]:
+        """``(N, H, W)``."""
+        d = self.layout.display
+        return d.layers, d.rows, d.cols
+
+    @property
+    def ray_shape(self) -> tuple[int, int, int, int]:
+        """``(U, V, S, T)``."""
+        return (*self.layout.views, *self.layout.resolution)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rays, unknowns)`` per channel."""
+        return self.layout.n_rays, self.layout.display.unknowns
+
+    # ------------------------------------------------------------------ checks
+    def _check_layers(self, alpha: np.ndarray) -> np.ndarray:
+        a = np.asarray(alpha)
+        if a.ndim != 4 or a.shape[:3] != self.layer_shape:
+            raise ValueError(f"layer array must have shape {(*self.layer_shape, 'C')}, got {a.shape}")
+        return np.ascontiguousarray(a, dtype=self.dtype)
+
+    def _check_rays(self, rays: np.ndarray, name: str = "ray array") -> np.ndarray:
+        r = np.asarray(rays)
+        if r.ndim != 5 or r.shape[:4] != self.ray_shape:
+            raise ValueError(f"{name} must have shape {(*self.ray_shape, 'C')}, got {r.shape}")
+        return np.ascontiguousarray(r, dtype=self.dtype)
+
+    # ------------------------------------------------------------------ operator
+    @abstractmethod
+    def forward(self, alpha: np.ndarray) -> np.ndarray:
+        """``P alpha``: ``(N, H, W, C)`` → ``(U, V, S, T, C)``."""
+
+    @abstractmethod
+    def adjoint(self, rays: np.ndarray) -> np.ndarray:
+        """``Pᵀ rays``: ``(U, V, S, T, C)`` → ``(N, H, W, C)``."""
+
+    def row_sums(self) -> np.ndarray:
+        """Sum of ``P``'s entries per ray, ``(U, V, S, T)``: the number of layers it crosses."""
+        if self._row_sums is None:
+            rows, cols = self.layout.rows, self.layout.cols
+            ay = (rows.w0 + rows.w1).astype(self.dtype)  # (U, N, S)
+            ax = (cols.w0 + cols.w1).astype(self.dtype)  # (V, N, T)
+            self._row_sums = np.einsum("ins,jnt->ijst", ay, ax, optimize=True).astype(self.dtype)
+        return self._row_sums
+
+    def column_sums(self) -> np.ndarray:
+        """Sum of ``P``'s entries per layer pixel, ``(N, H, W)``; 0 where no ray reaches."""
+        if self._column_sums is None:
+            n_layers, height, width = self.layer_shape
+            per_row = _axis_column_sums(self.layout.rows, height)  # (N, H)
+            per_col = _axis_column_sums(self.layout.cols, width)  # (N, W)
+            self._column_sums = (per_row[:, :, None] * per_col[:, None, :]).astype(self.dtype)
+        return self._column_sums
+
+    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray,
+                                linear: np.ndarray) -> PassResult:
+        """One SART pass: ``Pᵀ R (target − P alpha)`` plus error sums (see :class:`PassResult`).
+
+        ``target`` is the log-domain target (absorbance per ray), ``linear`` the light field
+        the displayed ``exp(−P alpha)`` is compared with.
+        """
+        q = self.forward(alpha)
+        rs = self.row_sums()[..., None].astype(np.float64)
+        sq = float(np.sum((np.exp(-q.astype(np.float64)) - linear) ** 2))
+        d = target.astype(np.float64) - q
+        hit = rs > 0
+        safe = np.where(hit, rs, 1.0)
+        weighted = np.where(hit, d / safe, 0.0)
+        wres = float(np.sum(np.where(hit, d * d / safe, 0.0)))
+        return PassResult(self.adjoint(weighted.astype(self.dtype)), sq, wres)
+
+    def as_linear_operator(self) -> LinearOperator:
+        """Single-channel ``P`` as a ``scipy.sparse.linalg.LinearOperator`` (vectors in, out)."""
+        n_rays, n_unknowns = self.shape
+        layer_shape = (*self.layer_shape, 1)
+        ray_shape = (*self.ray_shape, 1)
+
+        def matvec(x: np.ndarray) -> np.ndarray:
+            return self.forward(np.reshape(x, layer_shape)).ravel()
+
+        def rmatvec(y: np.ndarray) -> np.ndarray:
+            return self.adjoint(np.reshape(y, ray_shape)).ravel()
+
+        return LinearOperator((n_rays, n_unknowns), matvec=matvec, rmatvec=rmatvec,
+                              dtype=self.dtype)
+
+
+def _axis_column_sums(tables, count: int) -> np.ndarray:
+    """Per layer, the total weight each pixel index receives from all views and pixels: ``(N, count)``."""
+    views, n_layers, _pixels = tables.w0.shape
+    out = np.zeros((n_layers, count), dtype=np.float64)
+    for n in range(n_layers):
+        np.add.at(out[n], tables.i0[:, n].ravel(), tables.w0[:, n].ravel())
+        np.add.at(out[n], tables.i1[:, n].ravel(), tables.w1[:, n].ravel())
+    return out
+
+
+class MatrixFreeProjector(Projector):
+    """Matrix-free ``P`` (the default): compiled kernels over the per-axis tables.
+
+    Parameters
+    ----------
+    layout
+        Rays and display, from :func:`optimize.rays.ray_layout`.
+    dtype
+        ``float32`` (default) or ``float64``.
+    chunks
+        Accumulator chunks for the back projection (default: one per thread, at most 8).
+    """
+
+    def __init__(self, layout: RayLayout, dtype: type = np.float32, chunks: int | None = None):
+        super().__init__(layout, dtype)
+        self.chunks = chunks or kernels.default_chunks()
+        r, c = layout.rows, layout.cols
+        cast = self.dtype.type
+        self._tables = (r.i0, r.i1, r.w0.astype(cast), r.w1.astype(cast),
+                        c.i0, c.i1, c.w0.astype(cast), c.w1.astype(cast))
+        self._gacc: np.ndarray | None = None
+        self._exp_table = kernels.exp_table(self.dtype)
+
+    def _accumulators(self, chans: int) -> np.ndarray:
+        shape = (self.chunks, *self.layer_shape, chans)
+        if self._gacc is None or self._gacc.shape != shape:
+            self._gacc = np.empty(shape, dtype=self.dtype)
+        return self._gacc
+
+    def forward(self, alpha: np.ndarray) -> np.ndarray:
+        a = self._check_layers(alpha)
+        out = np.empty((*self.ray_shape, a.shape[3]), dtype=self.dtype)
+        kernels.forward_kernel(a, *self._tables, out)
+        return out
+
+    def adjoint(self, rays: np.ndarray) -> np.ndarray:
+        r = self._check_rays(rays)
+        gacc = self._accumulators(r.shape[4])
+        kernels.adjoint_kernel(r, *self._tables, gacc)
+        out = np.empty(gacc.shape[1:], dtype=self.dtype)
+        kernels.sum_chunks(gacc, out)
+        return out
+
+    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray,
+                                linear: np.ndarray) -> PassResult:
+        a = self._check_layers(alpha)
+        t = self._check_rays(target, "target")
+        lin = self._check_rays(linear, "light field")
+        gacc = self._accumulators(a.shape[3])
+        stats = np.zeros((self.chunks, 2), dtype=np.float64)
+        kernels.sart_pass_kernel(a, t, lin, *self._tables, self._exp_table, gacc, stats)
+        out = np.empty(gacc.shape[1:], dtype=self.dtype)
+        kernels.sum_chunks(gacc, out)
+        return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
+
+
+class ExplicitProjector(Projector):
+    """``P`` as an explicit ``scipy.sparse`` CSR matrix (rays × layer pixels, per channel).
+
+    Row index ``((i·V + j)·S + k)·T + l``; column index ``(n·H + y)·W + x``.
+    """
+
+    def __init__(self, layout: RayLayout, dtype: type = np.float32):
+        super().__init__(layout, dtype)
+        self.matrix = build_sparse_matrix(layout, self.dtype)
+        self._matrix_t = self.matrix.T.tocsr()
+
+    def forward(self, alpha: np.ndarray) -> np.ndarray:
+        a = self._check_layers(alpha)
+        chans = a.shape[3]
+        out = self.matrix @ a.reshape(-1, chans)
+        return np.ascontiguousarray(out, dtype=self.dtype).reshape(*self.ray_shape, chans)
+
+    def adjoint(self, rays: np.ndarray) -> np.ndarray:
+        r = self._check_rays(rays)
+        chans = r.shape[4]
+        out = self._matrix_t @ r.reshape(-1, chans)
+        return np.ascontiguousarray(out, dtype=self.dtype).reshape(*self.layer_shape, chans)
+
+
+def build_sparse_matrix(layout: RayLayout, dtype: np.dtype = np.float32) -> sp.csr_matrix:
+    """Build ``P`` as CSR directly in row order (no COO sort); zero weights are dropped."""
+    u_count, v_count = layout.views
+    s_count, t_count = layout.resolution
+    disp = layout.display
+    n_layers, height, width = disp.layers, disp.rows, disp.cols
+    rows, cols = layout.rows, layout.cols
+    layer_offset = (np.arange(n_layers, dtype=np.int64) * height * width)[None, None, :, None]
+    counts_all, idx_parts, val_parts = [], [], []
+    for i in range(u_count):
+        # (S, N, 2): row index and weight per corner
+        ry = np.stack([rows.i0[i].T, rows.i1[i].T], axis=-1).astype(np.int64)
+        wy = np.stack([rows.w0[i].T, rows.w1[i].T], axis=-1)
+        for j in range(v_count):
+            cx = np.stack([cols.i0[j].T, cols.i1[j].T], axis=-1).astype(np.int64)  # (T, N, 2)
+            wx = np.stack([cols.w0[j].T, cols.w1[j].T], axis=-1)
+            # (S, T, N, 2, 2) -> (S, T, N*4)
+            idx = (layer_offset[..., None] + ry[:, None, :, :, None] * width
+                   + cx[None, :, :, None, :]).reshape(s_count, t_count, -1)
+            val = (wy[:, None, :, :, None] * wx[None, :, :, None, :]).reshape(s_count, t_count, -1)
+            keep = val > 0
+            counts_all.append(keep.sum(axis=2).ravel())
+            idx_parts.append(idx[keep])
+            val_parts.append(val[keep].astype(dtype))
+    counts = np.concatenate(counts_all)
+    indptr = np.zeros(counts.size + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    indices = np.concatenate(idx_parts) if idx_parts else np.zeros(0, np.int64)
+    data = np.concatenate(val_parts) if val_parts else np.zeros(0, dtype)
+    n_cols = n_layers * height * width
+    if indptr[-1] < np.iinfo(np.int32).max and n_cols < np.iinfo(np.int32).max:
+        indptr = indptr.astype(np.int32)
+        indices = indices.astype(np.int32)
+    matrix = sp.csr_matrix((data, indices, indptr), shape=(counts.size, n_cols))
+    matrix.sum_duplicates()
+    return matrix
+
+
+def make_projector(geometry: Geometry, display: Display, views: tuple[int, int],
+                   resolution: tuple[int, int], interpolation: Interpolation = "bilinear",
+                   kind: str = "matrix-free", dtype: type = np.float32) -> Projector:
+    """Build a projector for a light field of ``views × resolution`` on ``display``.
+
+    ``kind`` is ``"matrix-free"`` (default) or ``"explicit"``.
+    """
+    layout = ray_layout(geometry, display, views, resolution, interpolation)
+    if kind == "matrix-free":
+        return MatrixFreeProjector(layout, dtype)
+    if kind == "explicit":
+        return ExplicitProjector(layout, dtype)
+    raise ValueError(f"projector kind must be 'matrix-free' or 'explicit', got {kind!r}")

@@ -1,0 +1,152 @@
+"""Ray–layer intersections, separated per axis.
+
+For fronto-parallel layers every ray of view row ``i`` through image row ``k`` crosses layer
+``n`` at a height ``y`` that depends on ``(i, n, k)`` only, and its horizontal position on
+``(j, n, l)`` only. So the propagation matrix factors, per view and layer, into a row table
+and a column table; both projectors are built from these :class:`AxisTables`.
+
+Pixel centres map to pixel centres: image pixel ``k`` of ``S`` has its centre at
+``y_s = (k + 0.5) · H_s / S − H_s / 2``, and a position ``y`` on a layer of ``R`` pixels over
+``H`` mm has the continuous pixel coordinate ``p = (y + H/2) · R / H − 0.5``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from optimize.display import Display
+from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry, image_plane_size
+
+Interpolation = Literal["nearest", "bilinear"]
+
+
+def pixel_centres(count: int, size_mm: float) -> np.ndarray:
+    """Centres of ``count`` pixels spanning ``size_mm`` centred on 0 (float64, mm)."""
+    return (np.arange(count, dtype=np.float64) + 0.5) * (size_mm / count) - size_mm / 2.0
+
+
+def crossing_perspective(camera: np.ndarray, s: np.ndarray, z: np.ndarray,
+                         z_s: float, z_u: float) -> np.ndarray:
+    """Lateral position where the ray from ``camera`` (at ``z_u``) through ``s`` (at ``z_s``)
+    crosses the planes ``z``: ``x = u + (s − u)(z − Z_u)/(Z_s − Z_u)``.
+
+    Broadcasts ``camera[:, None, None]``, ``z[None, :, None]``, ``s[None, None, :]`` to
+    ``(cameras, planes, pixels)``.
+    """
+    u = camera[:, None, None]
+    ratio = ((z - z_u) / (z_s - z_u))[None, :, None]
+    return u + (s[None, None, :] - u) * ratio
+
+
+def crossing_oblique(tangent: np.ndarray, s: np.ndarray, z: np.ndarray, z_s: float) -> np.ndarray:
+    """Lateral position where the ray of direction ``tan θ`` through ``s`` crosses ``z``:
+    ``x = s + (z − Z_s) tan θ``; shape ``(views, planes, pixels)``."""
+    return s[None, None, :] + (z - z_s)[None, :, None] * tangent[:, None, None]
+
+
+@dataclass(frozen=True)
+class AxisTables:
+    """Interpolation tables of one axis, each of shape ``(views, layers, pixels)``.
+
+    Ray ``(view, pixel)`` reads layer ``n`` as ``w0 · a[i0] + w1 · a[i1]``; a ray that misses
+    the layer has ``w0 = w1 = 0`` (and ``i0 = i1 = 0``, a valid index).
+    """
+
+    i0: np.ndarray
+    i1: np.ndarray
+    w0: np.ndarray
+    w1: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        """``True`` where the ray crosses the layer inside its area (per axis)."""
+        return (self.w0 + self.w1) > 0
+
+
+def axis_tables(position_mm: np.ndarray, size_mm: float, count: int,
+                interpolation: Interpolation) -> AxisTables:
+    """Tables for crossing positions ``position_mm`` on layers of ``count`` pixels over ``size_mm``.
+
+    A crossing inside the layer (``|x| ≤ size/2``) but outside the hull of pixel centres reads
+    the edge pixel; one outside the layer misses it (weight 0): the layer is clear there.
+    Bilinear weights are ``1 − f`` and ``f`` with ``f = p − ⌊p⌋``, so an integer position puts
+    weight 1 on its pixel (the weights never vanish together inside the layer).
+    """
+    p = (position_mm + size_mm / 2.0) * (count / size_mm) - 0.5
+    inside = (p >= -0.5 - 1e-9) & (p <= count - 0.5 + 1e-9)
+    if interpolation == "nearest":
+        i0 = np.clip(np.floor(p + 0.5), 0, count - 1).astype(np.int32)
+        i1 = i0.copy()
+        w0 = inside.astype(np.float32)
+        w1 = np.zeros_like(w0)
+    elif interpolation == "bilinear":
+        f = np.floor(p)
+        frac = p - f
+        i0 = np.clip(f, 0, count - 1).astype(np.int32)
+        i1 = np.clip(f + 1, 0, count - 1).astype(np.int32)
+        w1 = np.where(inside, frac, 0.0).astype(np.float32)
+        w0 = np.where(inside, 1.0 - frac, 0.0).astype(np.float32)
+    else:
+        raise ValueError(f"interpolation must be 'nearest' or 'bilinear', got {interpolation!r}")
+    zero = ~inside
+    i0[zero] = 0
+    i1[zero] = 0
+    return AxisTables(np.ascontiguousarray(i0), np.ascontiguousarray(i1),
+                      np.ascontiguousarray(w0), np.ascontiguousarray(w1))
+
+
+@dataclass(frozen=True)
+class RayLayout:
+    """Everything the projectors need: light field shape, display, and per-axis tables."""
+
+    views: tuple[int, int]
+    resolution: tuple[int, int]
+    display: Display
+    interpolation: Interpolation
+    rows: AxisTables
+    cols: AxisTables
+
+    @property
+    def n_rays(self) -> int:
+        """Rays per channel, ``U · V · S · T``."""
+        u, v = self.views
+        s, t = self.resolution
+        return u * v * s * t
+
+
+def crossings(geometry: Geometry, display: Display, views: tuple[int, int],
+              resolution: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Crossing positions ``(y of shape (U, N, S), x of shape (V, N, T))`` in mm."""
+    u_count, v_count = views
+    s_count, t_count = resolution
+    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
+    ys = pixel_centres(s_count, img_h)
+    xs = pixel_centres(t_count, img_w)
+    z = display.layer_z
+    z_s = display.image_plane_mm
+    if isinstance(geometry, PerspectiveGeometry):
+        cy, cx = geometry.positions(u_count, v_count)
+        z_u = z_s + geometry.camera_distance_mm
+        if np.any(z >= z_u):
+            raise ValueError(
+                f"camera plane (z = {z_u} mm) must lie in front of every layer "
+                f"(front layer at z = {z.max()} mm): increase camera_distance_mm"
+            )
+        return (crossing_perspective(cy, ys, z, z_s, z_u),
+                crossing_perspective(cx, xs, z, z_s, z_u))
+    if isinstance(geometry, ObliqueGeometry):
+        ty, tx = geometry.tangents(u_count, v_count)
+        return crossing_oblique(ty, ys, z, z_s), crossing_oblique(tx, xs, z, z_s)
+    raise ValueError(f"unsupported geometry {geometry!r}")
+
+
+def ray_layout(geometry: Geometry, display: Display, views: tuple[int, int],
+               resolution: tuple[int, int], interpolation: Interpolation = "bilinear") -> RayLayout:
+    """Build the :class:`RayLayout` of a light field of ``views × resolution`` on ``display``."""
+    y, x = crossings(geometry, display, views, resolution)
+    rows = axis_tables(y, display.height_mm, display.rows, interpolation)
+    cols = axis_tables(x, display.width_mm, display.cols, interpolation)
+    return RayLayout(tuple(views), tuple(resolution), display, interpolation, rows, cols)
