@@ -17,6 +17,9 @@ from layered3d.errors import REPORTED_ERRORS
 
 #: Subcommand modules, in the order ``layered3d --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
+    "layered3d.commands.demo",
+    "layered3d.commands.optimize_cmd",
+    "layered3d.commands.simulate_cmd",
 )
 
 

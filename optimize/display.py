@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,7 +33,8 @@ class Display:
         Darkest transmittance a layer pixel can take, in (0, 1).
     depths_mm
         Optional explicit ``z`` of every layer (strictly increasing); default evenly spaced
-        over ``[-thickness/2, thickness/2]`` (a single layer sits at 0).
+        over ``[-thickness/2, thickness/2]`` (a single layer sits at 0); after construction
+        it always holds the depths.
     image_plane_mm
         ``z`` of the light field's image plane; default 0, the display's mid-plane.
     """
@@ -47,7 +48,6 @@ class Display:
     min_transmission: float = 0.01
     depths_mm: tuple[float, ...] | None = None
     image_plane_mm: float = 0.0
-    _z: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         require_int_at_least("layers", self.layers, 1)
@@ -76,12 +76,12 @@ class Display:
                 raise ValueError(f"depths_mm must be finite, got {z}")
             if any(b <= a for a, b in zip(z, z[1:], strict=False)):
                 raise ValueError(f"depths_mm must increase strictly (back to front), got {z}")
-        object.__setattr__(self, "_z", z)
+        object.__setattr__(self, "depths_mm", z)
 
     @property
     def layer_z(self) -> np.ndarray:
         """``z`` of every layer in mm (float64, back to front)."""
-        return np.asarray(self._z, dtype=np.float64)
+        return np.asarray(self.depths_mm, dtype=np.float64)
 
     @property
     def pixel_pitch_mm(self) -> tuple[float, float]:
@@ -105,7 +105,7 @@ class Display:
             "resolution_px": [self.rows, self.cols],
             "layer_size_mm": [self.height_mm, self.width_mm],
             "thickness_mm": self.thickness_mm,
-            "layer_z_mm": list(self._z),
+            "layer_z_mm": list(self.depths_mm),
             "min_transmission": self.min_transmission,
             "image_plane_mm": self.image_plane_mm,
         }

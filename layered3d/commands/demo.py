@@ -1,0 +1,32 @@
+"""``layered3d demo --out DIR``: the whole pipeline on a built-in sample scene."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from layered3d.commands.optimize_cmd import solve_and_report
+from layered3d.pipeline import SolveSettings
+from optimize.scenes import SCENE_NAMES, sample_scene
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``demo`` subcommand."""
+    p = sub.add_parser("demo", help="optimise, simulate and report on a built-in sample scene",
+                       description=__doc__)
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--scene", default="perspective-rgb", choices=SCENE_NAMES,
+                   help="built-in scene (default perspective-rgb)")
+    p.add_argument("--iterations", type=int, default=50, metavar="N", help="SART iterations (default 50)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``demo``."""
+    settings = SolveSettings(iterations=args.iterations)
+    scene = sample_scene(args.scene, (7, 7), (128, 128))
+    print(f"demo scene: {scene.description}")
+    solve_and_report(scene.light_field, scene.display, settings, args.out,
+                     f"sample:{args.scene}", f"sample:{args.scene}")
+    print(f"open {Path(args.out) / 'report.html'}")
+    return 0

@@ -1,0 +1,68 @@
+"""``layered3d optimize INPUT --out DIR``: light field in, attenuation layers out."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from layered3d.errors import UserError
+from layered3d.options import add_display_options, add_input_options, add_solver_options, load_input
+from layered3d.pipeline import SolveSettings, plan_summary, run_optimize
+from layered3d.progress import solver_progress
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``optimize`` subcommand."""
+    p = sub.add_parser("optimize", help="optimise attenuation layers for a light field",
+                       description=__doc__ + "\n\n" + (
+                           "Two-value options are vertical first (rows, height); one value means both."),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_input_options(p)
+    add_display_options(p)
+    add_solver_options(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="result directory")
+    p.set_defaults(func=run)
+
+
+def settings_from_args(args: argparse.Namespace) -> SolveSettings:
+    """Build and validate the solve settings."""
+    try:
+        return SolveSettings(solver=args.solver, iterations=args.iterations,
+                             relaxation=args.relaxation, interpolation=args.interp,
+                             projector=args.projector, time_budget=args.time_budget,
+                             target_psnr=args.target_psnr)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str, input_desc: str) -> dict:
+    """Print the plan, run the pipeline with progress, print the outcome; returns metrics."""
+    plan = plan_summary(lf, display, settings)
+    print(f"plan: {plan['rays']:,} rays × {plan['channels']} channel(s), {plan['unknowns']:,} unknowns; "
+          f"light field {plan['light_field_mb']:.0f} MB, estimated peak {plan['estimated_peak_mb']:.0f} MB; "
+          f"{settings.solver}, {settings.iterations} iterations, {settings.interpolation}, "
+          f"{settings.projector} projector")
+    on_step, close = solver_progress(settings.iterations, settings.solver.upper())
+    try:
+        metrics = run_optimize(lf, display, settings, out, scene=scene, input_desc=input_desc,
+                               on_step=on_step,
+                               on_stage=lambda text: print(f"  {text} …", file=sys.stderr, flush=True))
+    finally:
+        close()
+    print(f"done: {metrics['psnr_db']:.2f} dB PSNR (RMSE {metrics['rmse']:.4f}) after "
+          f"{metrics['iterations']} iterations in {metrics['seconds']:.2f} s "
+          f"(total {metrics['total_seconds']:.2f} s)")
+    if metrics["unreached_pixels"]:
+        print(f"note: {metrics['unreached_pixels']} layer pixels are reached by no ray; left clear")
+    if metrics["missed_rays"]:
+        print(f"note: {metrics['missed_rays']} rays cross no layer; they show the bare backlight")
+    print(f"wrote {out}/layers.npz, layer PNGs, views/, history.csv, metrics.json, report.html")
+    return metrics
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``optimize``."""
+    settings = settings_from_args(args)
+    lf, display, scene = load_input(args)
+    solve_and_report(lf, display, settings, args.out, scene, args.input)
+    return 0

@@ -1,0 +1,70 @@
+"""Writing images: sRGB previews, 16-bit layer masks, colour-mapped error maps (all atomic)."""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from optimize.atomic import atomic_path
+from optimize.colour import to_uint8_srgb
+
+#: Error maps are colour-mapped over [0, ERROR_MAP_MAX] RMSE (same scale for every view).
+ERROR_MAP_MAX = 0.25
+
+
+def _write_png(path: str | os.PathLike, pixels: np.ndarray) -> None:
+    """Write an ``(H, W)`` or ``(H, W, 3)`` RGB uint8/uint16 array as PNG, atomically."""
+    img = pixels[..., 0] if pixels.ndim == 3 and pixels.shape[2] == 1 else pixels
+    if img.ndim == 3:
+        img = np.ascontiguousarray(img[..., ::-1])  # OpenCV writes BGR
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), img, [cv2.IMWRITE_PNG_COMPRESSION, 3]):
+            raise OSError(f"{path}: could not write PNG")
+
+
+def write_srgb_png(path: str | os.PathLike, linear: np.ndarray) -> None:
+    """Write a linear ``(H, W, C)`` image in [0, 1] as an 8-bit sRGB PNG."""
+    _write_png(path, to_uint8_srgb(linear))
+
+
+def write_layer_png(path: str | os.PathLike, transmittance: np.ndarray) -> None:
+    """Write a layer's transmittance ``(H, W, C)`` as a 16-bit PNG of *linear* values."""
+    _write_png(path, np.round(np.clip(transmittance, 0, 1) * 65535.0).astype(np.uint16))
+
+
+def error_colours(err: np.ndarray, vmax: float = ERROR_MAP_MAX) -> np.ndarray:
+    """Colour-map an ``(H, W)`` error map to uint8 RGB (matplotlib's *inferno*)."""
+    from matplotlib import colormaps
+
+    rgba = colormaps["inferno"](np.clip(err / vmax, 0.0, 1.0))
+    return np.round(rgba[..., :3] * 255).astype(np.uint8)
+
+
+def write_error_png(path: str | os.PathLike, err: np.ndarray, vmax: float = ERROR_MAP_MAX) -> None:
+    """Write an error map as a colour-mapped PNG."""
+    _write_png(path, error_colours(err, vmax))
+
+
+def write_many(jobs: list[tuple], workers: int = 4) -> None:
+    """Run ``(function, *args)`` image writes on a thread pool (PNG encoding releases the GIL)."""
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for f in [pool.submit(fn, *args) for fn, *args in jobs]:
+            f.result()
+
+
+def view_name(i: int, j: int) -> str:
+    """File stem of view ``(i, j)``: row then column, from the top left."""
+    return f"r{i:02d}_c{j:02d}"
+
+
+def ensure_dir(path: str | os.PathLike) -> Path:
+    """Create ``path`` (and parents) if needed; error clearly if it is a file."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise NotADirectoryError(f"{p}: exists and is not a folder")
+    p.mkdir(parents=True, exist_ok=True)
+    return p

@@ -1,0 +1,123 @@
+"""The HTML report of a result directory: input vs simulated views, error maps, layers, plots."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from layered3d import images
+from optimize.atomic import atomic_path, write_text
+from optimize.solvers.base import HistoryEntry
+
+
+def _plot_history(path: Path, history: list[HistoryEntry]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
+    secs = [h.seconds for h in history]
+    ax.plot(secs, [h.psnr_db for h in history], marker=".", lw=1.2)
+    ax.set_xlabel("wall time (s)")
+    ax.set_ylabel("PSNR (dB), displayed vs input")
+    ax.set_title("Error against run time")
+    ax.grid(alpha=0.3)
+    top = ax.secondary_xaxis("top", functions=(lambda s: np.interp(s, secs, [h.iteration for h in history]),
+                                               lambda it: np.interp(it, [h.iteration for h in history], secs)))
+    top.set_xlabel("iteration")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def _plot_view_psnr(path: Path, per_view: list[list[float]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    a = np.asarray(per_view)
+    fig, ax = plt.subplots(figsize=(4.2, 3.6), dpi=110)
+    im = ax.imshow(a, cmap="viridis")
+    ax.set_xlabel("view column j")
+    ax.set_ylabel("view row i")
+    ax.set_title("PSNR per view (dB)")
+    fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryEntry],
+                 views: list[tuple[int, int]]) -> Path:
+    """Write ``out/report.html`` (and its plots) for a finished optimisation; returns its path."""
+    _plot_history(out / "psnr_time.png", history)
+    _plot_view_psnr(out / "psnr_views.png", metrics["per_view_psnr_db"])
+    from optimize.resultdir import read_result
+
+    stored = read_result(out) if (out / "result.json").exists() else None
+    layers = stored.transmittance if stored is not None else None
+    if layers is not None:
+        for n in range(layers.shape[0]):
+            images.write_srgb_png(out / f"preview_layer_{n:02d}.png", layers[n])
+    d = meta["display"]
+    e = html.escape
+    rows = [
+        ("scene", meta["scene"]), ("input", meta["input"]),
+        ("views × resolution", f"{meta['views'][0]}×{meta['views'][1]} × "
+                               f"{meta['resolution'][0]}×{meta['resolution'][1]}, {meta['channels']} channel(s)"),
+        ("geometry", json.dumps(meta["geometry"])),
+        ("display", f"{d['layers']} layers, {d['resolution_px'][0]}×{d['resolution_px'][1]} px, "
+                    f"{d['layer_size_mm'][0]:.1f}×{d['layer_size_mm'][1]:.1f} mm, "
+                    f"{d['thickness_mm']} mm thick, t_min {d['min_transmission']}"),
+        ("solver", f"{metrics['solver']}, {metrics['iterations']} iterations "
+                   f"(stopped by {metrics['stopped_by']}), {metrics['interpolation']}, {metrics['projector']}"),
+        ("PSNR / RMSE", f"{metrics['psnr_db']:.2f} dB / {metrics['rmse']:.4f}"),
+        ("time", f"solve {metrics['seconds']:.2f} s, set-up {metrics['setup_seconds']:.2f} s"),
+        ("left out", f"{metrics['unreached_pixels']} layer pixels no ray reaches (left clear), "
+                     f"{metrics['missed_rays']} rays that cross no layer"),
+    ]
+    table = "\n".join(f"<tr><th>{e(k)}</th><td>{e(str(v))}</td></tr>" for k, v in rows)
+    per_view = metrics["per_view_psnr_db"]
+    cells = []
+    for i, j in views:
+        name = images.view_name(i, j)
+        cells.append(
+            f"<tr><td>view ({i}, {j})<br>{per_view[i][j]:.2f} dB</td>"
+            f"<td><img src='views/input_{name}.png'></td><td><img src='views/sim_{name}.png'></td>"
+            f"<td><img src='views/error_{name}.png'></td></tr>")
+    layer_cells = "".join(
+        f"<figure><img src='preview_layer_{n:02d}.png'><figcaption>layer {n} "
+        f"(z = {z:+.2f} mm)</figcaption></figure>" for n, z in enumerate(d["layer_z_mm"]))
+    page = f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>layered3d report: {e(meta['scene'])}</title>
+<style>
+body {{ font-family: system-ui, sans-serif; margin: 2em; max-width: 1200px; }}
+table.info th {{ text-align: left; padding-right: 1em; vertical-align: top; }}
+img {{ image-rendering: pixelated; max-width: 280px; width: 100%; }}
+table.views td {{ padding: 4px; vertical-align: middle; }}
+figure {{ display: inline-block; margin: 0 8px 8px 0; width: 220px; }}
+</style></head><body>
+<h1>layered3d: {e(meta['scene'])}</h1>
+<table class="info">{table}</table>
+<h2>Error against run time</h2>
+<img src="psnr_time.png" style="max-width:640px"> <img src="psnr_views.png" style="max-width:420px">
+<h2>Views: input, simulated display, error (per-pixel RMSE over channels, 0–{images.ERROR_MAP_MAX})</h2>
+<table class="views"><tr><th></th><th>input</th><th>simulated</th><th>error</th></tr>
+{''.join(cells)}</table>
+<h2>Layers (transmittance, back to front)</h2>
+{layer_cells}
+<p>Files: <code>layers.npz</code> (key <code>transmittance</code>), <code>layer_NN.png</code>
+(16-bit linear transmittance), <code>views/</code>, <code>history.csv</code>,
+<code>metrics.json</code>, <code>result.json</code>.</p>
+</body></html>
+"""
+    path = out / "report.html"
+    write_text(path, page)
+    return path

@@ -1,0 +1,53 @@
+"""Error measures in the displayed (linear) domain."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: PSNR reported for an exact reconstruction (MSE below 1e-20), so no Inf leaves a function.
+PSNR_CAP_DB = 200.0
+
+
+def psnr_from_mse(mse: float, peak: float = 1.0) -> float:
+    """PSNR in dB of a mean squared error, ``10 log10(peak² / mse)``, capped at 200 dB."""
+    if not math.isfinite(mse) or mse < 0:
+        raise ValueError(f"mse must be a finite number >= 0, got {mse!r}")
+    if mse <= 1e-20:
+        return PSNR_CAP_DB
+    return min(PSNR_CAP_DB, 10.0 * math.log10(peak * peak / mse))
+
+
+def mse(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean squared error over all elements (computed in float64)."""
+    if a.shape != b.shape:
+        raise ValueError(f"shapes differ: {a.shape} vs {b.shape}")
+    d = a.astype(np.float64) - b.astype(np.float64)
+    return float(np.mean(d * d))
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    """PSNR in dB of ``a`` against ``b`` (values in [0, 1])."""
+    return psnr_from_mse(mse(a, b))
+
+
+def per_view_metrics(simulated: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """RMSE and PSNR of every view: two ``(U, V)`` arrays for ``(U, V, S, T, C)`` inputs."""
+    if simulated.shape != reference.shape or simulated.ndim != 5:
+        raise ValueError(f"need two equal (U, V, S, T, C) arrays, got {simulated.shape}, {reference.shape}")
+    u_count, v_count = simulated.shape[:2]
+    view_mse = np.empty((u_count, v_count))
+    for i in range(u_count):
+        d = simulated[i].astype(np.float64) - reference[i]
+        view_mse[i] = np.mean(d * d, axis=(1, 2, 3))
+    view_psnr = np.vectorize(psnr_from_mse)(view_mse)
+    return np.sqrt(view_mse), view_psnr
+
+
+def error_map(simulated: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Per-pixel RMSE over the colour channels: ``(..., C)`` → ``(...)`` float32."""
+    if simulated.shape != reference.shape:
+        raise ValueError(f"shapes differ: {simulated.shape} vs {reference.shape}")
+    d = simulated.astype(np.float32) - reference.astype(np.float32)
+    return np.sqrt(np.mean(d * d, axis=-1))

@@ -1,0 +1,111 @@
+"""The optimisation problem shared by all solvers: targets, bounds, and what is left out."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from optimize.metrics import psnr_from_mse
+from optimize.projector import Projector
+from optimize.validation import require_finite_array
+
+
+@dataclass
+class Problem:
+    """A light field to show on a display, set up for the log-domain solvers.
+
+    Attributes
+    ----------
+    projector
+        The propagation matrix.
+    linear
+        The input light field itself ``(U, V, S, T, C)``; errors are measured against it.
+    target
+        Log-domain target per ray, ``−log L`` clamped to what the ray can show: at most
+        ``r · (−log t_min)`` for a ray that crosses ``r`` layers (``t_min^r`` is the darkest it
+        can be), and finite where ``L = 0``.
+    max_absorbance
+        Upper bound of every layer pixel's absorbance, ``−log t_min``.
+    inverse_column_sums
+        ``1 / c`` per layer pixel ``(N, H, W, 1)``, 0 where no ray reaches the pixel.
+    unreached_pixels
+        Layer pixels no ray reaches (left transparent, not optimised).
+    missed_rays
+        Rays that cross no layer (they show the bare backlight whatever the masks).
+    """
+
+    projector: Projector
+    linear: np.ndarray
+    target: np.ndarray
+    max_absorbance: float
+    inverse_column_sums: np.ndarray
+    unreached_pixels: int
+    missed_rays: int
+
+    @property
+    def channels(self) -> int:
+        """Colour channels solved together."""
+        return self.linear.shape[4]
+
+    @property
+    def layer_array_shape(self) -> tuple[int, int, int, int]:
+        """``(N, H, W, C)``."""
+        return (*self.projector.layer_shape, self.channels)
+
+    @property
+    def values(self) -> int:
+        """Number of light field values (rays × channels)."""
+        return int(self.linear.size)
+
+    def error(self, squared_error: float) -> tuple[float, float]:
+        """RMSE and PSNR (dB) from a sum of squared linear-domain errors."""
+        m = squared_error / self.values
+        return math.sqrt(m), psnr_from_mse(m)
+
+    def clamp(self, alpha: np.ndarray) -> np.ndarray:
+        """Project ``alpha`` onto the bounds ``[0, −log t_min]`` in place; returns it."""
+        return np.clip(alpha, 0.0, self.max_absorbance, out=alpha)
+
+    def transmittance(self, alpha: np.ndarray) -> np.ndarray:
+        """Layer transmittance ``exp(−alpha)`` in ``[t_min, 1]`` as float32."""
+        t = np.exp(-alpha.astype(np.float64))
+        return np.clip(t, math.exp(-self.max_absorbance), 1.0).astype(np.float32)
+
+
+def prepare_problem(projector: Projector, light_field: np.ndarray) -> Problem:
+    """Set up :class:`Problem` for ``light_field`` ``(U, V, S, T, C)`` on ``projector``'s display.
+
+    Raises ``ValueError`` if the light field does not match the projector's rays or holds
+    NaN/Inf.
+    """
+    lf = np.asarray(light_field)
+    if lf.ndim != 5 or lf.shape[:4] != projector.ray_shape:
+        raise ValueError(
+            f"light field of shape {lf.shape} does not match the projector's rays "
+            f"{(*projector.ray_shape, 'C')}"
+        )
+    require_finite_array("light field", lf)
+    dtype = projector.dtype
+    linear = np.ascontiguousarray(lf, dtype=dtype)
+    amax = projector.display.max_absorbance
+    rs = projector.row_sums()
+    target = np.empty_like(linear)
+    floor = np.asarray(math.exp(-amax * projector.display.layers), dtype=np.float64)
+    for i in range(linear.shape[0]):  # one view row at a time keeps temporaries small
+        view = np.maximum(linear[i], max(float(floor), 1e-30))
+        np.minimum(-np.log(view), rs[i][..., None] * amax, out=target[i])
+    cs = projector.column_sums()
+    reached = cs > 0
+    inv = np.zeros(cs.shape, dtype=dtype)
+    np.divide(1.0, cs, out=inv, where=reached)
+    return Problem(
+        projector=projector,
+        linear=linear,
+        target=target,
+        max_absorbance=amax,
+        inverse_column_sums=inv[..., None],
+        unreached_pixels=int(np.count_nonzero(~reached)),
+        missed_rays=int(np.count_nonzero(rs == 0)),
+    )

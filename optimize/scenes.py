@@ -1,0 +1,169 @@
+"""Built-in sample scenes: procedural, deterministic light fields with known depths.
+
+A scene is a stack of textured, fronto-parallel cards in display coordinates (mm, ``z``
+toward the viewer, 0 at the display's mid-plane) in front of a textured background. Rays are
+cast exactly as the projectors cast them (:mod:`optimize.rays`), so the depths are known:
+cards sit inside the display volume, on its mid-plane, and outside it (in front and behind).
+Textures are band-limited (sums of sinusoids below the image's Nyquist rate) and card edges
+are smoothed over about one pixel, so one ray per pixel renders without aliasing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from optimize.display import Display
+from optimize.lightfield import Geometry, LightField, ObliqueGeometry, PerspectiveGeometry
+from optimize.rays import crossings
+
+
+@dataclass(frozen=True)
+class Card:
+    """A textured rectangle (rounded by ``roundness``) at depth ``z_mm``."""
+
+    z_mm: float
+    centre_mm: tuple[float, float]  # (y, x)
+    half_size_mm: tuple[float, float]  # (half height, half width)
+    colour_a: tuple[float, float, float]
+    colour_b: tuple[float, float, float]
+    period_mm: float
+    seed: int
+    roundness: float = 0.3
+
+
+@dataclass(frozen=True)
+class SampleScene:
+    """A built-in scene: its light field and the display it was designed for."""
+
+    name: str
+    light_field: LightField
+    display: Display
+    depths_mm: tuple[float, ...]
+    description: str
+
+
+def _texture(card: Card, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Band-limited texture on the grid ``y[:, None], x[None, :]``: ``(len(y), len(x), 3)``."""
+    rng = np.random.default_rng(card.seed)
+    yy = y[:, None] - card.centre_mm[0]
+    xx = x[None, :] - card.centre_mm[1]
+    mix = np.zeros((y.size, x.size))
+    for _ in range(4):
+        angle = rng.uniform(0, np.pi)
+        period = card.period_mm * rng.uniform(0.6, 1.6)
+        phase = rng.uniform(0, 2 * np.pi)
+        mix += np.sin(2 * np.pi * (np.cos(angle) * xx + np.sin(angle) * yy) / period + phase)
+    mix = 0.5 + 0.5 * np.tanh(1.2 * mix / 2.0)  # soft, high-contrast pattern in [0, 1]
+    a = np.asarray(card.colour_a)
+    b = np.asarray(card.colour_b)
+    return a + (b - a) * mix[..., None]
+
+
+def _coverage(card: Card, y: np.ndarray, x: np.ndarray, edge_mm: float) -> np.ndarray:
+    """Soft mask of the rounded rectangle (1 inside, 0 outside, ~``edge_mm`` transition)."""
+    hy, hx = card.half_size_mm
+    r = card.roundness * min(hy, hx)
+    dy = np.abs(y[:, None] - card.centre_mm[0]) - (hy - r)
+    dx = np.abs(x[None, :] - card.centre_mm[1]) - (hx - r)
+    outside = np.hypot(np.maximum(dy, 0), np.maximum(dx, 0)) + np.minimum(np.maximum(dy, dx), 0) - r
+    return np.clip(0.5 - outside / edge_mm, 0.0, 1.0)
+
+
+def render_cards(cards: list[Card], background: Card, geometry: Geometry, display: Display,
+                 views: tuple[int, int], resolution: tuple[int, int]) -> np.ndarray:
+    """Render ``(U, V, S, T, 3)`` float32: the nearest card a ray meets, else the background.
+
+    Each card is a plane at ``z``; a ray's crossing with it follows the same formula as the
+    ray–layer crossings (the card plays the role of a layer at that depth).
+    """
+    order = sorted(cards, key=lambda c: -c.z_mm)  # nearest to the viewer first
+    u_count, v_count = views
+    s_count, t_count = resolution
+    out = np.empty((u_count, v_count, s_count, t_count, 3), dtype=np.float32)
+    planes = [*order, background]
+    z = np.array([c.z_mm for c in planes])
+    probe = Display(layers=len(planes), rows=1, cols=1, height_mm=display.height_mm,
+                    width_mm=display.width_mm, thickness_mm=1.0,
+                    depths_mm=tuple(np.sort(z)), image_plane_mm=display.image_plane_mm)
+    y_all, x_all = crossings(geometry, probe, views, resolution)  # (U, P, S), (V, P, T)
+    rank = {zv: n for n, zv in enumerate(np.sort(z))}
+    img_pitch = display.height_mm / s_count
+    for i in range(u_count):
+        for j in range(v_count):
+            colour = np.zeros((s_count, t_count, 3))
+            remaining = np.ones((s_count, t_count, 1))
+            for card in planes:
+                p = rank[card.z_mm]
+                y = y_all[i, p]
+                x = x_all[j, p]
+                tex = _texture(card, y, x)
+                cov = (np.ones((s_count, t_count)) if card is background
+                       else _coverage(card, y, x, edge_mm=1.5 * img_pitch))[..., None]
+                colour += remaining * cov * tex
+                remaining *= 1.0 - cov
+            out[i, j] = colour
+    return np.clip(out, 0.0, 1.0)
+
+
+def _to_grey(rgb: np.ndarray) -> np.ndarray:
+    """Luminance (Rec. 709 weights on linear values), keeping a channel axis of 1."""
+    w = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+    return np.clip(rgb @ w, 0.0, 1.0)[..., None].astype(np.float32)
+
+
+#: Names accepted by :func:`sample_scene`.
+SCENE_NAMES = ("perspective-rgb", "perspective-grey", "oblique-rgb", "oblique-grey")
+
+
+def sample_scene(name: str = "perspective-rgb", views: tuple[int, int] = (7, 7),
+                 resolution: tuple[int, int] = (128, 128)) -> SampleScene:
+    """Build a built-in scene.
+
+    Parameters
+    ----------
+    name
+        One of :data:`SCENE_NAMES`.
+    views
+        Angular resolution ``(U, V)``.
+    resolution
+        Spatial resolution ``(S, T)``; the display has the same resolution.
+
+    The display is 60 × 60 mm (scaled with the aspect of ``resolution``), 5 layers over 12 mm,
+    image plane at its mid-plane; cards sit at z = −10 mm (behind the display), −3 mm and
+    +4 mm (inside) and +8 mm (in front), with a background at −25 mm.
+    """
+    if name not in SCENE_NAMES:
+        raise ValueError(f"unknown sample scene {name!r}; choose one of {', '.join(SCENE_NAMES)}")
+    s_count, t_count = resolution
+    if min(views) < 1 or min(resolution) < 4:
+        raise ValueError(f"sample scene needs views >= 1 and resolution >= 4, got {views}, {resolution}")
+    width = 60.0
+    height = width * s_count / t_count
+    display = Display(layers=5, rows=s_count, cols=t_count, height_mm=height, width_mm=width,
+                      thickness_mm=12.0, min_transmission=0.01)
+    geometry: Geometry
+    if name.startswith("perspective"):
+        geometry = PerspectiveGeometry(baseline_y_mm=50.0, baseline_x_mm=50.0,
+                                       camera_distance_mm=300.0)
+    else:
+        geometry = ObliqueGeometry(fov_y_deg=10.0, fov_x_deg=10.0)
+    s = width / 60.0
+    cards = [
+        Card(-10.0, (-8 * s, -12 * s), (11 * s, 12 * s), (0.85, 0.25, 0.15), (0.98, 0.85, 0.4), 4.0 * s, 1),
+        Card(-3.0, (10 * s, 14 * s), (10 * s, 11 * s), (0.1, 0.35, 0.8), (0.7, 0.9, 1.0), 3.0 * s, 2),
+        Card(4.0, (-12 * s, 15 * s), (7 * s, 8 * s), (0.15, 0.6, 0.2), (0.9, 0.95, 0.6), 2.5 * s, 3, 0.8),
+        Card(8.0, (12 * s, -13 * s), (6 * s, 7 * s), (0.95, 0.95, 0.95), (0.35, 0.1, 0.45), 2.2 * s, 4),
+    ]
+    background = Card(-25.0, (0.0, 0.0), (1e3, 1e3), (0.55, 0.5, 0.45), (0.9, 0.88, 0.8), 6.0 * s, 5)
+    data = render_cards(cards, background, geometry, display, views, resolution)
+    if name.endswith("grey"):
+        data = _to_grey(data)
+    lf = LightField(data, geometry, name=f"sample:{name}")
+    return SampleScene(
+        name=name, light_field=lf, display=display,
+        depths_mm=tuple(c.z_mm for c in cards) + (background.z_mm,),
+        description=(f"{name}: four textured cards at z = -10, -3, +4, +8 mm and a background "
+                     f"at -25 mm; display 5 layers over 12 mm"),
+    )

@@ -1,0 +1,45 @@
+"""What the display shows: the emitted light field ``exp(−P alpha)`` for any set of views."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from optimize.display import Display
+from optimize.lightfield import Geometry, LightField
+from optimize.projector import make_projector
+from optimize.rays import Interpolation
+from optimize.validation import require_finite_array
+
+
+def simulate(display: Display, transmittance: np.ndarray, geometry: Geometry,
+             views: tuple[int, int], resolution: tuple[int, int],
+             interpolation: Interpolation = "bilinear", name: str = "simulation") -> LightField:
+    """Render the light field the layers emit for ``views × resolution`` rays of ``geometry``.
+
+    Parameters
+    ----------
+    display
+        The display the layers belong to.
+    transmittance
+        ``(N, H, W, C)`` in ``(0, 1]``.
+    geometry
+        Which rays to render: the input's geometry, or one with explicit camera positions
+        (``camera_y_mm``/``camera_x_mm``) or angles for views that were not in the input.
+    views, resolution
+        ``(U, V)`` and ``(S, T)`` of the rendered light field.
+    interpolation
+        As used by the solve (the printed pixels are what the projector models).
+    """
+    t = np.asarray(transmittance)
+    expected = (display.layers, display.rows, display.cols)
+    if t.ndim != 4 or t.shape[:3] != expected:
+        raise ValueError(f"transmittance must have shape {(*expected, 'C')}, got {t.shape}")
+    require_finite_array("transmittance", t)
+    if t.min() <= 0 or t.max() > 1 + 1e-6:
+        raise ValueError(f"transmittance must lie in (0, 1], found [{t.min()}, {t.max()}]")
+    proj = make_projector(geometry, display, views, resolution, interpolation)
+    alpha = -np.log(t.astype(np.float32))
+    q = proj.forward(alpha)
+    np.negative(q, out=q)
+    np.exp(q, out=q)
+    return LightField(np.clip(q, 0.0, 1.0), geometry, name=name)

@@ -1,0 +1,25 @@
+"""Shared fixtures: small displays and geometries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from optimize.display import Display
+from optimize.lightfield import ObliqueGeometry, PerspectiveGeometry
+
+GEOMETRIES = {
+    "perspective": PerspectiveGeometry(baseline_y_mm=30.0, baseline_x_mm=40.0, camera_distance_mm=250.0),
+    "oblique": ObliqueGeometry(fov_y_deg=12.0, fov_x_deg=16.0),
+}
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(1234)
+
+
+def small_display(layers: int = 3, rows: int = 20, cols: int = 24, thickness: float = 8.0,
+                  t_min: float = 0.05) -> Display:
+    return Display(layers=layers, rows=rows, cols=cols, height_mm=30.0, width_mm=36.0,
+                   thickness_mm=thickness, min_transmission=t_min)

@@ -1,0 +1,128 @@
+"""The CLI end to end: demo, optimize on files, simulate, clear errors, atomic outputs."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from layered3d.cli import main
+from layered3d.pipeline import SolveSettings, run_optimize
+from optimize.atomic import atomic_path
+from optimize.resultdir import read_result
+from optimize.scenes import sample_scene
+
+
+def test_demo_writes_masks_views_and_report(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--iterations", "8"]) == 0
+    with np.load(out / "layers.npz", allow_pickle=False) as z:
+        t = z["transmittance"]
+    assert t.shape == (5, 128, 128, 3) and t.dtype == np.float32
+    assert np.isfinite(t).all() and t.min() >= 0.01 and t.max() <= 1
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("psnr_db", "rmse", "seconds", "iterations", "layers", "resolution"):
+        assert key in m
+    assert m["iterations"] == 8 and m["layers"] == 5 and m["resolution"] == [128, 128]
+    rows = list(csv.DictReader((out / "history.csv").open()))
+    assert list(rows[0]) == ["iteration", "seconds", "rmse", "psnr_db"] and len(rows) == 9
+    assert float(rows[-1]["psnr_db"]) > float(rows[0]["psnr_db"]) + 5
+    import cv2
+
+    layer_png = cv2.imread(str(out / "layer_00.png"), cv2.IMREAD_UNCHANGED)
+    assert layer_png.dtype == np.uint16 and layer_png.shape == (128, 128, 3)
+    np.testing.assert_allclose(layer_png[..., ::-1] / 65535.0, t[0], atol=1 / 65535)
+    html = (out / "report.html").read_text()
+    for ref in ("psnr_time.png", "views/sim_r03_c03.png", "views/input_r00_c00.png",
+                "views/error_r06_c06.png", "preview_layer_04.png"):
+        assert ref in html and (out / ref).is_file()
+    assert len(list((out / "views").glob("sim_*.png"))) == 49
+    assert "dB" in capsys.readouterr().out
+
+
+def _folder_input(tmp_path):
+    scene = sample_scene("oblique-grey", (3, 3), (24, 32))
+    folder = tmp_path / "views"
+    folder.mkdir()
+    from optimize.colour import to_uint8_srgb
+
+    for i in range(3):
+        for j in range(3):
+            Image.fromarray(to_uint8_srgb(scene.light_field.data[i, j, :, :, 0])).save(folder / f"v_{i}{j}.png")
+    return folder
+
+
+def test_optimize_folder_then_simulate_novel_views(tmp_path, capsys):
+    folder = _folder_input(tmp_path)
+    out = tmp_path / "res"
+    code = main(["optimize", str(folder), "--out", str(out), "--projection", "oblique", "--grid", "3", "3",
+                 "--fov", "10", "--layer-size", "45", "60", "--layers", "3", "--thickness", "8",
+                 "--iterations", "20", "--interp", "nearest", "--resolution", "24", "32"])
+    assert code == 0
+    stored = read_result(out)
+    assert stored.transmittance.shape == (3, 24, 32, 1)
+    assert stored.meta["interpolation"] == "nearest"
+    sim = tmp_path / "sim"
+    assert main(["simulate", str(out), "--views", "1,1", "0,2", "--camera", "2.5,-3", "--out", str(sim)]) == 0
+    summary = json.loads((sim / "simulate.json").read_text())
+    assert summary["compared_with_input"] is True
+    ps = summary["views"]["1,1"]["psnr_db"]
+    assert ps == pytest.approx(json.loads((out / "metrics.json").read_text())["per_view_psnr_db"][1][1], abs=0.01)
+    assert (sim / "sim_r01_c01.png").is_file() and (sim / "camera_00.png").is_file()
+    # the novel oblique view between grid angles looks like its neighbours, not like noise
+    novel = np.asarray(Image.open(sim / "camera_00.png"), dtype=float)
+    centre = np.asarray(Image.open(sim / "sim_r01_c01.png"), dtype=float)
+    assert np.abs(novel - centre).mean() < 20
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--projection", "oblique", "--fov", "10", "--layer-size", "40", "--relaxation", "2"], "relaxation"),
+    (["--projection", "oblique", "--fov", "10", "--layer-size", "40", "--thickness", "0"], "thickness_mm"),
+    (["--projection", "oblique", "--fov", "10", "--layer-size", "40", "--grid", "2", "2"], "grid 2×2 needs 4"),
+    (["--projection", "oblique", "--fov", "10"], "--layer-size"),
+    (["--projection", "perspective", "--layer-size", "40"], "--baseline"),
+])
+def test_bad_input_gets_one_clear_line(tmp_path, capsys, argv, message):
+    folder = _folder_input(tmp_path)
+    argv = ["optimize", str(folder), "--out", str(tmp_path / "o"), *argv]
+    if "--grid" not in argv:
+        argv += ["--grid", "3", "3"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "layers.npz").exists()
+
+
+def test_layers_file_errors(tmp_path, capsys):
+    assert main(["simulate", str(tmp_path), "--out", str(tmp_path / "s")]) == 2
+    assert "layers.npz: missing" in capsys.readouterr().err
+
+
+def test_interrupted_run_leaves_no_half_written_file(tmp_path):
+    scene = sample_scene("oblique-rgb", (3, 3), (16, 16))
+    out = tmp_path / "r"
+    run_optimize(scene.light_field, scene.display, SolveSettings(iterations=3), out, scene="s", input_desc="s")
+    before = (out / "layers.npz").read_bytes()
+
+    def interrupt(step):
+        if step.iteration == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_optimize(scene.light_field, scene.display, SolveSettings(iterations=10), out,
+                     scene="s", input_desc="s", on_step=interrupt)
+    assert (out / "layers.npz").read_bytes() == before
+    assert not [p for p in out.rglob(".*") if p.is_file()]
+
+
+def test_atomic_path_removes_temporary_on_error(tmp_path):
+    target = tmp_path / "x.bin"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("disk full")
+    assert target.read_bytes() == b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.bin"]

@@ -1,0 +1,105 @@
+"""Both projectors: adjointness, agreement, row/column sums, misses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from optimize.display import Display
+from optimize.lightfield import PerspectiveGeometry
+from optimize.problem import prepare_problem
+from optimize.projector import make_projector
+from tests.conftest import GEOMETRIES, small_display
+
+CASES = [(g, i) for g in GEOMETRIES for i in ("nearest", "bilinear")]
+
+
+def _pair(geo_name, interp, chans=3, dtype=np.float32):
+    d = small_display()
+    geo = GEOMETRIES[geo_name]
+    mf = make_projector(geo, d, (3, 4), (18, 22), interp, dtype=dtype)
+    ex = make_projector(geo, d, (3, 4), (18, 22), interp, kind="explicit", dtype=dtype)
+    return d, mf, ex
+
+
+@pytest.mark.parametrize(("geo_name", "interp"), CASES)
+@pytest.mark.parametrize("kind", ["matrix-free", "explicit"])
+def test_adjoint_identity(geo_name, interp, kind, rng):
+    d = small_display()
+    proj = make_projector(GEOMETRIES[geo_name], d, (3, 4), (18, 22), interp, kind=kind)
+    x = rng.random((3, 20, 24, 3)).astype(np.float32)
+    y = rng.random((3, 4, 18, 22, 3)).astype(np.float32)
+    lhs = np.vdot(proj.forward(x).astype(np.float64), y)
+    rhs = np.vdot(x.astype(np.float64), proj.adjoint(y))
+    assert abs(lhs - rhs) <= 1e-5 * abs(lhs)
+
+
+@pytest.mark.parametrize(("geo_name", "interp"), CASES)
+@pytest.mark.parametrize("chans", [1, 3])
+def test_explicit_and_matrix_free_agree(geo_name, interp, chans, rng):
+    _d, mf, ex = _pair(geo_name, interp)
+    x = rng.random((3, 20, 24, chans)).astype(np.float32)
+    y = rng.random((3, 4, 18, 22, chans)).astype(np.float32)
+    fe, fm = ex.forward(x), mf.forward(x)
+    ae, am = ex.adjoint(y), mf.adjoint(y)
+    assert np.abs(fe - fm).max() <= 1e-5 * np.abs(fe).max()
+    assert np.abs(ae - am).max() <= 1e-5 * np.abs(ae).max()
+    np.testing.assert_allclose(mf.row_sums(), ex.matrix.sum(axis=1).A1.reshape(3, 4, 18, 22), atol=1e-5)
+    np.testing.assert_allclose(mf.column_sums(), ex.matrix.sum(axis=0).A1.reshape(3, 20, 24), rtol=1e-5)
+    target = rng.random(y.shape).astype(np.float32) * 2
+    lin = rng.random(y.shape).astype(np.float32)
+    pm, pe = mf.residual_backprojection(x, target, lin), ex.residual_backprojection(x, target, lin)
+    assert np.abs(pm.backprojection - pe.backprojection).max() <= 1e-5 * np.abs(pe.backprojection).max()
+    assert pm.squared_error == pytest.approx(pe.squared_error, rel=1e-5)
+    assert pm.weighted_residual == pytest.approx(pe.weighted_residual, rel=1e-5)
+
+
+def test_float64_projector_matches_float32(rng):
+    _d, mf32, _ = _pair("perspective", "bilinear")
+    _d, mf64, _ = _pair("perspective", "bilinear", dtype=np.float64)
+    x = rng.random((3, 20, 24, 3))
+    assert mf64.forward(x).dtype == np.float64
+    np.testing.assert_allclose(mf64.forward(x), mf32.forward(x), rtol=1e-5)
+
+
+def test_linear_operator_runs_scipy_lsqr(rng):
+    from scipy.sparse.linalg import lsqr
+
+    _d, mf, ex = _pair("oblique", "bilinear")
+    op = mf.as_linear_operator()
+    assert op.shape == ex.matrix.shape
+    b = ex.matrix @ rng.random(op.shape[1]).astype(np.float32)
+    x = lsqr(op, b, atol=1e-8, btol=1e-8, iter_lim=300)[0]
+    assert np.linalg.norm(op @ x - b) <= 1e-2 * np.linalg.norm(b)
+
+
+def test_row_sums_count_layers_hit_and_misses_are_reported():
+    d = small_display()
+    far = PerspectiveGeometry(baseline_y_mm=600.0, baseline_x_mm=600.0, camera_distance_mm=100.0)
+    proj = make_projector(far, d, (3, 3), (18, 22))
+    rs = proj.row_sums()
+    assert set(np.unique(rs)) <= {0.0, 1.0, 2.0, 3.0}
+    lf = np.full((3, 3, 18, 22, 1), 0.5, np.float32)
+    problem = prepare_problem(proj, lf)
+    assert problem.missed_rays == int((rs == 0).sum()) > 0
+    assert np.isfinite(problem.target).all()
+
+
+def test_unreached_layer_pixels_are_counted_not_divided_by_zero():
+    # one view, nearest, short camera distance: layer pixels between rays are never hit
+    d = Display(layers=3, rows=40, cols=40, height_mm=40, width_mm=40, thickness_mm=30)
+    proj = make_projector(PerspectiveGeometry(0.0, 0.0, 40.0), d, (1, 1), (20, 20), "nearest")
+    problem = prepare_problem(proj, np.full((1, 1, 20, 20, 1), 0.3, np.float32))
+    assert problem.unreached_pixels > 0
+    assert np.isfinite(problem.inverse_column_sums).all()
+    assert (problem.inverse_column_sums[proj.column_sums() == 0] == 0).all()
+
+
+def test_shape_errors_name_the_input():
+    _d, mf, _ex = _pair("perspective", "nearest")
+    with pytest.raises(ValueError, match="layer array"):
+        mf.forward(np.zeros((2, 20, 24, 1), np.float32))
+    with pytest.raises(ValueError, match="ray array"):
+        mf.adjoint(np.zeros((3, 4, 18, 21, 1), np.float32))
+    with pytest.raises(ValueError, match="projector kind"):
+        make_projector(GEOMETRIES["oblique"], small_display(), (1, 1), (4, 4), kind="dense")
