@@ -1,0 +1,290 @@
+"""Write optimised masks as a printer-calibrated PDF with alignment marks and fiducials.
+
+Each printed sheet (one per layer, two with double printing) is a *block*: the mask at its
+exact physical size, tone-mapped through the profile, embedded losslessly; ArUco markers in
+rings around it (each sheet only in its own slots, see :mod:`fab.fiducials`); corner crosses
+for manual alignment (the same on every sheet); an orientation mark at the viewer's top-left;
+the layer number; a 50 mm scale bar; a caption. Blocks are packed onto sheets of paper. A JSON
+sidecar gives the fiducial layout in mm for the calibration module.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from reportlab.pdfbase.pdfmetrics import stringWidth
+
+from fab.atomic import write_bytes_atomic
+from fab.errors import FabricationError
+from fab.fiducials import DICTIONARY_NAME, FiducialLayout, fiducial_layout, marker_cell_rects
+from fab.pdf_tools import PageCanvas, finish_pdf
+from fab.profile import PrinterProfile
+from fab.result_dir import OptimizedLayers
+from fab.sheet import Placement, Sheet, pack, parse_sheet
+
+SIDECAR_FORMAT = "layered3d-fiducials"
+TOP_ZONE_MM = 9.0
+BOTTOM_ZONE_MM = 17.0
+SIDE_MM = 1.0
+SCALE_BAR_MM = 50.0
+
+
+def sidecar_path_for(pdf_path: str | os.PathLike[str]) -> Path:
+    """``masks.pdf`` → ``masks.fiducials.json`` (same folder)."""
+    p = Path(pdf_path)
+    return p.with_name(p.stem + ".fiducials.json")
+
+
+@dataclass(frozen=True)
+class BlockGeometry:
+    """Block size and the mask's top-left inside the block (mm)."""
+
+    width_mm: float
+    height_mm: float
+    mask_x_mm: float
+    mask_y_mm: float
+    mask_w_mm: float
+    mask_h_mm: float
+    fiducials: FiducialLayout
+
+
+def _ceil_to(x: float, pitch: float) -> float:
+    return math.ceil(x / pitch - 1e-9) * pitch
+
+
+def _snap(x: float, pitch: float) -> float:
+    return round(x / pitch) * pitch
+
+
+def block_geometry(
+    mask_w_mm: float, mask_h_mm: float, n_sheets: int, pitch_mm: float,
+    marker_mm: float = 8.0, gap_mm: float = 2.0,
+) -> BlockGeometry:
+    """Size of one sheet's block and where its mask sits (everything on the printer grid)."""
+    fid = fiducial_layout(mask_w_mm, mask_h_mm, n_sheets, pitch_mm, marker_mm=marker_mm,
+                          gap_mm=gap_mm)
+    x0, y0, x1, y1 = fid.extent
+    width = _ceil_to(max(x1 - x0, SCALE_BAR_MM + 6.0) + 2 * SIDE_MM, pitch_mm)
+    mx = _snap((width - mask_w_mm) / 2, pitch_mm)
+    my = _snap(TOP_ZONE_MM - y0, pitch_mm)
+    height = _ceil_to(my + y1 + BOTTOM_ZONE_MM, pitch_mm)
+    return BlockGeometry(width, height, mx, my, mask_w_mm, mask_h_mm, fid)
+
+
+class _BlockFrame:
+    """Maps the layer frame (viewer's view, mm) of one sheet to page mm, mirroring if asked."""
+
+    def __init__(self, geom: BlockGeometry, place: Placement, mirror: bool) -> None:
+        self.g, self.p, self.mirror = geom, place, mirror
+
+    def x(self, xl: float) -> float:
+        bx = self.g.mask_x_mm + xl
+        return self.p.x_mm + (self.g.width_mm - bx if self.mirror else bx)
+
+    def y(self, yl: float) -> float:
+        return self.p.y_mm + self.g.mask_y_mm + yl
+
+    def point(self, xl: float, yl: float) -> tuple[float, float]:
+        return self.x(xl), self.y(yl)
+
+    def rect(self, x: float, y: float, w: float, h: float) -> tuple[float, float, float, float]:
+        """Layer-frame rect → page rect (x, y, w, h) with positive size."""
+        xa, xb = self.x(x), self.x(x + w)
+        return min(xa, xb), self.y(y), abs(xb - xa), h
+
+    def centre_x(self) -> float:
+        return self.p.x_mm + self.g.width_mm / 2
+
+
+def _fit_size(text: str, size: float, width_mm: float, bold: bool = False) -> float:
+    w = stringWidth(text, "Helvetica-Bold" if bold else "Helvetica", size) / 72 * 25.4
+    return size if w <= width_mm else size * width_mm / w
+
+
+def _r(x: float) -> float:
+    return round(float(x), 6)
+
+
+def write_mask_pdf(
+    layers: OptimizedLayers,
+    profile: PrinterProfile,
+    out_path: str | os.PathLike[str],
+    *,
+    sheet: Sheet | str = "A4",
+    per_page: int | None = None,
+    marker_mm: float = 8.0,
+    gap_mm: float = 2.0,
+    margin_mm: float = 10.0,
+    spacing_mm: float = 4.0,
+    sidecar_path: str | os.PathLike[str] | None = None,
+    date: str | None = None,
+) -> dict[str, Any]:
+    """Write the masks of ``layers`` as a PDF for ``profile`` and a JSON fiducial sidecar.
+
+    Parameters
+    ----------
+    layers
+        Optimised transmittances and display geometry (see :func:`fab.result_dir.load_result`).
+    profile
+        Printer profile: tone curves, dpi (the grid marks snap to), mirror, double printing.
+    out_path
+        The PDF to write (atomically: it appears complete or not at all).
+    sheet
+        A :class:`~fab.sheet.Sheet` or a ``--sheet`` string (``A4``, ``Letter``, ``WxH`` mm).
+    per_page
+        At most this many sheets' blocks per page (``1``: one per page; ``None``: pack).
+    marker_mm, gap_mm
+        Fiducial marker side and its gap to the mask edge.
+    margin_mm, spacing_mm
+        Unprintable page margin and spacing between blocks.
+    sidecar_path
+        Where the JSON fiducial layout goes (default: ``<out>.fiducials.json``).
+    date
+        Date for the caption (default: today).
+
+    Returns
+    -------
+    dict
+        The sidecar content (also written to ``sidecar_path``).
+
+    Raises
+    ------
+    FabricationError
+        When masks and marks do not fit the sheet, or a value is invalid.
+    """
+    sh = parse_sheet(sheet) if isinstance(sheet, str) else sheet
+    t = layers.transmittance
+    n, hpx, wpx, nch = t.shape
+    h_mm, w_mm = layers.layer_size_mm
+    if per_page is not None and per_page < 1:
+        raise FabricationError(f"per_page must be >= 1, got {per_page}")
+    pitch = profile.pixel_mm
+    copies = profile.sheets_per_layer
+    n_sheets = n * copies
+    geom = block_geometry(w_mm, h_mm, n_sheets, pitch, marker_mm, gap_mm)
+    page_sheet, places = pack(
+        n_sheets, geom.width_mm, geom.height_mm, sh, margin_mm=margin_mm, spacing_mm=spacing_mm,
+        per_page=per_page, pitch_mm=pitch,
+        what=f"a {w_mm:g} x {h_mm:g} mm layer (display.layer_size_mm) with its marks, a block",
+    )
+    pixels = profile.tone_map(profile.sheet_transmittance(t))  # (N, H, W, C) uint8
+    date = date or _dt.date.today().isoformat()
+    fid = geom.fiducials
+    doc = PageCanvas(page_sheet.width_mm, page_sheet.height_mm,
+                     title=f"layered3d masks: {layers.scene}")
+    sheets_meta: list[dict[str, Any]] = []
+    page = 0
+    for s, place in enumerate(places):
+        if place.page != page:
+            doc.new_page()
+            page = place.page
+        layer, copy = divmod(s, copies)
+        frame = _BlockFrame(geom, place, profile.mirror)
+        mx, my, _, _ = frame.rect(0, 0, w_mm, h_mm)
+        doc.image(pixels[layer], mx, my, w_mm, h_mm, mirror=profile.mirror)
+        # fiducials: only this sheet's slots
+        markers = []
+        cells = []
+        for slot in fid.slots_of(s):
+            for cx, cy, cw, chh in marker_cell_rects(slot.index, slot.x, slot.y, slot.side):
+                cells.append(frame.rect(cx, cy, cw, chh))
+            corners = slot.corners()
+            markers.append({
+                "id": slot.index,
+                "ring": slot.ring,
+                "corners_mm": [[_r(x), _r(y)] for x, y in corners],
+                "page_corners_mm": [[_r(frame.x(x)), _r(frame.y(y))] for x, y in corners],
+            })
+        doc.rects(cells)
+        for cx, cy in fid.crosses:
+            doc.cross(frame.x(cx), frame.y(cy), fid.cross_arm_mm)
+        _draw_labels(doc, frame, geom, profile, layers, layer, copy, date)
+        sheets_meta.append({
+            "sheet": s,
+            "layer": layer,
+            "copy": copy,
+            "copies": copies,
+            "label": f"{layer + 1}/{n}" + (f" {'ab'[copy]}" if copies == 2 else ""),
+            "z_mm": _r(layers.layer_z_mm[layer]),
+            "page": place.page,
+            "block_mm": [_r(place.x_mm), _r(place.y_mm), _r(geom.width_mm), _r(geom.height_mm)],
+            "mask_page_mm": [_r(mx), _r(my), _r(w_mm), _r(h_mm)],
+            "mirrored": profile.mirror,
+            "markers": markers,
+        })
+    meta: dict[str, Any] = {
+        "format": SIDECAR_FORMAT,
+        "version": 1,
+        "units": "mm",
+        "frame": "layer frame: origin at the mask's top-left corner as the viewer sees it, "
+                 "x right, y down; page_*: from the page's top-left corner as printed",
+        "pdf": Path(out_path).name,
+        "dictionary": DICTIONARY_NAME,
+        "marker_size_mm": _r(fid.marker_mm),
+        "corner_order": "TL, TR, BR, BL as the viewer sees the marker (OpenCV order)",
+        "layer_size_mm": [_r(h_mm), _r(w_mm)],
+        "resolution_px": [hpx, wpx],
+        "channels": nch,
+        "page_size_mm": [_r(page_sheet.width_mm), _r(page_sheet.height_mm)],
+        "sheet_name": page_sheet.name,
+        "pages": places[-1].page + 1,
+        "profile": {
+            "name": profile.name, "calibrated": profile.calibrated, "dpi": profile.dpi,
+            "mirror": profile.mirror, "double_print": profile.double_print,
+            "source": profile.source,
+        },
+        "scene": layers.scene,
+        "created": layers.created,
+        "crosses_mm": [[_r(x), _r(y)] for x, y in fid.crosses],
+        "sheets": sheets_meta,
+    }
+    side = Path(sidecar_path) if sidecar_path is not None else sidecar_path_for(out_path)
+    blob = json.dumps(meta, indent=1).encode("utf-8")
+    finish_pdf(doc.save_bytes(), out_path, before_replace=lambda: write_bytes_atomic(side, blob))
+    return meta
+
+
+def _draw_labels(
+    doc: PageCanvas, frame: _BlockFrame, geom: BlockGeometry, profile: PrinterProfile,
+    layers: OptimizedLayers, layer: int, copy: int, date: str,
+) -> None:
+    """Orientation mark, layer number, scale bar and caption, outside the fiducial rings."""
+    fid = geom.fiducials
+    x0, y0, _, y1 = fid.extent
+    n = layers.n_layers
+    top = frame.y(y0) - TOP_ZONE_MM  # top of the block
+    # orientation mark: an L in the viewer's top-left corner with an arrow pointing up
+    ox, oy = x0, y0 - 1.5
+    cells = [frame.rect(ox, oy - 0.6, 6.0, 0.6), frame.rect(ox, oy - 6.0, 0.6, 6.0)]
+    doc.rects(cells)
+    ax = frame.x(ox + 3.0)
+    doc.line(ax, frame.y(oy - 1.5), ax, frame.y(oy - 6.5), 0.3)
+    doc.line(ax, frame.y(oy - 6.5), ax - 1.0, frame.y(oy - 5.0), 0.3)
+    doc.line(ax, frame.y(oy - 6.5), ax + 1.0, frame.y(oy - 5.0), 0.3)
+    cx = frame.centre_x()
+    width = geom.width_mm - 2 * SIDE_MM - 16.0
+    label = f"LAYER {layer + 1}/{n}"
+    if profile.double_print:
+        label += f"  sheet {'ab'[copy]} of 2"
+    doc.text(cx, top + 6.5, label, _fit_size(label, 11, width, True), "center", bold=True)
+    by = frame.y(y1) + 1.5
+    doc.scale_bar(cx - SCALE_BAR_MM / 2, by, SCALE_BAR_MM)
+    calib = "" if profile.calibrated else " UNCALIBRATED"
+    side = ("MIRRORED: ink side toward the backlight" if profile.mirror
+            else "ink side toward the viewer")
+    lines = [
+        f"layer {layer + 1} of {n} (1 = nearest the backlight), z = "
+        f"{layers.layer_z_mm[layer]:.3f} mm" + (", each sheet sqrt(t)" if profile.double_print
+                                                 else ""),
+        f"scene {layers.scene}  |  {date}  |  optimised {layers.created}",
+        f"profile {profile.name}{calib}, {profile.dpi:g} dpi  |  {side}",
+    ]
+    full = geom.width_mm - 2 * SIDE_MM
+    for i, s in enumerate(lines):
+        doc.text(cx, by + 8.0 + 2.6 * i, s, _fit_size(s, 6.0, full), "center")

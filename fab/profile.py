@@ -1,0 +1,488 @@
+"""Printer profiles: what a printer and medium can print, read from and written to TOML.
+
+A profile holds the printer resolution, one tone curve per channel (printed value →
+measured transmittance, monotone, stored as measured points), the darkest printable
+transmittance, the ink point-spread function, the mirror flag and the double-printing flag.
+The file format is documented key by key in ``fab/README.md``; :func:`load_profile` rejects
+unknown keys and every inconsistent value with a message naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from fab.atomic import write_bytes_atomic
+from fab.errors import ProfileError
+
+#: Value of the ``format`` key of every profile file.
+PROFILE_FORMAT = "layered3d-printer-profile"
+#: The profile format version this module reads and writes.
+PROFILE_VERSION = 1
+#: Tone-curve channels; ``gray`` is required, ``red``/``green``/``blue`` come all or none.
+CHANNELS = ("gray", "red", "green", "blue")
+RGB = ("red", "green", "blue")
+PSF_MODELS = ("none", "gaussian", "kernel")
+
+_BUILTIN_DIR = Path(__file__).with_name("profiles")
+#: Built-in profiles by name (``--printer NAME``); ``default`` is an alias.
+BUILTIN_PROFILES: dict[str, Path] = {
+    "generic-inkjet": _BUILTIN_DIR / "generic_inkjet.toml",
+    "default": _BUILTIN_DIR / "generic_inkjet.toml",
+}
+
+_TOP_KEYS = {
+    "format",
+    "version",
+    "name",
+    "description",
+    "calibrated",
+    "printer",
+    "media",
+    "dpi",
+    "min_transmission",
+    "mirror",
+    "double_print",
+    "created",
+    "tone_curve",
+    "psf",
+}
+_REQUIRED_TOP = {"format", "version", "name", "printer", "media", "dpi", "tone_curve"}
+_CURVE_KEYS = {"value", "transmittance"}
+_PSF_KEYS = {"model", "sigma_px", "kernel"}
+
+
+@dataclass(frozen=True)
+class ToneCurve:
+    """Measured tone curve of one channel.
+
+    Parameters
+    ----------
+    value
+        Printed values in [0, 1] (0 = full ink, 1 = no ink), strictly increasing.
+    transmittance
+        Measured transmittance relative to the unprinted film, in (0, 1], strictly
+        increasing with ``value``.
+    """
+
+    value: tuple[float, ...]
+    transmittance: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        _check_curve(self.value, self.transmittance, "tone_curve")
+
+    @property
+    def darkest(self) -> float:
+        """The darkest transmittance the curve reaches (at its smallest value)."""
+        return self.transmittance[0]
+
+    def value_for(self, transmittance: np.ndarray) -> np.ndarray:
+        """Printed value that gives each requested transmittance (monotone interpolation).
+
+        Requests outside the measured range are clamped to its ends.
+        """
+        t = np.asarray(transmittance, dtype=np.float64)
+        tt = np.asarray(self.transmittance)
+        vv = np.asarray(self.value)
+        t = np.clip(t, tt[0], tt[-1])
+        if len(tt) == 2:
+            out = np.interp(t, tt, vv)
+        else:
+            out = PchipInterpolator(tt, vv, extrapolate=False)(t)
+        return np.clip(out, vv[0], vv[-1])
+
+    def transmittance_for(self, value: np.ndarray) -> np.ndarray:
+        """Transmittance printed for each value (the measured curve, interpolated monotonically)."""
+        v = np.asarray(value, dtype=np.float64)
+        tt = np.asarray(self.transmittance)
+        vv = np.asarray(self.value)
+        v = np.clip(v, vv[0], vv[-1])
+        if len(vv) == 2:
+            return np.interp(v, vv, tt)
+        return PchipInterpolator(vv, tt, extrapolate=False)(v)
+
+
+@dataclass(frozen=True)
+class PSFSpec:
+    """Ink point-spread function, in printer pixels.
+
+    Parameters
+    ----------
+    model
+        ``"none"`` (no spread), ``"gaussian"`` (``sigma_px``) or ``"kernel"`` (``kernel``).
+    sigma_px
+        Gaussian standard deviation in printer pixels (``model = "gaussian"``).
+    kernel
+        Measured kernel sampled at printer pixels, odd side lengths, non-negative; it is
+        normalised to unit sum (``model = "kernel"``).
+    """
+
+    model: str = "none"
+    sigma_px: float = 0.0
+    kernel: tuple[tuple[float, ...], ...] | None = None
+
+    def kernel_array(self) -> np.ndarray | None:
+        """The measured kernel as a float64 array with unit sum, or ``None``."""
+        if self.kernel is None:
+            return None
+        k = np.asarray(self.kernel, dtype=np.float64)
+        return k / k.sum()
+
+
+@dataclass(frozen=True)
+class PrinterProfile:
+    """A printer + medium profile (see ``fab/README.md`` for the file format).
+
+    ``min_transmission`` is the darkest transmittance one sheet can print;
+    :attr:`layer_min_transmission` is what one *layer* reaches (squared when every layer is
+    printed on two sheets), the value the optimizer should use as its minimum transmission.
+    """
+
+    name: str
+    printer: str
+    media: str
+    dpi: float
+    tone_curves: Mapping[str, ToneCurve]
+    min_transmission: float
+    description: str = ""
+    calibrated: bool = False
+    mirror: bool = False
+    double_print: bool = False
+    psf: PSFSpec = field(default_factory=PSFSpec)
+    created: str = ""
+    source: str = "<memory>"
+
+    def __post_init__(self) -> None:
+        where = self.source
+        if not isinstance(self.dpi, int | float) or isinstance(self.dpi, bool):
+            raise ProfileError(f"{where}: dpi must be a number, got {self.dpi!r}")
+        if not math.isfinite(self.dpi) or self.dpi <= 0:
+            raise ProfileError(f"{where}: dpi must be > 0, got {self.dpi!r}")
+        if "gray" not in self.tone_curves:
+            raise ProfileError(f"{where}: tone_curve.gray is missing")
+        present = [c for c in RGB if c in self.tone_curves]
+        if present and len(present) != 3:
+            missing = ", ".join(f"tone_curve.{c}" for c in RGB if c not in self.tone_curves)
+            raise ProfileError(f"{where}: {missing} missing (red, green and blue come together)")
+        extra = set(self.tone_curves) - set(CHANNELS)
+        if extra:
+            names = ", ".join(sorted(extra))
+            raise ProfileError(f"{where}: unknown tone_curve channel(s): {names}")
+        m = self.min_transmission
+        if not (isinstance(m, int | float) and math.isfinite(m) and 0 < m < 1):
+            raise ProfileError(f"{where}: min_transmission must be in (0, 1), got {m!r}")
+        for name, curve in self.tone_curves.items():
+            if m < curve.darkest - 1e-12:
+                raise ProfileError(
+                    f"{where}: min_transmission {m:g} is darker than tone_curve.{name} reaches "
+                    f"({curve.darkest:g})"
+                )
+
+    @property
+    def pixel_mm(self) -> float:
+        """Printer pixel pitch in mm."""
+        return 25.4 / self.dpi
+
+    @property
+    def layer_min_transmission(self) -> float:
+        """Darkest transmittance of one layer (``min_transmission**2`` when double printing)."""
+        return self.min_transmission**2 if self.double_print else self.min_transmission
+
+    @property
+    def sheets_per_layer(self) -> int:
+        """Number of printed sheets per layer (2 with double printing)."""
+        return 2 if self.double_print else 1
+
+    @property
+    def has_rgb(self) -> bool:
+        """Whether the profile has separate red, green and blue curves."""
+        return all(c in self.tone_curves for c in RGB)
+
+    def curves_for(self, channels: int) -> list[ToneCurve]:
+        """The tone curve of each mask channel (1: gray; 3: red, green, blue or gray thrice)."""
+        if channels == 1:
+            return [self.tone_curves["gray"]]
+        if channels == 3:
+            if self.has_rgb:
+                return [self.tone_curves[c] for c in RGB]
+            return [self.tone_curves["gray"]] * 3
+        raise ValueError(f"masks must have 1 or 3 channels, got {channels}")
+
+    def sheet_transmittance(self, layers: np.ndarray) -> np.ndarray:
+        """Transmittance each printed sheet must have (``sqrt`` of the layer's when doubling)."""
+        t = np.asarray(layers, dtype=np.float64)
+        return np.sqrt(t) if self.double_print else t
+
+    def tone_map(self, transmittance: np.ndarray) -> np.ndarray:
+        """Map sheet transmittances ``(..., C)`` to 8-bit printed values ``(..., C)``.
+
+        Requests darker than ``min_transmission`` are clamped to it, brighter than 1 to 1.
+        """
+        t = np.asarray(transmittance, dtype=np.float64)
+        if t.ndim < 1 or t.shape[-1] not in (1, 3):
+            raise ValueError(f"transmittance must end in a channel axis of 1 or 3, got {t.shape}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError("transmittance contains NaN or infinite values")
+        t = np.clip(t, self.min_transmission, 1.0)
+        out = np.empty(t.shape, dtype=np.uint8)
+        for c, curve in enumerate(self.curves_for(t.shape[-1])):
+            v = curve.value_for(t[..., c])
+            out[..., c] = np.clip(np.rint(v * 255.0), 0, 255).astype(np.uint8)
+        return out
+
+    def to_toml(self) -> str:
+        """The profile as TOML text (readable back by :func:`parse_profile`)."""
+        lines = [
+            "# layered3d printer profile; format documented in fab/README.md",
+            f"format = {_q(PROFILE_FORMAT)}",
+            f"version = {PROFILE_VERSION}",
+            f"name = {_q(self.name)}",
+            f"description = {_q(self.description)}",
+            f"calibrated = {_b(self.calibrated)}",
+            f"printer = {_q(self.printer)}",
+            f"media = {_q(self.media)}",
+            f"dpi = {_f(self.dpi)}",
+            f"min_transmission = {_f(self.min_transmission)}",
+            f"mirror = {_b(self.mirror)}",
+            f"double_print = {_b(self.double_print)}",
+        ]
+        if self.created:
+            lines.append(f"created = {_q(self.created)}")
+        lines += ["", "[psf]", f"model = {_q(self.psf.model)}"]
+        if self.psf.model == "gaussian":
+            lines.append(f"sigma_px = {_f(self.psf.sigma_px)}")
+        if self.psf.kernel is not None:
+            rows = ",\n  ".join("[" + ", ".join(_f(x) for x in r) + "]" for r in self.psf.kernel)
+            lines.append(f"kernel = [\n  {rows},\n]")
+        for name in CHANNELS:
+            if name not in self.tone_curves:
+                continue
+            c = self.tone_curves[name]
+            lines += [
+                "",
+                f"[tone_curve.{name}]",
+                "value = [" + ", ".join(_f(x) for x in c.value) + "]",
+                "transmittance = [" + ", ".join(_f(x) for x in c.transmittance) + "]",
+            ]
+        return "\n".join(lines) + "\n"
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the profile to ``path`` atomically."""
+        write_bytes_atomic(path, self.to_toml().encode("utf-8"))
+
+    def with_changes(self, **changes: Any) -> PrinterProfile:
+        """A copy with some fields replaced (validated again)."""
+        return replace(self, **changes)
+
+
+def _q(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+
+
+def _b(x: bool) -> str:
+    return "true" if x else "false"
+
+
+def _f(x: float) -> str:
+    r = repr(float(x))
+    return r if ("." in r or "e" in r or "inf" in r or "nan" in r) else r + ".0"
+
+
+def _check_curve(value: Sequence[float], transmittance: Sequence[float], where: str) -> None:
+    v = np.asarray(value, dtype=np.float64)
+    t = np.asarray(transmittance, dtype=np.float64)
+    if v.ndim != 1 or t.ndim != 1 or len(v) != len(t):
+        raise ProfileError(f"{where}: value and transmittance must be lists of equal length")
+    if len(v) < 2:
+        raise ProfileError(f"{where}: needs at least 2 points, got {len(v)}")
+    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(t))):
+        raise ProfileError(f"{where}: contains NaN or infinite numbers")
+    if np.any(v < 0) or np.any(v > 1):
+        raise ProfileError(f"{where}.value: printed values must lie in [0, 1]")
+    if np.any(t <= 0) or np.any(t > 1):
+        raise ProfileError(f"{where}.transmittance: transmittances must lie in (0, 1]")
+    if np.any(np.diff(v) <= 0):
+        i = int(np.argmax(np.diff(v) <= 0))
+        raise ProfileError(
+            f"{where}.value: must be strictly increasing (point {i + 1}: {v[i + 1]:g} "
+            f"after {v[i]:g})"
+        )
+    if np.any(np.diff(t) <= 0):
+        i = int(np.argmax(np.diff(t) <= 0))
+        raise ProfileError(
+            f"{where}.transmittance: tone curve is not monotone: transmittance must increase "
+            f"with the printed value (point {i + 1}: {t[i + 1]:g} after {t[i]:g})"
+        )
+
+
+def _number(d: Mapping[str, Any], key: str, where: str) -> float:
+    x = d[key]
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        raise ProfileError(f"{where}: {key} must be a number, got {x!r}")
+    return float(x)
+
+
+def _typed(d: Mapping[str, Any], key: str, typ: type, where: str, default: Any) -> Any:
+    if key not in d:
+        return default
+    x = d[key]
+    if not isinstance(x, typ):
+        raise ProfileError(f"{where}: {key} must be a {typ.__name__}, got {x!r}")
+    return x
+
+
+def _unknown(d: Mapping[str, Any], allowed: set[str], where: str, prefix: str = "") -> None:
+    extra = sorted(set(d) - allowed)
+    if extra:
+        names = ", ".join(prefix + k for k in extra)
+        ok = ", ".join(sorted(allowed))
+        raise ProfileError(f"{where}: unknown key(s): {names} (allowed: {ok})")
+
+
+def profile_from_dict(data: Mapping[str, Any], source: str = "<memory>") -> PrinterProfile:
+    """Build a :class:`PrinterProfile` from parsed TOML, rejecting unknown keys.
+
+    Raises
+    ------
+    ProfileError
+        Naming ``source`` and the offending key.
+    """
+    w = source
+    _unknown(data, _TOP_KEYS, w)
+    missing = sorted(_REQUIRED_TOP - set(data))
+    if missing:
+        raise ProfileError(f"{w}: missing key(s): {', '.join(missing)}")
+    if data["format"] != PROFILE_FORMAT:
+        raise ProfileError(f"{w}: format must be {PROFILE_FORMAT!r}, got {data['format']!r}")
+    if data["version"] != PROFILE_VERSION:
+        raise ProfileError(
+            f"{w}: version {data['version']!r} is not supported (this reads {PROFILE_VERSION})"
+        )
+    dpi = _number(data, "dpi", w)
+    if not math.isfinite(dpi) or dpi <= 0:
+        raise ProfileError(f"{w}: dpi must be > 0, got {data['dpi']!r}")
+    tc = data["tone_curve"]
+    if not isinstance(tc, Mapping) or not tc:
+        raise ProfileError(f"{w}: tone_curve must be a table of channels ({', '.join(CHANNELS)})")
+    _unknown(tc, set(CHANNELS), w, "tone_curve.")
+    curves: dict[str, ToneCurve] = {}
+    for ch, spec in tc.items():
+        where = f"{w}: tone_curve.{ch}"
+        if not isinstance(spec, Mapping):
+            raise ProfileError(f"{where} must be a table with value and transmittance")
+        _unknown(spec, _CURVE_KEYS, w, f"tone_curve.{ch}.")
+        for k in _CURVE_KEYS:
+            if k not in spec:
+                raise ProfileError(f"{where}.{k} is missing")
+            if not isinstance(spec[k], list) or not all(
+                isinstance(x, int | float) and not isinstance(x, bool) for x in spec[k]
+            ):
+                raise ProfileError(f"{where}.{k} must be a list of numbers")
+        _check_curve(spec["value"], spec["transmittance"], where)
+        curves[ch] = ToneCurve(
+            tuple(float(x) for x in spec["value"]), tuple(float(x) for x in spec["transmittance"])
+        )
+    psf = _parse_psf(data.get("psf", {"model": "none"}), w)
+    if "min_transmission" in data:
+        min_t = _number(data, "min_transmission", w)
+    else:
+        min_t = max(c.darkest for c in curves.values())
+    if not (0 < min_t < 1):
+        raise ProfileError(f"{w}: min_transmission must be in (0, 1), got {min_t!r}")
+    return PrinterProfile(
+        name=_typed(data, "name", str, w, ""),
+        printer=_typed(data, "printer", str, w, ""),
+        media=_typed(data, "media", str, w, ""),
+        description=_typed(data, "description", str, w, ""),
+        calibrated=_typed(data, "calibrated", bool, w, False),
+        dpi=dpi,
+        min_transmission=min_t,
+        mirror=_typed(data, "mirror", bool, w, False),
+        double_print=_typed(data, "double_print", bool, w, False),
+        created=str(_typed(data, "created", str, w, "")),
+        tone_curves=curves,
+        psf=psf,
+        source=source,
+    )
+
+
+def _parse_psf(spec: Any, w: str) -> PSFSpec:
+    if not isinstance(spec, Mapping):
+        raise ProfileError(f"{w}: psf must be a table")
+    _unknown(spec, _PSF_KEYS, w, "psf.")
+    model = spec.get("model", "none")
+    if model not in PSF_MODELS:
+        raise ProfileError(f"{w}: psf.model must be one of {', '.join(PSF_MODELS)}, got {model!r}")
+    if model == "gaussian":
+        if "sigma_px" not in spec:
+            raise ProfileError(f"{w}: psf.sigma_px is required for psf.model = 'gaussian'")
+        s = _number(spec, "sigma_px", f"{w}: psf")
+        if not math.isfinite(s) or s < 0:
+            raise ProfileError(f"{w}: psf.sigma_px must be >= 0, got {spec['sigma_px']!r}")
+        if "kernel" in spec:
+            raise ProfileError(f"{w}: psf.kernel is only allowed with psf.model = 'kernel'")
+        return PSFSpec("gaussian", s, None)
+    if model == "kernel":
+        if "sigma_px" in spec:
+            raise ProfileError(f"{w}: psf.sigma_px is only allowed with psf.model = 'gaussian'")
+        return PSFSpec("kernel", 0.0, _check_kernel(spec.get("kernel"), w))
+    if set(spec) - {"model"}:
+        raise ProfileError(f"{w}: psf.model = 'none' takes no other psf keys")
+    return PSFSpec("none", 0.0, None)
+
+
+def _check_kernel(kernel: Any, w: str) -> tuple[tuple[float, ...], ...]:
+    if kernel is None:
+        raise ProfileError(f"{w}: psf.kernel is required for psf.model = 'kernel'")
+    try:
+        k = np.asarray(kernel, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ProfileError(f"{w}: psf.kernel must be a rectangular list of number lists") from exc
+    if k.ndim != 2 or k.shape[0] % 2 == 0 or k.shape[1] % 2 == 0:
+        raise ProfileError(f"{w}: psf.kernel must be 2-D with odd side lengths, got {k.shape}")
+    if not np.all(np.isfinite(k)) or np.any(k < 0) or k.sum() <= 0:
+        raise ProfileError(f"{w}: psf.kernel must be finite, non-negative, with a positive sum")
+    return tuple(tuple(float(x) for x in row) for row in k)
+
+
+def parse_profile(text: str, source: str = "<string>") -> PrinterProfile:
+    """Parse profile TOML text (see :func:`profile_from_dict`)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProfileError(f"{source}: not valid TOML: {exc}") from exc
+    return profile_from_dict(data, source)
+
+
+def load_profile(path_or_name: str | os.PathLike[str]) -> PrinterProfile:
+    """Load a profile from a TOML file, or a built-in one by name (``generic-inkjet``).
+
+    Raises
+    ------
+    ProfileError
+        For an invalid profile; ``FileNotFoundError`` when neither a file nor a built-in name.
+    """
+    key = os.fspath(path_or_name)
+    if key in BUILTIN_PROFILES and not Path(key).exists():
+        path = BUILTIN_PROFILES[key]
+    else:
+        path = Path(key)
+    if not path.is_file():
+        names = ", ".join(sorted(BUILTIN_PROFILES))
+        raise FileNotFoundError(
+            f"printer profile {key!r}: no such file and no built-in profile of that name "
+            f"(built-in: {names})"
+        )
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ProfileError(f"{path}: not UTF-8 text") from exc
+    return parse_profile(text, str(path))

@@ -1,0 +1,41 @@
+"""Helpers shared by the fabrication tests (imported as a top-level module by pytest)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from fab.result_dir import OptimizedLayers, load_result, write_result
+
+#: Low resolution keeps renders small; markers are still 8 printer pixels per cell.
+TEST_DPI = 150.0
+
+
+def make_result(
+    root: Path, n: int = 3, h: int = 20, w: int = 30, c: int = 1,
+    size_mm: tuple[float, float] = (20.0, 30.0), seed: int = 0,
+) -> OptimizedLayers:
+    """Write a random result folder in the optimizer's format and load it back."""
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(0.05, 1.0, (n, h, w, c)).astype(np.float32)
+    write_result(root, t, size_mm, [3.0 * i for i in range(n)], scene="fixture-scene")
+    return load_result(root)
+
+
+def render(pdf: Path, dpi: float, page: int = 0) -> np.ndarray:
+    """Render one page with pdftocairo (grey, ``dpi``) and return it as uint8 (rows, cols)."""
+    exe = shutil.which("pdftocairo")
+    if exe is None:
+        pytest.skip("pdftocairo (poppler-utils) is not installed")
+    out = pdf.with_name(f"{pdf.stem}-render-{page}")
+    subprocess.run(
+        [exe, "-png", "-gray", "-singlefile", "-r", f"{dpi:g}", "-f", str(page + 1),
+         "-l", str(page + 1), str(pdf), str(out)],
+        check=True, capture_output=True,
+    )
+    return np.asarray(Image.open(out.with_suffix(".png")).convert("L"))
