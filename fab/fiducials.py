@@ -116,6 +116,14 @@ def _snap(x: float, pitch: float) -> float:
     return round(x / pitch) * pitch
 
 
+def _floor(x: float, pitch: float) -> float:
+    return math.floor(x / pitch + 1e-9) * pitch
+
+
+def _ceil(x: float, pitch: float) -> float:
+    return math.ceil(x / pitch - 1e-9) * pitch
+
+
 def _side_positions(start: float, stop: float, m: float, s: float, pitch: float) -> list[float]:
     """Left edges of as many markers of side ``m``, at least ``s`` apart, as fit in [start, stop].
 
@@ -183,10 +191,13 @@ def fiducial_layout(
         top = _side_positions(lo_x, hi_x, m, s, pitch_mm)
         lo_y, hi_y = -o + s, h + o - s
         side = _side_positions(lo_y, hi_y, m, s, pitch_mm)
-        ring_slots = [(x, _snap(y_top, pitch_mm)) for x in top]
-        ring_slots += [(_snap(x_right, pitch_mm), y) for y in side]
-        ring_slots += [(x, _snap(y_bot, pitch_mm)) for x in reversed(top)]
-        ring_slots += [(_snap(x_left, pitch_mm), y) for y in reversed(side)]
+        # snap away from the mask, so the clear gap never shrinks
+        y_top, x_left = _floor(y_top, pitch_mm), _floor(x_left, pitch_mm)
+        y_bot, x_right = _ceil(y_bot, pitch_mm), _ceil(x_right, pitch_mm)
+        ring_slots = [(x, y_top) for x in top]
+        ring_slots += [(x_right, y) for y in side]
+        ring_slots += [(x, y_bot) for x in reversed(top)]
+        ring_slots += [(x_left, y) for y in reversed(side)]
         for x, y in ring_slots:
             slots.append(Slot(len(slots), ring, x, y, m))
         if len(slots) >= min_markers * n_sheets:
