@@ -17,6 +17,9 @@ from layered3d.errors import REPORTED_ERRORS
 
 #: Subcommand modules, in the order ``layered3d --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
+    "layered3d.commands.pdf",
+    "layered3d.commands.target",
+    "layered3d.commands.printer_profile",
 )
 
 

@@ -1,0 +1,67 @@
+"""``layered3d pdf RESULT_DIR --printer P --out masks.pdf``: masks as a printer-ready PDF."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from fab.mask_pdf import sidecar_path_for, write_mask_pdf
+from fab.profile import load_profile
+from fab.result_dir import load_result
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``pdf`` subcommand."""
+    p = subparsers.add_parser(
+        "pdf",
+        help="write the optimised masks as a printer-calibrated PDF with fiducials",
+        description="Write every mask of RESULT_DIR at its exact physical size, tone-mapped "
+        "through the printer profile, losslessly, with corner crosses, per-layer ArUco "
+        "fiducials, layer number, orientation mark, 50 mm scale bar and caption. A JSON "
+        "sidecar (OUT without .pdf + .fiducials.json) describes the fiducials in mm.",
+    )
+    p.add_argument("result_dir", metavar="RESULT_DIR", help="optimizer result folder")
+    p.add_argument("--printer", required=True, metavar="P",
+                   help="printer profile: a TOML file or a built-in name (generic-inkjet)")
+    p.add_argument("--out", required=True, metavar="PDF", help="PDF to write")
+    p.add_argument("--sheet", default="A4", help="A4, Letter, A3, ... or WIDTHxHEIGHT in mm")
+    p.add_argument("--one-per-page", action="store_true",
+                   help="one mask per page instead of packing several per sheet")
+    p.add_argument("--marker-mm", type=float, default=8.0, help="fiducial marker side (mm)")
+    p.add_argument("--margin-mm", type=float, default=10.0, help="unprintable page margin")
+    p.add_argument("--sidecar", metavar="JSON", help="fiducial sidecar path")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``layered3d pdf``."""
+    profile = load_profile(args.printer)
+    layers = load_result(args.result_dir)
+    meta = write_mask_pdf(
+        layers, profile, args.out, sheet=args.sheet,
+        per_page=1 if args.one_per_page else None, marker_mm=args.marker_mm,
+        margin_mm=args.margin_mm, sidecar_path=args.sidecar,
+    )
+    n_sheets = len(meta["sheets"])
+    print(f"wrote {args.out}: {layers.n_layers} layers, {n_sheets} printed sheets on "
+          f"{meta['pages']} page(s) of {meta['sheet_name']}")
+    print(f"fiducial layout: {args.sidecar or sidecar_path_for(args.out)}")
+    if not profile.calibrated:
+        print(f"note: profile {profile.name!r} is UNCALIBRATED; print `layered3d target`, "
+              "measure it and run `layered3d printer-profile fit` for faithful tones")
+    floor = profile.layer_min_transmission
+    dark = float(np.mean(layers.transmittance < floor - 1e-6))
+    if dark > 0:
+        print(f"warning: {dark:.1%} of mask pixels are darker than this printer prints "
+              f"({floor:g}); they are printed at {floor:g}. Optimise with "
+              f"min_transmission >= {floor:g}.")
+    h_mm, w_mm = layers.layer_size_mm
+    _, h, w, _ = layers.transmittance.shape
+    layer_dpi = (w / w_mm * 25.4, h / h_mm * 25.4)
+    if any(abs(d - profile.dpi) > 0.01 * profile.dpi for d in layer_dpi):
+        print(f"note: masks are {layer_dpi[1]:.1f} x {layer_dpi[0]:.1f} dpi (rows x columns), "
+              f"the printer {profile.dpi:g} dpi: the printer driver resamples them")
+    if profile.mirror:
+        print("mirrored: place each sheet with its ink side toward the backlight")
+    return 0
