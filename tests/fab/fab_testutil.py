@@ -6,14 +6,18 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from PIL import Image
 
+from fab.fiducials import dictionary
 from fab.result_dir import OptimizedLayers, load_result, write_result
 
 #: Low resolution keeps renders small; markers are still 8 printer pixels per cell.
 TEST_DPI = 150.0
+#: Largest allowed distance between a detected marker corner and the sidecar's (px).
+TOL_PX = 0.5
 
 
 def make_result(
@@ -39,3 +43,20 @@ def render(pdf: Path, dpi: float, page: int = 0) -> np.ndarray:
         check=True, capture_output=True,
     )
     return np.asarray(Image.open(out.with_suffix(".png")).convert("L"))
+
+
+def detect(image: np.ndarray) -> dict[int, np.ndarray]:
+    """ArUco detection (sub-pixel corners); id -> (4, 2) corners in OpenCV pixel coordinates."""
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(dictionary(), params, cv2.aruco.RefineParameters())
+    corners, ids, _ = det.detectMarkers(image)
+    if ids is None or len(ids) == 0:
+        return {}
+    ids = np.asarray(ids).reshape(-1)  # OpenCV 4.x gives (N, 1), 5.x (N,)
+    return {int(i): np.asarray(c, np.float64).reshape(4, 2) for i, c in zip(ids, corners)}
+
+
+def to_px(mm: np.ndarray, dpi: float) -> np.ndarray:
+    """mm from an image's top-left edge -> OpenCV pixel coordinates (pixel centres integer)."""
+    return np.asarray(mm, np.float64) * dpi / 25.4 - 0.5

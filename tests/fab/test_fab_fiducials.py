@@ -4,33 +4,13 @@ from __future__ import annotations
 
 import itertools
 
-import cv2
 import numpy as np
 import pytest
-from fab_testutil import make_result, render
+from fab_testutil import TOL_PX, detect, make_result, render, to_px
 
 from fab.errors import LayoutError
-from fab.fiducials import dictionary, fiducial_layout, marker_bits
+from fab.fiducials import fiducial_layout, marker_bits
 from fab.mask_pdf import write_mask_pdf
-
-TOL_PX = 0.5
-
-
-def detect(image: np.ndarray) -> dict[int, np.ndarray]:
-    """ArUco detection (sub-pixel corners); id -> (4, 2) corners in OpenCV pixel coordinates."""
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    det = cv2.aruco.ArucoDetector(dictionary(), params, cv2.aruco.RefineParameters())
-    corners, ids, _ = det.detectMarkers(image)
-    if ids is None or len(ids) == 0:
-        return {}
-    ids = np.asarray(ids).reshape(-1)  # OpenCV 4.x gives (N, 1), 5.x (N,)
-    return {int(i): np.asarray(c, np.float64).reshape(4, 2) for i, c in zip(ids, corners)}
-
-
-def to_px(mm: np.ndarray, dpi: float) -> np.ndarray:
-    """mm from an image's top-left edge -> OpenCV pixel coordinates (pixel centres integer)."""
-    return np.asarray(mm, np.float64) * dpi / 25.4 - 0.5
 
 
 def test_slots_are_disjoint_and_clear_of_mask_and_crosses():
