@@ -207,8 +207,12 @@ def fiducial_layout(
             f"{n_sheets} sheets need {min_markers * n_sheets} fiducials, only {len(slots)} fit "
             f"in {max_rings} rings around a {w:g} x {h:g} mm mask; use smaller markers"
         )
-    per_sheet = len(slots) // n_sheets
-    slots = slots[: min(per_sheet * n_sheets, 250)]
+    per_sheet = min(len(slots), 250) // n_sheets  # ids must stay inside the dictionary
+    if per_sheet < 2:
+        raise LayoutError(
+            f"{n_sheets} sheets are too many for {DICTIONARY_NAME}'s 250 fiducial ids"
+        )
+    slots = slots[: per_sheet * n_sheets]
     slots = [Slot(i, sl.ring, sl.x, sl.y, sl.side) for i, sl in enumerate(slots)]
     owner = tuple(i % n_sheets for i in range(len(slots)))
     c = gap + m / 2
