@@ -1,0 +1,1 @@
+"""Built-in printer profiles (TOML data files, shipped as package data)."""
