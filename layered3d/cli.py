@@ -20,6 +20,9 @@ COMMAND_MODULES: tuple[str, ...] = (
     "layered3d.commands.demo",
     "layered3d.commands.optimize_cmd",
     "layered3d.commands.simulate_cmd",
+    "layered3d.commands.pdf",
+    "layered3d.commands.target",
+    "layered3d.commands.printer_profile",
 )
 
 

@@ -9,7 +9,7 @@ from optimize.display import Display
 from optimize.lightfield import PerspectiveGeometry
 from optimize.problem import prepare_problem
 from optimize.projector import make_projector
-from tests.conftest import GEOMETRIES, small_display
+from tests.support import GEOMETRIES, small_display
 
 CASES = [(g, i) for g in GEOMETRIES for i in ("nearest", "bilinear")]
 

@@ -11,7 +11,7 @@ from optimize.problem import prepare_problem
 from optimize.projector import make_projector
 from optimize.solvers.base import StopRules
 from optimize.solvers.sart import sart
-from tests.conftest import GEOMETRIES, small_display
+from tests.support import GEOMETRIES, small_display
 
 
 def _rendered(geo_name, interp="bilinear", chans=3, seed=3, dtype=np.float32):
