@@ -75,7 +75,8 @@ def test_linear_operator_runs_scipy_lsqr(rng):
 
 def test_row_sums_count_layers_hit_and_misses_are_reported():
     d = small_display()
-    far = PerspectiveGeometry(baseline_y_mm=600.0, baseline_x_mm=600.0, camera_distance_mm=100.0)
+    far = PerspectiveGeometry(baseline_y_mm=600.0, baseline_x_mm=600.0, camera_distance_mm=100.0,
+                              image_size_mm=(60.0, 72.0))
     proj = make_projector(far, d, (3, 3), (18, 22))
     rs = proj.row_sums()
     assert set(np.unique(rs)) <= {0.0, 1.0, 2.0, 3.0}
