@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 
+from fab.profile import PrinterProfile, load_profile
 from layered3d.errors import UserError
 from optimize.display import Display
 from optimize.io import load_light_field
@@ -82,7 +83,12 @@ def add_display_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--layer-size", nargs="+", type=finite_float, metavar="MM",
                    help="layer size, height [width]; default: the image plane size")
     g.add_argument("--min-transmission", type=finite_float, metavar="T",
-                   help="darkest printable transmittance, in (0, 1) (default 0.01)")
+                   help="darkest printable transmittance, in (0, 1) (default 0.01, or the "
+                        "printer profile's)")
+    g.add_argument("--printer", metavar="PROFILE",
+                   help="printer profile (TOML or built-in name): sets the minimum transmission, "
+                        "the layer resolution from its dpi (unless --resolution) and folds its "
+                        "ink spread into the model, so the solve finds what to print")
 
 
 def add_solver_options(p: argparse.ArgumentParser) -> None:
@@ -126,8 +132,20 @@ def _geometry_from_args(args: argparse.Namespace, base: Geometry | None) -> Geom
     return ObliqueGeometry(fov[0], fov[1], image_size or (o.image_size_mm if o else None))
 
 
-def load_input(args: argparse.Namespace) -> tuple[LightField, Display, str]:
-    """Load INPUT and build the display from the options; returns ``(lf, display, scene name)``."""
+def load_printer(args: argparse.Namespace) -> PrinterProfile | None:
+    """The printer profile named by ``--printer``, or ``None``."""
+    if getattr(args, "printer", None) is None:
+        return None
+    return load_profile(args.printer)
+
+
+def load_input(args: argparse.Namespace, printer: PrinterProfile | None = None
+               ) -> tuple[LightField, Display, str]:
+    """Load INPUT and build the display from the options; returns ``(lf, display, scene name)``.
+
+    With a ``printer`` profile the layer resolution defaults to the printer's pixels over the
+    layer size and the minimum transmission to what one printed layer reaches.
+    """
     scene: SampleScene | None = None
     if args.input.startswith(SAMPLE_PREFIX):
         name = args.input[len(SAMPLE_PREFIX):]
@@ -147,19 +165,26 @@ def load_input(args: argparse.Namespace) -> tuple[LightField, Display, str]:
     s, t = lf.resolution
     base = scene.display if scene else None
     res = _pair("--resolution", args.resolution)
-    rows, cols = (int(res[0]), int(res[1])) if res else (s, t)
     size = _pair("--layer-size", args.layer_size) or geometry.image_size_mm or (
         (base.height_mm, base.width_mm) if base else None)
     if size is None:
         raise UserError("give the physical size: --layer-size MM [MM] or --image-size MM [MM]")
+    if res:
+        rows, cols = int(res[0]), int(res[1])
+    elif printer is not None:
+        rows, cols = (max(1, round(size[0] / printer.pixel_mm)), max(1, round(size[1] / printer.pixel_mm)))
+    else:
+        rows, cols = s, t
+    default_t_min = printer.layer_min_transmission if printer is not None else (
+        base.min_transmission if base else 0.01)
     try:
         display = Display(
             layers=args.layers if args.layers is not None else (base.layers if base else 5),
             rows=rows, cols=cols, height_mm=size[0], width_mm=size[1],
             thickness_mm=args.thickness if args.thickness is not None else (
                 base.thickness_mm if base else 12.0),
-            min_transmission=args.min_transmission if args.min_transmission is not None else (
-                base.min_transmission if base else 0.01),
+            min_transmission=args.min_transmission if args.min_transmission is not None
+            else default_t_min,
         )
     except ValueError as exc:
         raise UserError(str(exc)) from None

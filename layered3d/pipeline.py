@@ -11,6 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from fab.printed_projector import PrintedProjector
+from fab.profile import PrinterProfile
+from fab.psf import InkBlur
 from layered3d import images
 from layered3d.report import write_report
 from optimize.atomic import write_text
@@ -79,11 +82,14 @@ def plan_summary(lf: LightField, display: Display, settings: SolveSettings) -> d
 def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_dir: str | Path,
                  *, scene: str, input_desc: str,
                  on_step: Callable[[Step], object] | None = None,
-                 on_stage: Callable[[str], None] | None = None) -> dict:
+                 on_stage: Callable[[str], None] | None = None,
+                 printer: PrinterProfile | None = None) -> dict:
     """Solve for the layers of ``lf`` on ``display`` and write every output to ``out_dir``.
 
     Returns the metrics written to ``metrics.json``. ``on_step`` receives every solver step
-    (progress bars, early stop); ``on_stage`` a short text when a new stage begins.
+    (progress bars, early stop); ``on_stage`` a short text when a new stage begins. With a
+    ``printer`` profile the model includes its ink spread (``P K``): the layers written are
+    what to print, and the simulated views show the printed (blurred) masks.
     """
     stage = on_stage or (lambda _text: None)
     t_start = time.perf_counter()
@@ -91,6 +97,10 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     stage("setting up the projector")
     proj = make_projector(lf.geometry, display, lf.views, lf.resolution, settings.interpolation,
                           settings.projector)
+    if printer is not None:
+        blur = InkBlur.from_profile(printer, (display.height_mm, display.width_mm),
+                                    (display.rows, display.cols))
+        proj = PrintedProjector(proj, blur)
     problem = prepare_problem(proj, lf.data)
     setup_seconds = time.perf_counter() - t_start
     stage("solving")
@@ -156,6 +166,10 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "scene": scene,
         "solver": result.solver,
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "printer": None if printer is None else {
+            "name": printer.name, "source": printer.source, "dpi": printer.dpi,
+            "calibrated": printer.calibrated, "psf": printer.psf.model,
+            "layer_min_transmission": printer.layer_min_transmission},
         "metrics": {k: metrics[k] for k in ("psnr_db", "rmse", "seconds", "iterations")},
     }
     write_result_json(out / RESULT_FILE, meta)

@@ -70,8 +70,8 @@ def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryE
     e = html.escape
     rows = [
         ("scene", meta["scene"]), ("input", meta["input"]),
-        ("views × resolution", f"{meta['views'][0]}×{meta['views'][1]} × "
-                               f"{meta['resolution'][0]}×{meta['resolution'][1]}, {meta['channels']} channel(s)"),
+        ("views × resolution", f"{meta['views'][0]}×{meta['views'][1]} × {meta['resolution'][0]}×"
+                               f"{meta['resolution'][1]}, {meta['channels']} channel(s)"),
         ("geometry", json.dumps(meta["geometry"])),
         ("display", f"{d['layers']} layers, {d['resolution_px'][0]}×{d['resolution_px'][1]} px, "
                     f"{d['layer_size_mm'][0]:.1f}×{d['layer_size_mm'][1]:.1f} mm, "

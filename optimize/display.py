@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -74,7 +75,7 @@ class Display:
                 )
             if not all(math.isfinite(v) for v in z):
                 raise ValueError(f"depths_mm must be finite, got {z}")
-            if any(b <= a for a, b in zip(z, z[1:], strict=False)):
+            if any(b <= a for a, b in itertools.pairwise(z)):
                 raise ValueError(f"depths_mm must increase strictly (back to front), got {z}")
         object.__setattr__(self, "depths_mm", z)
 

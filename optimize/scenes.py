@@ -163,7 +163,7 @@ def sample_scene(name: str = "perspective-rgb", views: tuple[int, int] = (7, 7),
     lf = LightField(data, geometry, name=f"sample:{name}")
     return SampleScene(
         name=name, light_field=lf, display=display,
-        depths_mm=tuple(c.z_mm for c in cards) + (background.z_mm,),
+        depths_mm=(*(c.z_mm for c in cards), background.z_mm),
         description=(f"{name}: four textured cards at z = -10, -3, +4, +8 mm and a background "
                      f"at -25 mm; display 5 layers over 12 mm"),
     )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 from optimize.display import Display
 from optimize.lightfield import ObliqueGeometry, PerspectiveGeometry
 

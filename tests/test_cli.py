@@ -70,7 +70,8 @@ def test_optimize_folder_then_simulate_novel_views(tmp_path, capsys):
     summary = json.loads((sim / "simulate.json").read_text())
     assert summary["compared_with_input"] is True
     ps = summary["views"]["1,1"]["psnr_db"]
-    assert ps == pytest.approx(json.loads((out / "metrics.json").read_text())["per_view_psnr_db"][1][1], abs=0.01)
+    per_view = json.loads((out / "metrics.json").read_text())["per_view_psnr_db"]
+    assert ps == pytest.approx(per_view[1][1], abs=0.01)
     assert (sim / "sim_r01_c01.png").is_file() and (sim / "camera_00.png").is_file()
     # the novel oblique view between grid angles looks like its neighbours, not like noise
     novel = np.asarray(Image.open(sim / "camera_00.png"), dtype=float)

@@ -39,7 +39,7 @@ def test_srgb_round_trip():
 
 def test_folder_with_wrong_count_names_folder_and_numbers(tmp_path):
     _write_views(tmp_path / "v", 5)
-    with pytest.raises(ValueError, match=r"found 5 images but the grid 2×3 needs 6"):
+    with pytest.raises(ValueError, match="found 5 images but the grid 2×3 needs 6"):
         load_image_folder(tmp_path / "v", (2, 3), GEO)
 
 
@@ -72,7 +72,7 @@ def test_arrays_load_without_pickle_and_reject_nan(tmp_path):
     np.save(tmp_path / "big.npy", a * 0 + 2.0)
     with pytest.raises(ValueError, match=r"\[0, 1\]|NaN"):
         load_array(tmp_path / "big.npy", GEO)
-    with pytest.raises(FileNotFoundError, match="missing.npy"):
+    with pytest.raises(FileNotFoundError, match=r"missing\.npy"):
         load_light_field(tmp_path / "missing.npy", GEO)
 
 

@@ -79,7 +79,11 @@ def test_relaxation_outside_open_interval_is_rejected(lam):
 def test_stopping_rules_and_callback():
     _d, _p, problem = _rendered("oblique")
     seen = []
-    r = sart(problem, rules=StopRules(iterations=100), callback=lambda s: seen.append(s.iteration) or s.iteration == 3)
+    def stop_at_3(step):
+        seen.append(step.iteration)
+        return step.iteration == 3
+
+    r = sart(problem, rules=StopRules(iterations=100), callback=stop_at_3)
     assert r.stopped_by == "callback" and r.final.iteration == 3 and seen == [0, 1, 2, 3]
     r = sart(problem, rules=StopRules(iterations=500, target_psnr=30.0))
     assert r.stopped_by == "target_psnr" and r.final.psnr_db >= 30.0

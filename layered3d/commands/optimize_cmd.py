@@ -6,7 +6,13 @@ import argparse
 import sys
 
 from layered3d.errors import UserError
-from layered3d.options import add_display_options, add_input_options, add_solver_options, load_input
+from layered3d.options import (
+    add_display_options,
+    add_input_options,
+    add_solver_options,
+    load_input,
+    load_printer,
+)
 from layered3d.pipeline import SolveSettings, plan_summary, run_optimize
 from layered3d.progress import solver_progress
 
@@ -35,18 +41,24 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
         raise UserError(str(exc)) from None
 
 
-def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str, input_desc: str) -> dict:
+def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str, input_desc: str,
+                     printer=None) -> dict:
     """Print the plan, run the pipeline with progress, print the outcome; returns metrics."""
     plan = plan_summary(lf, display, settings)
     print(f"plan: {plan['rays']:,} rays × {plan['channels']} channel(s), {plan['unknowns']:,} unknowns; "
           f"light field {plan['light_field_mb']:.0f} MB, estimated peak {plan['estimated_peak_mb']:.0f} MB; "
           f"{settings.solver}, {settings.iterations} iterations, {settings.interpolation}, "
           f"{settings.projector} projector")
+    if printer is not None:
+        print(f"printer: {printer.name} ({printer.dpi:g} dpi, ink spread {printer.psf.model}"
+              f"{'' if printer.calibrated else ', UNCALIBRATED'}): layers {display.rows}×{display.cols}, "
+              f"minimum transmission {display.min_transmission:g}")
     on_step, close = solver_progress(settings.iterations, settings.solver.upper())
     try:
         metrics = run_optimize(lf, display, settings, out, scene=scene, input_desc=input_desc,
                                on_step=on_step,
-                               on_stage=lambda text: print(f"  {text} …", file=sys.stderr, flush=True))
+                               on_stage=lambda text: print(f"  {text} …", file=sys.stderr, flush=True),
+                               printer=printer)
     finally:
         close()
     print(f"done: {metrics['psnr_db']:.2f} dB PSNR (RMSE {metrics['rmse']:.4f}) after "
@@ -63,6 +75,7 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str,
 def run(args: argparse.Namespace) -> int:
     """Run ``optimize``."""
     settings = settings_from_args(args)
-    lf, display, scene = load_input(args)
-    solve_and_report(lf, display, settings, args.out, scene, args.input)
+    printer = load_printer(args)
+    lf, display, scene = load_input(args, printer)
+    solve_and_report(lf, display, settings, args.out, scene, args.input, printer)
     return 0

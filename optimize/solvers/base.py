@@ -68,8 +68,9 @@ class StopRules:
         require_int_at_least("iterations", self.iterations, 0)
         for name in ("time_budget", "target_psnr", "tolerance"):
             v = getattr(self, name)
-            if v is not None and (not math.isfinite(v) or (name != "target_psnr" and v <= 0)):
-                raise ValueError(f"{name} must be a finite number{' > 0' if name != 'target_psnr' else ''}, got {v!r}")
+            positive = name != "target_psnr"
+            if v is not None and (not math.isfinite(v) or (positive and v <= 0)):
+                raise ValueError(f"{name} must be a finite number{' > 0' if positive else ''}, got {v!r}")
 
 
 @dataclass

@@ -1,0 +1,56 @@
+"""``P K``: the propagation matrix composed with the ink blur, so solvers find what to *print*.
+
+Ink spreads on the film: printing absorbance ``a`` yields ``K a`` (``fab.psf.InkBlur``, zero
+boundary: clear film beyond the mask). A display built from printed masks therefore shows
+``exp(−P K a)``. Wrapping the projector makes every solver — which only sees the
+:class:`optimize.projector.Projector` interface — optimise the absorbance to print, within the
+printable bounds, for that physical model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fab.psf import InkBlur
+from optimize.projector import PassResult, Projector
+
+
+class PrintedProjector(Projector):
+    """``P K`` for an inner projector ``P`` and an ink blur ``K`` on every layer.
+
+    Row sums are those of ``P K`` (smaller than ``P``'s only where the blur reaches past a
+    layer's edge) and column sums ``Kᵀ (Pᵀ 1)``; the fused pass runs the inner projector's
+    kernel on ``K alpha`` and applies ``Kᵀ`` to its back projection. The inner pass weights
+    residuals by ``P``'s row sums, which are ≥ those of ``P K``: SART's step bound still holds.
+    """
+
+    def __init__(self, inner: Projector, blur: InkBlur) -> None:
+        super().__init__(inner.layout, inner.dtype)
+        self.inner = inner
+        self.blur = blur
+
+    def forward(self, alpha: np.ndarray) -> np.ndarray:
+        a = self._check_layers(alpha)
+        return self.inner.forward(self.blur.apply(a))
+
+    def adjoint(self, rays: np.ndarray) -> np.ndarray:
+        return self.blur.adjoint(self.inner.adjoint(rays)).astype(self.dtype, copy=False)
+
+    def row_sums(self) -> np.ndarray:
+        if self._row_sums is None:
+            ones = np.ones((*self.layer_shape, 1), dtype=self.dtype)
+            self._row_sums = self.inner.forward(self.blur.apply(ones))[..., 0]
+        return self._row_sums
+
+    def column_sums(self) -> np.ndarray:
+        if self._column_sums is None:
+            cs = self.inner.column_sums()[..., None].astype(self.dtype)
+            self._column_sums = np.maximum(self.blur.adjoint(cs)[..., 0], 0)
+        return self._column_sums
+
+    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray,
+                                linear: np.ndarray) -> PassResult:
+        a = self._check_layers(alpha)
+        pr = self.inner.residual_backprojection(self.blur.apply(a), target, linear)
+        back = self.blur.adjoint(pr.backprojection).astype(self.dtype, copy=False)
+        return PassResult(back, pr.squared_error, pr.weighted_residual)
