@@ -1,0 +1,399 @@
+"""``Backlight``: the driver applications use (power, brightness, status)."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TypeVar
+
+from hardware.adapter import SerialAdapter
+from hardware.errors import BacklightDisconnected, BacklightError
+from hardware.protocols import (
+    PROTOCOLS,
+    DeviceInfo,
+    DeviceReset,
+    DeviceState,
+    LinkStats,
+    Protocol,
+)
+
+T = TypeVar("T")
+
+#: Longest fade accepted, seconds.
+MAX_FADE_S = 60.0
+#: How often in a row a device may reset during one operation before the driver gives up.
+MAX_RESYNCS = 3
+
+
+@dataclass(frozen=True)
+class Status:
+    """Backlight status as :meth:`Backlight.status` reports it.
+
+    Parameters
+    ----------
+    power : bool
+        Output switched on.
+    brightness : float
+        Set brightness in percent (0–100), kept while switched off.
+    output : float
+        Brightness driven right now, percent (0 when off; between values while fading).
+    level : int
+        Set brightness in device PWM units.
+    pwm_max : int
+        The device's PWM range (level at 100 %).
+    firmware : str
+        Firmware version.
+    protocol : str
+        ``l3d/<revision>`` or ``wled``.
+    uptime_s : float or None
+        Seconds since the device booted, where reported.
+    port : str
+        The port.
+    """
+
+    power: bool
+    brightness: float
+    output: float
+    level: int
+    pwm_max: int
+    firmware: str
+    protocol: str
+    uptime_s: float | None
+    port: str
+
+
+def _check_percent(value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"brightness must be a number of percent in 0..100, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or not 0.0 <= v <= 100.0:
+        raise ValueError(f"brightness must be in 0..100 %, got {value!r}")
+    return v
+
+
+def _check_fade(value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"fade time must be a number of seconds, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or not 0.0 <= v <= MAX_FADE_S:
+        raise ValueError(f"fade time must be in 0..{MAX_FADE_S:g} s, got {value!r}")
+    return v
+
+
+def _check_power(value: object) -> bool:
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int) and value in (0, 1):
+        return bool(value)
+    raise ValueError(f"power must be True/False (or 1/0), got {value!r}")
+
+
+class Backlight:
+    """A backlight on a serial port, speaking ``l3d`` or WLED JSON.
+
+    Parameters
+    ----------
+    port : str
+        Device name (``/dev/ttyACM0``, ``COM3``) or pyserial URL.
+    protocol : {"l3d", "wled"}
+        The device's protocol.
+    baudrate : int, optional
+        Line speed; default 57600 for ``l3d``, 115200 for WLED.
+    timeout : float, optional
+        Seconds to wait for each reply; default 0.5 (``l3d``) or 1.0 (WLED).
+    retries : int
+        Extra attempts for a request that got no valid reply (all requests are idempotent).
+    boot_timeout : float
+        Seconds to wait for the boot banner after opening (Uno-class boards reset when the
+        port opens and need ~1.5–2 s).
+    fade : float
+        Default fade time in seconds for changes (0: immediate).
+    dtr : bool or None
+        DTR level to set after opening; ``None`` leaves it (pseudo-terminals refuse DTR).
+    exclusive : bool
+        Lock the port against other programs.
+    open : bool
+        Open and synchronise now (else call :meth:`open`).
+
+    Raises
+    ------
+    ValueError
+        For an unknown protocol or invalid numbers.
+    BacklightError
+        When the port cannot be opened or the device does not answer (subclasses say why).
+
+    Examples
+    --------
+    >>> with Backlight("/dev/ttyACM0") as light:          # doctest: +SKIP
+    ...     light.power = True
+    ...     light.brightness = 70.0
+    ...     print(light.status())
+    """
+
+    def __init__(
+        self,
+        port: str,
+        protocol: str = "l3d",
+        *,
+        baudrate: int | None = None,
+        timeout: float | None = None,
+        retries: int = 3,
+        boot_timeout: float = 2.5,
+        fade: float = 0.0,
+        dtr: bool | None = None,
+        exclusive: bool = True,
+        open: bool = True,
+    ) -> None:
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"unknown protocol {protocol!r}; choose one of {sorted(PROTOCOLS)}")
+        if not isinstance(retries, int) or retries < 0:
+            raise ValueError(f"retries must be an integer >= 0, got {retries!r}")
+        if not isinstance(port, str) or not port:
+            raise ValueError(f"port must be a non-empty string, got {port!r}")
+        cls = PROTOCOLS[protocol]
+        self.timeout = cls.default_timeout if timeout is None else float(timeout)
+        if not math.isfinite(self.timeout) or self.timeout <= 0:
+            raise ValueError(f"timeout must be > 0 s, got {timeout!r}")
+        if not math.isfinite(boot_timeout) or boot_timeout < 0:
+            raise ValueError(f"boot_timeout must be >= 0 s, got {boot_timeout!r}")
+        self.port = port
+        self.protocol_name = protocol
+        self.boot_timeout = float(boot_timeout)
+        self.fade = _check_fade(fade)
+        self.stats = LinkStats()
+        self.adapter = SerialAdapter(
+            port, baudrate or cls.default_baudrate, dtr=dtr, exclusive=exclusive
+        )
+        self.protocol: Protocol = cls(self.adapter, self.stats, self.timeout, retries)
+        self.info: DeviceInfo | None = None
+        self._lock = threading.RLock()
+        self._desired: tuple[bool, int] | None = None  # (power, level) the device confirmed
+        self._closed = True
+        if open:
+            self.open()
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def open(self) -> DeviceInfo:
+        """Open the port and synchronise with the device (banner / handshake).
+
+        Returns
+        -------
+        DeviceInfo
+        """
+        with self._lock:
+            self.adapter.open()
+            try:
+                self.info = self.protocol.connect(self.boot_timeout)
+            except BaseException:
+                self.adapter.close()
+                raise
+            self._closed = False
+            return self.info
+
+    def close(self) -> None:
+        """Close the port (the light keeps its state)."""
+        with self._lock:
+            self.adapter.close()
+            self._closed = True
+
+    def __enter__(self) -> Backlight:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Backlight({self.port!r}, protocol={self.protocol_name!r})"
+
+    def reconnect(self, timeout: float = 5.0) -> DeviceInfo:
+        """Reopen the port after a disconnect, waiting up to ``timeout`` s for it to return.
+
+        The last confirmed state (power, brightness) is re-applied.
+
+        Raises
+        ------
+        BacklightDisconnected
+            If the port does not come back in time.
+        """
+        with self._lock:
+            self.adapter.close()
+            deadline = time.monotonic() + timeout
+            while True:
+                try:
+                    self.adapter.open()
+                    break
+                except BacklightError as exc:
+                    if time.monotonic() >= deadline:
+                        raise BacklightDisconnected(
+                            f"serial port {self.port} did not come back within {timeout:g} s: "
+                            f"{exc}"
+                        ) from exc
+                    time.sleep(0.02)
+            try:
+                self.info = self.protocol.connect(self.boot_timeout)
+            except BaseException:
+                self.adapter.close()
+                raise
+            self._closed = False
+            self.stats.reconnects += 1
+            if self._desired is not None:
+                self._run(self._restore_once)
+            return self.info
+
+    # -- the exchange loop ----------------------------------------------------------------
+    def _restore_once(self) -> DeviceState:
+        assert self._desired is not None
+        power, level = self._desired
+        return self.protocol.restore(power, level)
+
+    def _run(self, op: Callable[[], T]) -> T:
+        with self._lock:
+            if self._closed:
+                raise BacklightError(f"backlight on {self.port} is closed; open() it first")
+            if not self.adapter.is_open:
+                raise BacklightDisconnected(
+                    f"serial port {self.port} disconnected; call reconnect() when it is back"
+                )
+            for _ in range(MAX_RESYNCS + 1):
+                try:
+                    return op()
+                except DeviceReset as reset:
+                    self.stats.resyncs += 1
+                    if reset.info is not None:
+                        self.info = self._merge_info(reset.info)
+                    if self._desired is not None:
+                        try:
+                            self._restore_once()
+                        except DeviceReset:
+                            continue
+            raise BacklightError(
+                f"{self.port}: the device reset {MAX_RESYNCS + 1} times in a row "
+                "(check its power supply)"
+            )
+
+    def _merge_info(self, banner: DeviceInfo) -> DeviceInfo:
+        old = self.info
+        if old is None:
+            return banner
+        return DeviceInfo(old.protocol, banner.firmware, banner.pwm_max, old.capabilities, old.name)
+
+    @property
+    def pwm_max(self) -> int:
+        """The device's PWM range (level for 100 %)."""
+        return self.info.pwm_max if self.info else 255
+
+    def _to_level(self, percent: float) -> int:
+        level = round(percent / 100.0 * self.pwm_max)
+        return max(1, level) if percent > 0 else 0
+
+    def _fade_ms(self, fade: float | None) -> int:
+        return round(1000 * (self.fade if fade is None else _check_fade(fade)))
+
+    def _remember(self, state: DeviceState) -> DeviceState:
+        self._desired = (state.power, state.level)
+        return state
+
+    # -- public operations -----------------------------------------------------------------
+    def status(self) -> Status:
+        """Query the device.
+
+        Returns
+        -------
+        Status
+        """
+        return self._status(self._run(self.protocol.get_state))
+
+    def _status(self, state: DeviceState) -> Status:
+        info = self.info or DeviceInfo("?", "?", self.pwm_max)
+        scale = 100.0 / info.pwm_max
+        return Status(
+            power=state.power,
+            brightness=state.level * scale,
+            output=state.output * scale,
+            level=state.level,
+            pwm_max=info.pwm_max,
+            firmware=info.firmware,
+            protocol=info.protocol,
+            uptime_s=state.uptime_s,
+            port=self.port,
+        )
+
+    def set_power(self, on: bool, fade: float | None = None) -> Status:
+        """Switch the light on or off.
+
+        Parameters
+        ----------
+        on : bool
+            True to switch on.
+        fade : float, optional
+            Fade time in seconds (default: :attr:`fade`).
+
+        Returns
+        -------
+        Status
+            The state after the change.
+        """
+        on = _check_power(on)
+        fade_ms = self._fade_ms(fade)
+        return self._status(
+            self._run(lambda: self._remember(self.protocol.set_power(on, fade_ms)))
+        )
+
+    def set_brightness(self, percent: float, fade: float | None = None) -> Status:
+        """Set the brightness in percent (mapped to the device's PWM range).
+
+        Parameters
+        ----------
+        percent : float
+            0–100. Values above 0 light at least one PWM step.
+        fade : float, optional
+            Fade time in seconds (default: :attr:`fade`).
+
+        Returns
+        -------
+        Status
+            The state after the change.
+
+        Raises
+        ------
+        ValueError
+            If ``percent`` is not a number in 0..100 (NaN included); nothing is sent.
+        """
+        percent = _check_percent(percent)
+        fade_ms = self._fade_ms(fade)
+
+        def op() -> DeviceState:
+            level = self._to_level(percent)
+            power = self._desired[0] if self._desired else self.protocol.get_state().power
+            return self._remember(self.protocol.set_level(level, fade_ms, power))
+
+        return self._status(self._run(op))
+
+    def on(self, fade: float | None = None) -> Status:
+        """Switch on (see :meth:`set_power`)."""
+        return self.set_power(True, fade)
+
+    def off(self, fade: float | None = None) -> Status:
+        """Switch off (see :meth:`set_power`)."""
+        return self.set_power(False, fade)
+
+    @property
+    def power(self) -> bool:
+        """Whether the light is on (queries the device); assign to switch."""
+        return self.status().power
+
+    @power.setter
+    def power(self, on: bool) -> None:
+        self.set_power(on)
+
+    @property
+    def brightness(self) -> float:
+        """Set brightness in percent (queries the device); assign to change."""
+        return self.status().brightness
+
+    @brightness.setter
+    def brightness(self, percent: float) -> None:
+        self.set_brightness(percent)
