@@ -7,6 +7,7 @@ across reads (``read_until`` returns what it has on timeout).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import time
 
@@ -133,10 +134,8 @@ class SerialAdapter:
         """Close the port (idempotent; errors of a vanished port are ignored)."""
         ser, self._serial = self._serial, None
         if ser is not None:
-            try:
+            with contextlib.suppress(OSError, serial.SerialException):
                 ser.close()
-            except (OSError, serial.SerialException):
-                pass
         self._buffer.clear()
 
     def _port(self) -> serial.Serial:

@@ -90,7 +90,7 @@ class LinkStats:
     last_events: list[str] = field(default_factory=list)
 
 
-class DeviceReset(Exception):  # noqa: N818 - a signal, not an error shown to users
+class DeviceReset(Exception):
     """Internal signal: the device rebooted (banner seen, or its uptime went backwards)."""
 
     def __init__(self, info: DeviceInfo | None = None) -> None:
