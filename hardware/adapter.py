@@ -21,6 +21,17 @@ from hardware.errors import (
     PortPermissionError,
 )
 
+try:  # tcdrain on a vanished pseudo-terminal raises termios.error, not OSError
+    import termios
+
+    _IO_ERRORS: tuple[type[BaseException], ...] = (
+        serial.SerialException,
+        OSError,
+        termios.error,
+    )
+except ImportError:  # pragma: no cover - Windows
+    _IO_ERRORS = (serial.SerialException, OSError)
+
 #: Longest line kept; longer runs without a newline are dropped as garbage.
 MAX_LINE_BYTES = 512
 
@@ -127,14 +138,14 @@ class SerialAdapter:
             try:
                 ser.dtr = self.dtr
                 self.dtr_supported = True
-            except (OSError, serial.SerialException):
+            except _IO_ERRORS:
                 self.dtr_supported = False  # pseudo-terminals: OSError 25, ENOTTY
 
     def close(self) -> None:
         """Close the port (idempotent; errors of a vanished port are ignored)."""
         ser, self._serial = self._serial, None
         if ser is not None:
-            with contextlib.suppress(OSError, serial.SerialException):
+            with contextlib.suppress(*_IO_ERRORS):
                 ser.close()
         self._buffer.clear()
 
@@ -162,7 +173,7 @@ class SerialAdapter:
         try:
             ser.write(data)
             ser.flush()
-        except (serial.SerialException, OSError) as exc:
+        except _IO_ERRORS as exc:
             raise self._lost(exc) from exc
 
     def read_chunk(self, timeout: float) -> bytes:
@@ -182,7 +193,7 @@ class SerialAdapter:
                 return b""
             ser.timeout = 0
             return first + ser.read(max(0, ser.in_waiting))
-        except (serial.SerialException, OSError) as exc:
+        except _IO_ERRORS as exc:
             raise self._lost(exc) from exc
 
     def read_line(self, deadline: float) -> bytes | None:
@@ -216,7 +227,7 @@ class SerialAdapter:
             try:
                 ser.timeout = remaining
                 data = ser.read_until(b"\n", MAX_LINE_BYTES + 1)
-            except (serial.SerialException, OSError) as exc:
+            except _IO_ERRORS as exc:
                 raise self._lost(exc) from exc
             self._buffer += data
             if b"\n" not in data and time.monotonic() >= deadline:
@@ -232,6 +243,6 @@ class SerialAdapter:
             if waiting:
                 ser.timeout = 0
                 data += ser.read(waiting)
-        except (serial.SerialException, OSError) as exc:
+        except _IO_ERRORS as exc:
             raise self._lost(exc) from exc
         return data

@@ -562,6 +562,7 @@ class Emulator:
         self._link_dir = link_dir or tempfile.mkdtemp(prefix="l3d-emu-")
         self.port = os.path.join(self._link_dir, f"tty{device.protocol.upper()}0")
         self._lock = threading.Lock()
+        self._qlock = threading.Lock()
         self._oneshot: list[str] = []
         self._queue: list[tuple[float, int, object]] = []
         self._counter = itertools.count()
@@ -574,6 +575,9 @@ class Emulator:
         self._running = False
         self._thread: threading.Thread | None = None
         self._plug_at: float | None = None
+        self._wake_r, self._wake_w = os.pipe()  # wakes the server when another thread emits
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
         device.emit = self._emit
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -594,6 +598,9 @@ class Emulator:
             self._thread.join(2.0)
         self._unplug()
         self.device.close()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
         with contextlib.suppress(OSError):
             os.rmdir(self._link_dir)
 
@@ -638,7 +645,8 @@ class Emulator:
         """Make the port vanish (USB unplugged); it returns after ``return_after`` s."""
         self._unplug()
         self.device.reset()
-        self._queue.clear()
+        with self._qlock:
+            self._queue.clear()
         self._plug_at = None if return_after is None else time.monotonic() + return_after
 
     def plug_in(self) -> None:
@@ -656,10 +664,12 @@ class Emulator:
         with self._lock:
             self._oneshot.extend([kind] * count)
 
-    def reset_device(self) -> None:
-        """Reboot the device now (between requests)."""
+    def reset_device(self, banner: bool = True) -> None:
+        """Reboot the device now (between requests); ``banner=False`` loses its banner."""
         with self._lock:
             self._power_cycle(self.boot_delay)
+            if not banner:
+                self._pending_fault = "drop"
 
     def send_event(self, name: str = "BUTTON") -> None:
         """Send an unsolicited event line now."""
@@ -670,10 +680,21 @@ class Emulator:
         self.stats.faults[kind] = self.stats.faults.get(kind, 0) + 1
 
     def _schedule(self, delay: float, item: object) -> None:
-        heapq.heappush(self._queue, (time.monotonic() + delay, next(self._counter), item))
+        with self._qlock:
+            heapq.heappush(self._queue, (time.monotonic() + delay, next(self._counter), item))
+        if threading.current_thread() is not self._thread:
+            with contextlib.suppress(OSError):
+                os.write(self._wake_w, b"!")
+
+    def _pop_due(self, now: float) -> object | None:
+        with self._qlock:
+            if self._queue and self._queue[0][0] <= now:
+                return heapq.heappop(self._queue)[2]
+        return None
 
     def _power_cycle(self, delay: float) -> None:
-        self._queue.clear()
+        with self._qlock:
+            self._queue.clear()
         self._pending_fault = None
         self.device.reset()
         self._booting_until = time.monotonic() + delay
@@ -743,6 +764,7 @@ class Emulator:
     def _serve(self) -> None:
         poller_fd: int | None = None
         poller = select.poll()
+        poller.register(self._wake_r, select.POLLIN)
         while self._running:
             now = time.monotonic()
             if self._master is None:
@@ -760,16 +782,20 @@ class Emulator:
                         poller.unregister(poller_fd)
                 poller.register(master, select.POLLIN)
                 poller_fd = master
-            while self._queue and self._queue[0][0] <= now:
-                _, _, item = heapq.heappop(self._queue)
+            while (item := self._pop_due(now)) is not None:
                 if callable(item):
                     item()
                 else:
                     self._write(item)  # type: ignore[arg-type]
             wait = 0.005
-            if self._queue:
-                wait = min(wait, max(0.0, self._queue[0][0] - now))
+            with self._qlock:
+                if self._queue:
+                    wait = min(wait, max(0.0, self._queue[0][0] - now))
             events = poller.poll(wait * 1000)
+            if any(fd == self._wake_r for fd, _ in events):
+                with contextlib.suppress(OSError):
+                    os.read(self._wake_r, 4096)
+                events = [(fd, ev) for fd, ev in events if fd != self._wake_r]
             hup = any(ev & select.POLLHUP for _, ev in events)
             if hup:
                 if self._connected:

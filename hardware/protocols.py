@@ -164,6 +164,7 @@ class L3DProtocol(Protocol):
         super().__init__(adapter, stats, timeout, retries)
         self._seq = 0
         self._last_uptime_ms: int | None = None
+        self._last_bad = False
         self.info: DeviceInfo | None = None
         #: Sequence numbers of accepted replies, in order (each equals its request's number).
         self.accepted: list[tuple[int, int]] = []
@@ -186,11 +187,13 @@ class L3DProtocol(Protocol):
 
     def _parse(self, line: bytes) -> codec.Reply | None:
         """Parse one line; count and drop noise; raise DeviceReset on a banner."""
+        self._last_bad = False
         try:
             reply = codec.parse_reply(line)
         except FrameError as exc:
             if exc.code == codec.E_CHECKSUM and b"*" in line:
                 self.stats.bad_checksum += 1
+                self._last_bad = True
             else:
                 self.stats.garbage += 1
             return None
@@ -211,7 +214,8 @@ class L3DProtocol(Protocol):
         lines = data.split(b"\n")
         tail = lines.pop()  # an incomplete line: keep it for the next read
         for line in lines:
-            self._parse(line)
+            if self._parse(line) is not None:
+                self.stats.stale += 1  # a late reply to an earlier request
         if tail:
             self.adapter._buffer[:0] = tail
 
@@ -254,6 +258,8 @@ class L3DProtocol(Protocol):
                     break
                 reply = self._parse(line)
                 if reply is None:
+                    if self._last_bad:
+                        break  # most likely our reply, damaged: ask again at once
                     continue
                 if reply.seq is None:  # ERR -: a request the device could not read
                     self.stats.unattributed_errors += 1

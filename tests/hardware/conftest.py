@@ -43,6 +43,19 @@ def make_device(backend: str, host_core: Path | None):
     return ProcessDevice([str(host_core)])
 
 
+@pytest.fixture
+def fast() -> dict:
+    """Driver options for tests: short timeouts."""
+    return dict(FAST)
+
+
+@pytest.fixture
+def new_device(l3d_backend: str, request: pytest.FixtureRequest):
+    """Factory of fresh devices of the current backend."""
+    core = request.getfixturevalue("host_core") if l3d_backend == "firmware" else None
+    return lambda: make_device(l3d_backend, core)
+
+
 @pytest.fixture(params=["python", "firmware"])
 def l3d_backend(request: pytest.FixtureRequest) -> str:
     """Run a test against the Python device model and against the firmware's own core."""
