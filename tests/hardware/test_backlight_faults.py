@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import random
 import time
 
@@ -153,11 +154,11 @@ def test_1000_random_cycles_with_5_percent_faults(new_device, fast):
         for _ in range(1000):
             if rng.random() < 0.3:
                 power = rng.random() < 0.7
-                op = lambda: light.set_power(power)  # noqa: E731
+                op = functools.partial(light.set_power, power)
             else:
                 pct = rng.uniform(0, 100)
                 level = light._to_level(pct)
-                op = lambda: light.set_brightness(pct)  # noqa: E731
+                op = functools.partial(light.set_brightness, pct)
             for _attempt in range(3):
                 try:
                     op()
