@@ -65,7 +65,24 @@ class Status:
     port: str
 
 
-def _check_percent(value: object) -> float:
+def check_brightness(value: object) -> float:
+    """Validate a brightness in percent.
+
+    Parameters
+    ----------
+    value : object
+        The value to check.
+
+    Returns
+    -------
+    float
+        ``value`` as a float.
+
+    Raises
+    ------
+    ValueError
+        If it is not a real number in 0..100 (NaN, infinities, bools and strings included).
+    """
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ValueError(f"brightness must be a number of percent in 0..100, got {value!r}")
     v = float(value)
@@ -362,7 +379,7 @@ class Backlight:
         ValueError
             If ``percent`` is not a number in 0..100 (NaN included); nothing is sent.
         """
-        percent = _check_percent(percent)
+        percent = check_brightness(percent)
         fade_ms = self._fade_ms(fade)
 
         def op() -> DeviceState:

@@ -273,6 +273,7 @@ class WLEDDevice(Device):
         self.bri = 128  # 0 when off
         self.bri_last = 128
         self.transition = 7
+        self._initial_uptime_s = initial_uptime_s
         self._boot_time = time.monotonic() - initial_uptime_s
 
     def split(self, buffer: bytearray) -> list[bytes]:
@@ -380,7 +381,9 @@ class WLEDDevice(Device):
     def reset(self) -> None:
         if not self.persist:
             self.bri, self.bri_last = 128, 128
-        self._boot_time = time.monotonic()
+        # the first boot may model a device that has been running for a while
+        self._boot_time = time.monotonic() - self._initial_uptime_s
+        self._initial_uptime_s = 0.0
 
     def boot(self) -> None:
         # An ESP32's ROM prints its boot log on the same UART.

@@ -17,6 +17,7 @@ from layered3d.errors import REPORTED_ERRORS
 
 #: Subcommand modules, in the order ``layered3d --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
+    "layered3d.commands.backlight",
 )
 
 

@@ -1,0 +1,93 @@
+"""``layered3d backlight``: switch and dim the backlight over a serial line.
+
+``layered3d backlight --port PORT [--protocol l3d|wled] on | off | set PERCENT | status``;
+``--port emulator`` starts a built-in emulated device to try it out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+
+from hardware import Backlight, Status, check_brightness
+from hardware.emulator import Emulator, L3DDevice, WLEDDevice
+
+EMULATOR = "emulator"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``backlight`` subcommand."""
+    p = subparsers.add_parser(
+        "backlight",
+        help="switch and dim the LED backlight over serial",
+        description="Switch and dim the LED backlight over a serial line (l3d firmware or WLED).",
+        epilog="examples: layered3d backlight --port /dev/ttyACM0 set 70\n"
+        "          layered3d backlight --port emulator status",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--port", required=True,
+                   help="serial port (/dev/ttyACM0, COM3), pyserial URL, or 'emulator'")
+    p.add_argument("--protocol", choices=("l3d", "wled"), default="l3d",
+                   help="device protocol: the project's firmware (l3d, default) or WLED JSON")
+    p.add_argument("--baud", type=int, default=None,
+                   help="baud rate (default 57600 for l3d, 115200 for wled)")
+    p.add_argument("--timeout", type=float, default=None, help="seconds to wait per reply")
+    p.add_argument("--boot-timeout", type=float, default=2.5,
+                   help="seconds to wait for the boot banner after opening (default 2.5)")
+    p.add_argument("--fade", type=float, default=0.0, help="fade time in seconds (default 0)")
+    actions = p.add_subparsers(dest="action", metavar="ACTION")
+    actions.required = True
+    actions.add_parser("on", help="switch on")
+    actions.add_parser("off", help="switch off")
+    s = actions.add_parser("set", help="set brightness in percent (0-100)")
+    s.add_argument("percent", type=float, help="brightness, 0-100 %%")
+    actions.add_parser("status", help="show power, brightness, firmware, uptime")
+    p.set_defaults(func=run)
+
+
+def _describe(st: Status) -> str:
+    return (
+        f"{'on' if st.power else 'off'}, brightness {st.brightness:.1f} % "
+        f"(level {st.level}/{st.pwm_max}), output {st.output:.1f} %"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``layered3d backlight``; returns the exit code."""
+    if args.action == "set":
+        check_brightness(args.percent)  # before touching the port
+    with contextlib.ExitStack() as stack:
+        port = args.port
+        if port == EMULATOR:
+            device = WLEDDevice() if args.protocol == "wled" else L3DDevice()
+            emu = stack.enter_context(Emulator(device, boot_delay=0.05))
+            port = emu.port
+            print(f"using a built-in emulated {args.protocol} device on {port}", file=sys.stderr)
+        light = stack.enter_context(
+            Backlight(
+                port,
+                args.protocol,
+                baudrate=args.baud,
+                timeout=args.timeout,
+                boot_timeout=args.boot_timeout,
+                fade=args.fade,
+            )
+        )
+        if args.action == "on":
+            print(_describe(light.on()))
+        elif args.action == "off":
+            print(_describe(light.off()))
+        elif args.action == "set":
+            print(_describe(light.set_brightness(args.percent)))
+        else:
+            st = light.status()
+            uptime = "n/a" if st.uptime_s is None else f"{st.uptime_s:.1f} s"
+            print(f"port        {args.port if args.port == EMULATOR else st.port}"
+                  f"{f' ({port})' if args.port == EMULATOR else ''}")
+            print(f"protocol    {st.protocol}, firmware {st.firmware}")
+            print(f"power       {'on' if st.power else 'off'}")
+            print(f"brightness  {st.brightness:.1f} % (level {st.level}/{st.pwm_max})")
+            print(f"output      {st.output:.1f} %")
+            print(f"uptime      {uptime}")
+    return 0
