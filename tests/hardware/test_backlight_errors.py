@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import time
 
 import pytest
 import serial
@@ -44,9 +45,12 @@ def test_permission_message_names_port_and_dialout():
 
 
 def test_port_busy():
-    with Emulator("l3d") as emu, Backlight(emu.port, **FAST):
-        with pytest.raises(PortBusyError, match="busy"):
-            Backlight(emu.port, **FAST)
+    with (
+        Emulator("l3d") as emu,
+        Backlight(emu.port, **FAST),
+        pytest.raises(PortBusyError, match="busy"),
+    ):
+        Backlight(emu.port, **FAST)
 
 
 @pytest.mark.parametrize(("device", "protocol", "hint"),
@@ -61,8 +65,6 @@ def test_wrong_protocol(device, protocol, hint):
 def test_silent_device_without_reset_answers_ver():
     """A board that does not reset on open sends no banner: the driver asks VER."""
     with Emulator("l3d", reset_on_open=False) as emu:
-        import time
-
         time.sleep(0.1)  # its banner went out before anyone listened
         with Backlight(emu.port, **FAST) as light:
             assert light.info.pwm_max == 1023 and light.stats.banners == 0
