@@ -20,13 +20,13 @@ from typing import Any
 
 from reportlab.pdfbase.pdfmetrics import stringWidth
 
-from fab.atomic import write_bytes_atomic
 from fab.errors import FabricationError
 from fab.fiducials import DICTIONARY_NAME, FiducialLayout, fiducial_layout, marker_cell_rects
 from fab.pdf_tools import PageCanvas, finish_pdf
 from fab.profile import PrinterProfile
 from fab.result_dir import OptimizedLayers
 from fab.sheet import Placement, Sheet, pack, parse_sheet
+from optimize.atomic import write_bytes
 
 SIDECAR_FORMAT = "layered3d-fiducials"
 TOP_ZONE_MM = 9.0
@@ -246,7 +246,7 @@ def write_mask_pdf(
     }
     side = Path(sidecar_path) if sidecar_path is not None else sidecar_path_for(out_path)
     blob = json.dumps(meta, indent=1).encode("utf-8")
-    finish_pdf(doc.save_bytes(), out_path, before_replace=lambda: write_bytes_atomic(side, blob))
+    finish_pdf(doc.save_bytes(), out_path, before_replace=lambda: write_bytes(side, blob))
     return meta
 
 

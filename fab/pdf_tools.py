@@ -20,7 +20,7 @@ from reportlab import rl_config
 from reportlab.lib.utils import ImageReader
 from reportlab.pdfgen.canvas import Canvas
 
-from fab.atomic import atomic_output
+from optimize.atomic import atomic_path
 
 MM = 72.0 / 25.4  # points per mm
 
@@ -174,7 +174,8 @@ def finish_pdf(
                 if any(n not in ("/FlateDecode",) for n in names):
                     raise RuntimeError(f"image with a lossy or unexpected filter {names}")
                 xobj.Interpolate = False
-        with atomic_output(out_path) as fh:
-            pdf.save(fh, deterministic_id=True)
+        with atomic_path(out_path) as tmp:
+            with open(tmp, "wb") as fh:
+                pdf.save(fh, deterministic_id=True)
             if before_replace is not None:
                 before_replace()

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from fab.atomic import write_bytes_atomic
 from fab.errors import ProfileError
+from optimize.atomic import write_bytes
 
 #: Value of the ``format`` key of every profile file.
 PROFILE_FORMAT = "layered3d-printer-profile"
@@ -276,7 +276,7 @@ class PrinterProfile:
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the profile to ``path`` atomically."""
-        write_bytes_atomic(path, self.to_toml().encode("utf-8"))
+        write_bytes(path, self.to_toml().encode("utf-8"))
 
     def with_changes(self, **changes: Any) -> PrinterProfile:
         """A copy with some fields replaced (validated again)."""

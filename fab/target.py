@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from fab.atomic import write_bytes_atomic
 from fab.errors import LayoutError
 from fab.fiducials import DICTIONARY_NAME, marker_cell_rects
 from fab.pdf_tools import PageCanvas, finish_pdf
 from fab.profile import PrinterProfile
 from fab.sheet import Sheet, parse_sheet
+from optimize.atomic import write_bytes
 
 TARGET_FORMAT = "layered3d-printer-target"
 #: Channels of the step wedges and the colour each prints (``v`` = the printed value).
@@ -228,5 +228,5 @@ def write_target(
         raise LayoutError(f"--sheet {sh.name}: the target does not fit; use A4 or larger")
     side = Path(sidecar_path) if sidecar_path is not None else target_sidecar_path(out_path)
     blob = json.dumps(meta, indent=1).encode("utf-8")
-    finish_pdf(doc.save_bytes(), out_path, before_replace=lambda: write_bytes_atomic(side, blob))
+    finish_pdf(doc.save_bytes(), out_path, before_replace=lambda: write_bytes(side, blob))
     return meta

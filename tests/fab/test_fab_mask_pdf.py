@@ -207,7 +207,7 @@ def test_failing_sidecar_leaves_no_pdf(tmp_path, result, profile, monkeypatch):
     def fail(path, data):
         raise OSError("sidecar folder gone (injected)")
 
-    monkeypatch.setattr(mp, "write_bytes_atomic", fail)
+    monkeypatch.setattr(mp, "write_bytes", fail)
     with pytest.raises(OSError, match="injected"):
         write_mask_pdf(result, profile, out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["result"]
