@@ -1,6 +1,7 @@
 """Read an optimizer result directory (``layers.npz`` + ``result.json``).
 
-The contract: ``layers.npz`` holds ``transmittance``, float32 ``(N, H, W, C)`` in
+The contract (read by :func:`optimize.resultdir.read_layers`): ``layers.npz`` holds
+``transmittance``, float32 ``(N, H, W, C)`` in
 ``[t_min, 1]`` with ``C`` 1 or 3, layer 0 nearest the backlight, image row 0 at the top;
 ``result.json`` holds ``display`` (``layers``, ``resolution_px`` ``[H, W]``,
 ``layer_size_mm`` ``[height, width]``, ``thickness_mm``, ``layer_z_mm``, ``min_transmission``),
@@ -9,17 +10,14 @@ The contract: ``layers.npz`` holds ``transmittance``, float32 ``(N, H, W, C)`` i
 
 from __future__ import annotations
 
-import json
-import math
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from fab.errors import FabricationError
+from optimize.resultdir import LAYERS_FILE, RESULT_FILE, read_layers, write_layers, write_result_json
 
 
 @dataclass(frozen=True)
@@ -52,18 +50,8 @@ class OptimizedLayers:
         return int(self.transmittance.shape[0])
 
 
-def _fail(where: Path, msg: str) -> FabricationError:
-    return FabricationError(f"{where}: {msg}")
-
-
-def _pos_number(x: Any, where: Path, key: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x) or x <= 0:
-        raise _fail(where, f"{key} must be a positive number, got {x!r}")
-    return float(x)
-
-
 def load_result(result_dir: str | os.PathLike[str]) -> OptimizedLayers:
-    """Load and validate a result directory.
+    """Load and validate a result directory (see :func:`optimize.resultdir.read_layers`).
 
     Raises
     ------
@@ -72,62 +60,21 @@ def load_result(result_dir: str | os.PathLike[str]) -> OptimizedLayers:
     FabricationError
         When a file is malformed or the two disagree; the message names file and key.
     """
-    root = Path(result_dir)
-    if not root.is_dir():
-        raise FileNotFoundError(f"{root}: result directory does not exist")
-    jpath, npath = root / "result.json", root / "layers.npz"
-    for p in (jpath, npath):
-        if not p.is_file():
-            raise FileNotFoundError(f"{p}: missing (expected an optimizer result directory)")
     try:
-        meta = json.loads(jpath.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise _fail(jpath, f"not valid JSON: {exc}") from exc
-    if not isinstance(meta, dict) or not isinstance(meta.get("display"), dict):
-        raise _fail(jpath, "missing the 'display' table")
-    d = meta["display"]
-    for key in ("layers", "resolution_px", "layer_size_mm", "thickness_mm", "layer_z_mm"):
-        if key not in d:
-            raise _fail(jpath, f"display.{key} is missing")
-    try:
-        with np.load(npath, allow_pickle=False) as z:
-            if "transmittance" not in z.files:
-                raise _fail(npath, f"has no 'transmittance' array (has: {', '.join(z.files)})")
-            t = np.asarray(z["transmittance"])
-    except (zipfile.BadZipFile, ValueError) as exc:
-        if isinstance(exc, FabricationError):
-            raise
-        raise _fail(npath, f"not a readable .npz file: {exc}") from exc
-    if t.ndim != 4 or t.shape[-1] not in (1, 3):
-        raise _fail(npath, f"transmittance must be (N, H, W, C) with C 1 or 3, got {t.shape}")
-    if not np.issubdtype(t.dtype, np.floating):
-        raise _fail(npath, f"transmittance must be floating point, got {t.dtype}")
-    t = t.astype(np.float32, copy=False)
-    if not np.all(np.isfinite(t)) or t.min() < 0 or t.max() > 1:
-        raise _fail(npath, "transmittance must be finite and within [0, 1]")
-    n, h, w, _ = t.shape
-    if d["layers"] != n:
-        raise _fail(jpath, f"display.layers is {d['layers']!r} but layers.npz has {n} layers")
-    if list(d["resolution_px"]) != [h, w]:
-        raise _fail(jpath, f"display.resolution_px is {d['resolution_px']!r}, masks are {[h, w]}")
-    size = d["layer_size_mm"]
-    if not isinstance(size, list) or len(size) != 2:
-        raise _fail(jpath, f"display.layer_size_mm must be [height_mm, width_mm], got {size!r}")
-    hmm = _pos_number(size[0], jpath, "display.layer_size_mm[0]")
-    wmm = _pos_number(size[1], jpath, "display.layer_size_mm[1]")
-    z = d["layer_z_mm"]
-    if not isinstance(z, list) or len(z) != n:
-        raise _fail(jpath, f"display.layer_z_mm must list {n} depths, got {z!r}")
-    if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in z):
-        raise _fail(jpath, "display.layer_z_mm must hold numbers")
+        stored = read_layers(result_dir)
+    except FileNotFoundError:
+        raise
+    except ValueError as exc:
+        raise FabricationError(str(exc)) from None
+    d = stored.display
     return OptimizedLayers(
-        transmittance=t,
-        layer_size_mm=(hmm, wmm),
-        layer_z_mm=tuple(float(x) for x in z),
-        thickness_mm=float(d["thickness_mm"]),
-        min_transmission=float(d.get("min_transmission", float(t.min()))),
-        scene=str(meta.get("scene", "")),
-        created=str(meta.get("created", "")),
+        transmittance=stored.transmittance,
+        layer_size_mm=(d.height_mm, d.width_mm),
+        layer_z_mm=d.depths_mm,
+        thickness_mm=d.thickness_mm,
+        min_transmission=d.min_transmission,
+        scene=str(stored.meta.get("scene", "")),
+        created=str(stored.meta.get("created", "")),
     )
 
 
@@ -146,21 +93,21 @@ def write_result(
     root.mkdir(parents=True, exist_ok=True)
     t = np.asarray(transmittance, dtype=np.float32)
     n, h, w, _ = t.shape
-    np.savez(root / "layers.npz", transmittance=t)
+    write_layers(root / LAYERS_FILE, t)
     meta = {
         "display": {
             "layers": n,
             "resolution_px": [h, w],
             "layer_size_mm": [float(layer_size_mm[0]), float(layer_size_mm[1])],
             "thickness_mm": float(
-                thickness_mm if thickness_mm is not None else max(layer_z_mm) - min(layer_z_mm)
+                thickness_mm if thickness_mm is not None else (max(layer_z_mm) - min(layer_z_mm)) or 1.0
             ),
             "layer_z_mm": [float(x) for x in layer_z_mm],
-            "min_transmission": float(t.min()),
+            "min_transmission": float(min(max(t.min(), 1e-6), 0.999)),
         },
         "scene": scene,
         "created": created,
         "solver": {"name": "ignored-by-fab"},
     }
-    (root / "result.json").write_text(json.dumps(meta, indent=2), encoding="utf-8")
+    write_result_json(root / RESULT_FILE, meta)
     return root

@@ -14,6 +14,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,8 +30,17 @@ RESULT_FILE = "result.json"
 
 
 @dataclass(frozen=True)
+class StoredLayers:
+    """The layers of a result directory and the display they were optimised for."""
+
+    display: Display
+    transmittance: np.ndarray
+    meta: dict
+
+
+@dataclass(frozen=True)
 class StoredResult:
-    """A result directory read back."""
+    """A result directory read back, with the light field geometry."""
 
     display: Display
     geometry: Geometry
@@ -50,26 +60,60 @@ def write_result_json(path: str | os.PathLike, meta: dict) -> None:
     write_text(path, json.dumps(meta, indent=2, allow_nan=False) + "\n")
 
 
-def read_result(directory: str | os.PathLike) -> StoredResult:
-    """Read a result directory; raises ``ValueError`` naming the file on any inconsistency."""
+def read_layers(directory: str | os.PathLike) -> StoredLayers:
+    """Read ``layers.npz`` and the ``display`` of ``result.json`` (other keys are not needed).
+
+    Raises ``FileNotFoundError`` for a missing folder or file and ``ValueError`` naming the
+    file (and key) for anything malformed or inconsistent.
+    """
     d = Path(directory)
+    if not d.is_dir():
+        raise FileNotFoundError(f"{d}: result directory does not exist")
     layers_path, meta_path = d / LAYERS_FILE, d / RESULT_FILE
     for p in (layers_path, meta_path):
         if not p.is_file():
             raise FileNotFoundError(f"{p}: missing (is {d} an optimize result directory?)")
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{meta_path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("display"), dict):
+        raise ValueError(f"{meta_path}: missing the 'display' table")
+    try:
         display = Display.from_dict(meta["display"])
-        geometry = geometry_from_dict(meta["geometry"])
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise ValueError(f"{meta_path}: malformed result description ({exc!r})") from None
+    except KeyError as exc:
+        raise ValueError(f"{meta_path}: display.{exc.args[0]} is missing") from None
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{meta_path}: invalid display ({exc})") from None
     try:
         with np.load(layers_path, allow_pickle=False) as z:
-            t = np.asarray(z["transmittance"], dtype=np.float32)
-    except KeyError:
-        raise ValueError(f"{layers_path}: has no 'transmittance' array") from None
-    expected = (display.layers, display.rows, display.cols)
-    if t.ndim != 4 or t.shape[:3] != expected:
-        raise ValueError(f"{layers_path}: transmittance has shape {t.shape}, result.json says {expected}")
+            if "transmittance" not in z.files:
+                raise ValueError(f"{layers_path}: has no 'transmittance' array (has: {', '.join(z.files)})")
+            t = np.asarray(z["transmittance"])
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise ValueError(f"{layers_path}: not a readable .npz file ({exc})") from None
+    if t.ndim != 4 or t.shape[-1] not in (1, 3) or not np.issubdtype(t.dtype, np.floating):
+        raise ValueError(f"{layers_path}: transmittance must be float (N, H, W, C) with C 1 or 3, "
+                         f"got {t.dtype} {t.shape}")
+    t = t.astype(np.float32, copy=False)
     require_finite_array(str(layers_path), t)
-    return StoredResult(display, geometry, t, meta)
+    if t.min() < 0 or t.max() > 1:
+        raise ValueError(f"{layers_path}: transmittance must lie within [0, 1]")
+    if t.shape[0] != display.layers:
+        raise ValueError(f"{meta_path}: display.layers is {display.layers} but {LAYERS_FILE} holds "
+                         f"{t.shape[0]} layers")
+    if t.shape[1:3] != (display.rows, display.cols):
+        raise ValueError(f"{meta_path}: display.resolution_px is [{display.rows}, {display.cols}] but "
+                         f"the masks in {LAYERS_FILE} are [{t.shape[1]}, {t.shape[2]}]")
+    return StoredLayers(display, t, meta)
+
+
+def read_result(directory: str | os.PathLike) -> StoredResult:
+    """Read a result directory including its light field geometry (what ``simulate`` needs)."""
+    stored = read_layers(directory)
+    meta_path = Path(directory) / RESULT_FILE
+    try:
+        geometry = geometry_from_dict(stored.meta["geometry"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{meta_path}: missing or invalid 'geometry' ({exc!r})") from None
+    return StoredResult(stored.display, geometry, stored.transmittance, stored.meta)
