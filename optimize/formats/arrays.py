@@ -1,0 +1,150 @@
+"""Arrays: ``.npy`` (memory-mapped, read a window at a time) and ``.npz``, shape
+``(U, V, S, T[, C])``, float values in [0, 1], linear; geometry in a JSON sidecar.
+
+The sidecar of ``lf.npz`` is ``lf.json``::
+
+    {"layered3d_light_field": 1, "shape": [U, V, S, T, C],
+     "geometry": {... PerspectiveGeometry / ObliqueGeometry.to_dict() ...},
+     "source": "where the light field came from", "geometry_source": "..."}
+
+Unknown keys are rejected. :func:`write_npz` writes any light field this way (bit-exact:
+float32 stored uncompressed), so a converted light field loads again with its geometry.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from optimize.atomic import atomic_path, write_text
+from optimize.formats.lazy import GeometryHint, LazyLightField
+from optimize.lightfield import LightField, geometry_from_dict
+
+SIDECAR_VERSION = 1
+_SIDECAR_KEYS = {"layered3d_light_field", "shape", "geometry", "source", "geometry_source"}
+
+
+def sidecar_path(path: str | os.PathLike) -> Path:
+    """``lf.npz`` → ``lf.json``."""
+    return Path(path).with_suffix(".json")
+
+
+class ArraySource:
+    """Views sliced from an array (a read-only memory map for ``.npy``)."""
+
+    def __init__(self, array: np.ndarray, name: str) -> None:
+        if array.ndim == 4:
+            array = array[..., None]
+        if array.ndim != 5:
+            raise ValueError(f"{name}: array must have shape (U, V, S, T[, C]), got {array.shape}")
+        if not np.issubdtype(array.dtype, np.floating):
+            raise ValueError(f"{name}: array must be floating point in [0, 1], "
+                             f"got dtype {array.dtype}")
+        if array.shape[4] not in (1, 3):
+            raise ValueError(f"{name}: light field must have 1 or 3 channels, got {array.shape[4]}")
+        if min(array.shape) < 1:
+            raise ValueError(f"{name}: light field has an empty axis, shape {array.shape}")
+        self.array = array
+        self.views = array.shape[:2]
+        self.resolution = array.shape[2:4]
+        self.channels = array.shape[4]
+
+    @cached_property
+    def stored_format(self) -> str:
+        """dtype of the array."""
+        return str(self.array.dtype)
+
+    def read(self, u_idx: np.ndarray, v_idx: np.ndarray, rows: slice, cols: slice) -> np.ndarray:
+        """Copy the window of each selected view (touching only those bytes of a memory map)."""
+        h = len(range(*rows.indices(self.resolution[0])))
+        w = len(range(*cols.indices(self.resolution[1])))
+        out = np.empty((len(u_idx), len(v_idx), h, w, self.channels), np.float32)
+        for a, i in enumerate(u_idx):
+            for b, j in enumerate(v_idx):
+                out[a, b] = self.array[int(i), int(j), rows, cols]
+        return out
+
+
+def _read_sidecar(path: Path, shape: tuple[int, ...]) -> GeometryHint | None:
+    side = sidecar_path(path)
+    if not side.is_file():
+        return None
+    try:
+        meta = json.loads(side.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{side}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("layered3d_light_field") != SIDECAR_VERSION:
+        raise ValueError(f"{side}: not a layered3d light field sidecar "
+                         f"(needs \"layered3d_light_field\": {SIDECAR_VERSION})")
+    unknown = sorted(set(meta) - _SIDECAR_KEYS)
+    if unknown:
+        raise ValueError(f"{side}: unknown keys {unknown}")
+    if "shape" in meta and tuple(meta["shape"]) != tuple(shape):
+        raise ValueError(f"{side}: says shape {meta['shape']} but {path.name} holds {list(shape)}")
+    if "geometry" not in meta:
+        return None
+    try:
+        geometry_from_dict(meta["geometry"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{side}: invalid geometry ({exc})") from None
+    return GeometryHint(meta["geometry"], source=str(side))
+
+
+def open_array(path: Path) -> LazyLightField:
+    """Open ``.npy`` (memory-mapped) or ``.npz`` (one array, or the one named ``lightfield``)."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    npy = path.suffix.lower() == ".npy"
+    try:
+        loaded = np.load(path, allow_pickle=False, mmap_mode="r" if npy else None)
+    except ValueError as exc:
+        raise ValueError(f"{path}: not a plain numeric array ({exc})") from None
+    except Exception as exc:
+        raise ValueError(f"{path}: cannot read array ({exc.__class__.__name__}: {exc})") from None
+    if isinstance(loaded, np.lib.npyio.NpzFile):
+        with loaded:
+            keys = list(loaded.keys())
+            key = next((k for k in ("lightfield", "light_field") if k in keys), None)
+            if key is None:
+                if len(keys) != 1:
+                    raise ValueError(f"{path}: holds arrays {keys}; "
+                                     "name the light field 'lightfield'")
+                key = keys[0]
+            try:
+                arr = loaded[key]
+            except ValueError as exc:
+                raise ValueError(f"{path}: not a plain numeric array ({exc})") from None
+            except Exception as exc:
+                raise ValueError(f"{path}: cannot read array {key!r} "
+                                 f"({exc.__class__.__name__}: {exc})") from None
+    else:
+        arr = loaded
+    source = ArraySource(arr, str(path))
+    shape = (*source.views, *source.resolution, source.channels)
+    hint = _read_sidecar(path, shape)
+    return LazyLightField(source, name=str(path), format="array", hint=hint,
+                          details={"memory_mapped": npy})
+
+
+def write_npz(path: str | os.PathLike, lf: LightField, source: str | None = None,
+              geometry_source: str | None = None) -> Path:
+    """Write ``lf`` to ``path`` (``.npz``, key ``lightfield``) and its geometry to the sidecar.
+
+    Both files are written atomically; returns the sidecar's path.
+    """
+    p = Path(path)
+    if p.suffix.lower() != ".npz":
+        raise ValueError(f"{p}: light fields are written as .npz")
+    with atomic_path(p) as tmp:
+        np.savez(tmp, lightfield=lf.data)
+    meta = {"layered3d_light_field": SIDECAR_VERSION, "shape": list(lf.data.shape),
+            "geometry": lf.geometry.to_dict(), "source": source or lf.name}
+    if geometry_source:
+        meta["geometry_source"] = geometry_source
+    side = sidecar_path(p)
+    write_text(side, json.dumps(meta, indent=2) + "\n")
+    return side
