@@ -18,6 +18,8 @@ from layered3d.errors import REPORTED_ERRORS
 #: Subcommand modules, in the order ``layered3d --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "layered3d.commands.demo",
+    "layered3d.commands.info",
+    "layered3d.commands.convert",
     "layered3d.commands.optimize_cmd",
     "layered3d.commands.simulate_cmd",
     "layered3d.commands.pdf",

@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import dataclass
 
 from layered3d.errors import UserError
 from optimize.display import Display
-from optimize.io import load_light_field
-from optimize.lightfield import Geometry, LightField, ObliqueGeometry, PerspectiveGeometry
+from optimize.formats import FORMATS, AxisRange, GeometryHint, LazyLightField, open_light_field
+from optimize.formats.arrays import ArraySource
+from optimize.formats.selection import scale_geometry
+from optimize.lightfield import Geometry, LightField, geometry_from_dict
 from optimize.scenes import SCENE_NAMES, SampleScene, sample_scene
 
 SAMPLE_PREFIX = "sample:"
@@ -49,16 +52,61 @@ def finite_float(text: str) -> float:
     return v
 
 
+def view_range(text: str) -> AxisRange:
+    """argparse type: ``FROM:STEP:TO`` (inclusive; parts may be empty)."""
+    try:
+        return AxisRange.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def pixel_range(text: str) -> tuple[int, int]:
+    """argparse type: ``A:B``, a half-open pixel range."""
+    parts = text.split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        a, b = int(parts[0]), int(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected A:B pixel range (e.g. 0:256), got {text!r}") from None
+    if not 0 <= a < b:
+        raise argparse.ArgumentTypeError(f"pixel range {text!r} must satisfy 0 <= A < B")
+    return a, b
+
+
 def add_input_options(p: argparse.ArgumentParser) -> None:
-    """Light field input and geometry options."""
+    """Light field input, selection and geometry options (shared by the commands that read one)."""
     p.add_argument("input", metavar="INPUT",
-                   help=f"image folder (views sorted by name, row-major), .npy/.npz array, or "
+                   help="image folder (generic with --grid, Stanford out_RR_CC_*.png, HCI "
+                        "input_CamNNN.png + parameters.cfg), Looking Glass quilt "
+                        "…_qs{cols}x{rows}a{aspect}.png, .npy/.npz array, or "
                         f"{SAMPLE_PREFIX}NAME for a built-in scene ({', '.join(SCENE_NAMES)})")
-    g = p.add_argument_group("light field geometry")
+    i = p.add_argument_group("input format and selection")
+    i.add_argument("--format", default="auto", choices=("auto", *FORMATS),
+                   help="input format (default: detected from the names)")
+    i.add_argument("--grid", nargs=2, type=positive_int, metavar=("U", "V"),
+                   help="views per column and per row of the grid (generic folders; sample "
+                        "scenes); checked against the views of other formats")
+    i.add_argument("--invert-u", action="store_true",
+                   help="reverse the view rows (image folders stored bottom to top)")
+    i.add_argument("--invert-v", action="store_true",
+                   help="reverse the view columns (image folders stored right to left)")
+    i.add_argument("--transpose-grid", action="store_true",
+                   help="files run down the columns of the grid instead of along the rows")
+    i.add_argument("--linear", action="store_true",
+                   help="image files hold linear values (default: 8/16-bit files are sRGB)")
+    i.add_argument("--angular", nargs="+", type=view_range, metavar="FROM:STEP:TO",
+                   help="keep views FROM, FROM+STEP, … up to TO (inclusive), view rows [columns]; "
+                        "parts may be empty (:2: = every other view)")
+    i.add_argument("--crop", nargs=2, type=pixel_range, metavar=("Y0:Y1", "X0:X1"),
+                   help="keep image rows Y0..Y1-1 and columns X0..X1-1 (source pixels)")
+    i.add_argument("--downsample", type=positive_int, default=1, metavar="K",
+                   help="average K×K pixel blocks (anti-aliased decimation; default 1)")
+    g = p.add_argument_group("light field geometry (of the stored light field; "
+                             "default: what the format carries)")
     g.add_argument("--projection", choices=("perspective", "oblique"),
-                   help="perspective (camera grid) or oblique (parallel views); required for files")
-    g.add_argument("--grid", nargs=2, type=positive_int, metavar=("U", "V"),
-                   help="views per column and per row of the grid (folders; sample scenes)")
+                   help="perspective (camera grid) or oblique (parallel views)")
     g.add_argument("--baseline", nargs="+", type=finite_float, metavar="MM",
                    help="camera grid extent, vertical [horizontal] (perspective)")
     g.add_argument("--camera-distance", type=finite_float, metavar="MM",
@@ -67,8 +115,6 @@ def add_input_options(p: argparse.ArgumentParser) -> None:
                    help="image plane size, height [width]; default: the layer size")
     g.add_argument("--fov", nargs="+", type=finite_float, metavar="DEG",
                    help="field of view from first to last view, vertical [horizontal] (oblique)")
-    g.add_argument("--linear", action="store_true",
-                   help="image files hold linear values (default: 8/16-bit files are sRGB)")
 
 
 def add_display_options(p: argparse.ArgumentParser) -> None:
@@ -89,7 +135,8 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
     """Solver options."""
     g = p.add_argument_group("solver")
     g.add_argument("--solver", default="sart", choices=("sart",), help="solver (default sart)")
-    g.add_argument("--iterations", type=int, default=50, metavar="N", help="iterations (default 50)")
+    g.add_argument("--iterations", type=int, default=50, metavar="N",
+                   help="iterations (default 50)")
     g.add_argument("--relaxation", type=finite_float, default=1.0, metavar="L",
                    help="SART relaxation λ in (0, 2) (default 1)")
     g.add_argument("--interp", choices=("nearest", "bilinear"), default="bilinear",
@@ -100,56 +147,175 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--target-psnr", type=finite_float, metavar="DB", help="stop at this PSNR")
 
 
-def _geometry_from_args(args: argparse.Namespace, base: Geometry | None) -> Geometry:
-    image_size = _pair("--image-size", args.image_size)
-    projection = args.projection or (base.kind if base is not None else None)
+@dataclass(frozen=True)
+class LoadedInput:
+    """What :func:`open_input` found: the light field, its display and where things came from."""
+
+    light_field: LightField
+    display: Display
+    scene: str
+    geometry_source: str
+    options: dict
+    notes: tuple[str, ...] = ()
+
+
+def _geometry_from_args(args: argparse.Namespace, hint: GeometryHint | None,
+                        ) -> tuple[Geometry | None, str, str | None]:
+    """Merge the format's geometry ``hint`` with explicit options (which win).
+
+    Returns ``(geometry or None, where it came from, what is missing or None)``.
+    """
+    values = dict(hint.values) if hint is not None else {}
+    projection = args.projection or values.get("projection")
+    if args.projection and values.get("projection") not in (None, args.projection):
+        values = {}  # another projection than the file's: none of its fields apply
+    from_file: list[str] = []
+    from_opts: list[str] = []
+
+    def pick(key: str, option: str, cli):
+        if cli is not None:
+            from_opts.append(option)
+            return list(cli) if isinstance(cli, tuple) else cli
+        if values.get(key) is not None:
+            from_file.append(key)
+            return values[key]
+        return None
+
+    image_size = pick("image_size_mm", "--image-size", _pair("--image-size", args.image_size))
     if projection is None:
-        raise UserError("--projection {perspective,oblique} is required for a light field file")
+        return None, "", "--projection {perspective,oblique} (and its parameters)"
     if projection == "perspective":
-        b = base if isinstance(base, PerspectiveGeometry) else None
-        baseline = _pair("--baseline", args.baseline) or (
-            (b.baseline_y_mm, b.baseline_x_mm) if b else None)
-        distance = args.camera_distance if args.camera_distance is not None else (
-            b.camera_distance_mm if b else None)
-        if baseline is None or distance is None:
-            raise UserError("perspective light fields need --baseline MM [MM] and --camera-distance MM")
         if args.fov is not None:
             raise UserError("--fov applies to oblique light fields; use --baseline for perspective")
-        return PerspectiveGeometry(baseline[0], baseline[1], distance,
-                                   image_size or (b.image_size_mm if b else None))
-    o = base if isinstance(base, ObliqueGeometry) else None
-    fov = _pair("--fov", args.fov) or ((o.fov_y_deg, o.fov_x_deg) if o else None)
-    if fov is None:
-        raise UserError("oblique light fields need --fov DEG [DEG]")
-    if args.baseline is not None or args.camera_distance is not None:
-        raise UserError("--baseline/--camera-distance apply to perspective light fields; use --fov")
-    return ObliqueGeometry(fov[0], fov[1], image_size or (o.image_size_mm if o else None))
+        baseline = pick("baseline_mm", "--baseline", _pair("--baseline", args.baseline))
+        distance = pick("camera_distance_mm", "--camera-distance", args.camera_distance)
+        positions = {} if args.baseline is not None else {
+            k: values[k] for k in ("camera_y_mm", "camera_x_mm") if values.get(k) is not None}
+        missing = [o for o, v in (("--baseline MM [MM]", baseline),
+                                  ("--camera-distance MM", distance)) if v is None]
+        d = {"projection": "perspective", "baseline_mm": baseline,
+             "camera_distance_mm": distance, "image_size_mm": image_size, **positions}
+    else:
+        if args.baseline is not None or args.camera_distance is not None:
+            raise UserError("--baseline/--camera-distance apply to perspective light fields; "
+                            "use --fov")
+        fov = pick("fov_deg", "--fov", _pair("--fov", args.fov))
+        angles = {} if args.fov is not None else {
+            k: values[k] for k in ("angle_y_deg", "angle_x_deg") if values.get(k) is not None}
+        missing = ["--fov DEG [DEG]"] if fov is None else []
+        d = {"projection": "oblique", "fov_deg": fov, "image_size_mm": image_size, **angles}
+    parts = []
+    if from_file and hint is not None:
+        parts.append(hint.source)
+    if from_opts or (args.projection and not from_file):
+        parts.append("options" + (f" ({', '.join(from_opts)})" if from_opts else ""))
+    source = " + ".join(parts) or "options"
+    if missing:
+        known = f" ({hint.source} gives the rest)" if from_file and hint is not None else ""
+        return None, source, f"{projection} light fields need {' and '.join(missing)}{known}"
+    try:
+        return geometry_from_dict(d), source, None
+    except ValueError as exc:
+        raise UserError(f"geometry: {exc}") from None
 
 
-def load_input(args: argparse.Namespace) -> tuple[LightField, Display, str]:
-    """Load INPUT and build the display from the options; returns ``(lf, display, scene name)``."""
-    scene: SampleScene | None = None
+def input_options(args: argparse.Namespace) -> dict:
+    """The input options as JSON-ready values (stored in result.json to reload the input)."""
+    ang = args.angular or []
+    if len(ang) > 2:
+        raise UserError(f"--angular takes one or two ranges, got {len(ang)}")
+
+    def fmt(r: AxisRange) -> str:
+        return f"{'' if r.start is None else r.start}:{r.step}:{'' if r.stop is None else r.stop}"
+
+    return {
+        "format": args.format, "grid": list(args.grid) if args.grid else None,
+        "linear": bool(args.linear), "invert_u": bool(args.invert_u),
+        "invert_v": bool(args.invert_v), "transpose": bool(args.transpose_grid),
+        "angular": [fmt(ang[0]), fmt(ang[-1])] if ang else None,
+        "crop": [*args.crop[0], *args.crop[1]] if args.crop else None,
+        "downsample": int(args.downsample),
+    }
+
+
+def open_lazy(source: str, options: dict) -> LazyLightField:
+    """Open ``source`` with stored :func:`input_options` and apply the selection."""
+    lazy = open_light_field(source, tuple(options["grid"]) if options.get("grid") else None,
+                            options.get("linear", False), invert_u=options.get("invert_u", False),
+                            invert_v=options.get("invert_v", False),
+                            transpose=options.get("transpose", False),
+                            format=options.get("format", "auto"))
+    ang = options.get("angular")
+    u, v = (AxisRange.parse(ang[0]), AxisRange.parse(ang[1])) if ang else (None, None)
+    crop = tuple(options["crop"]) if options.get("crop") else None
+    return lazy.select(u, v, crop, options.get("downsample", 1))
+
+
+def open_input_lazy(args: argparse.Namespace) -> tuple[LazyLightField, dict, SampleScene | None]:
+    """Open INPUT lazily with the selection options; ``(lazy, options, sample scene or None)``."""
+    options = input_options(args)
     if args.input.startswith(SAMPLE_PREFIX):
         name = args.input[len(SAMPLE_PREFIX):]
         views = tuple(args.grid) if args.grid else (7, 7)
-        res = _pair("--resolution", args.resolution)
-        scene = sample_scene(name, views, tuple(int(r) for r in res) if res else (128, 128))
+        res = _pair("--resolution", getattr(args, "resolution", None))
+        try:
+            scene = sample_scene(name, views, tuple(int(r) for r in res) if res else (128, 128))
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
         lf = scene.light_field
-        geometry = _geometry_from_args(args, lf.geometry)
-        if geometry != lf.geometry:
-            raise UserError("a sample scene's geometry is fixed; geometry options do not apply to it")
-        scene_name = args.input
+        lazy = LazyLightField(ArraySource(lf.data, args.input), name=args.input, format="sample",
+                              hint=GeometryHint(lf.geometry.to_dict(), "built-in scene"))
+        options = {**options, "grid": None}
     else:
-        geometry = _geometry_from_args(args, None)
-        lf = load_light_field(args.input, geometry, tuple(args.grid) if args.grid else None,
-                              linear=args.linear)
-        scene_name = lf.name
+        scene = None
+        lazy = open_light_field(args.input, tuple(args.grid) if args.grid else None, args.linear,
+                                invert_u=args.invert_u, invert_v=args.invert_v,
+                                transpose=args.transpose_grid, format=args.format)
+    ang = args.angular or []
+    crop = (*args.crop[0], *args.crop[1]) if args.crop else None
+    lazy = lazy.select(ang[0] if ang else None, ang[-1] if ang else None, crop, args.downsample)
+    return lazy, options, scene
+
+
+def resolve_geometry(args: argparse.Namespace, lazy: LazyLightField,
+                     ) -> tuple[Geometry | None, str, str | None]:
+    """Geometry of the selection from the format and the options (see _geometry_from_args)."""
+    full, source, missing = _geometry_from_args(args, lazy.hint)
+    if full is None:
+        return None, source, missing
+    try:
+        return lazy.geometry(full), source, None
+    except ValueError as exc:
+        raise UserError(f"{lazy.name}: {exc}") from None
+
+
+def open_input(args: argparse.Namespace) -> LoadedInput:
+    """Load INPUT (with selection), resolve its geometry and build the display."""
+    lazy, options, scene = open_input_lazy(args)
+    if scene is not None and any(getattr(args, k) is not None for k in (
+            "projection", "baseline", "camera_distance", "image_size", "fov")):
+        raise UserError("a sample scene's geometry is fixed; geometry options do not apply to it")
+    geometry, geo_source, missing = resolve_geometry(args, lazy)
+    if geometry is None:
+        raise UserError(f"{lazy.name}: {missing}")
+    notes: list[str] = [f"{lazy.name}: {w}" for w in lazy.warnings]
+    size_from_file = args.image_size is None and geometry.image_size_mm is not None
+    layer_size = _pair("--layer-size", args.layer_size)
+    if size_from_file and layer_size is not None and scene is None:
+        k = layer_size[1] / geometry.image_size_mm[1]
+        if abs(k - 1) > 1e-9:
+            geometry = scale_geometry(geometry, k)
+            geo_source += f", scaled ×{k:.4g} to the layer width"
+            notes.append(f"geometry scaled ×{k:.4g} so its image plane matches --layer-size "
+                         "(ray angles kept; give --image-size to place the image plane yourself)")
+    lf = lazy.materialise(geometry)
     s, t = lf.resolution
     base = scene.display if scene else None
     res = _pair("--resolution", args.resolution)
     rows, cols = (int(res[0]), int(res[1])) if res else (s, t)
-    size = _pair("--layer-size", args.layer_size) or geometry.image_size_mm or (
-        (base.height_mm, base.width_mm) if base else None)
+    size = layer_size or geometry.image_size_mm or (
+        (base.height_mm * s / scene.light_field.resolution[0],
+         base.width_mm * t / scene.light_field.resolution[1]) if base else None)
     if size is None:
         raise UserError("give the physical size: --layer-size MM [MM] or --image-size MM [MM]")
     try:
@@ -163,4 +329,11 @@ def load_input(args: argparse.Namespace) -> tuple[LightField, Display, str]:
         )
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    return lf, display, scene_name
+    return LoadedInput(lf, display, args.input if scene else lf.name, geo_source, options,
+                       tuple(notes))
+
+
+def load_input(args: argparse.Namespace) -> tuple[LightField, Display, str]:
+    """Load INPUT and build the display from the options; returns ``(lf, display, scene name)``."""
+    loaded = open_input(args)
+    return loaded.light_field, loaded.display, loaded.scene

@@ -77,13 +77,15 @@ def plan_summary(lf: LightField, display: Display, settings: SolveSettings) -> d
 
 
 def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_dir: str | Path,
-                 *, scene: str, input_desc: str,
+                 *, scene: str, input_desc: str, input_options: dict | None = None,
                  on_step: Callable[[Step], object] | None = None,
                  on_stage: Callable[[str], None] | None = None) -> dict:
     """Solve for the layers of ``lf`` on ``display`` and write every output to ``out_dir``.
 
     Returns the metrics written to ``metrics.json``. ``on_step`` receives every solver step
     (progress bars, early stop); ``on_stage`` a short text when a new stage begins.
+    ``input_options`` (format, grid, selection; see :func:`layered3d.options.input_options`)
+    are stored in ``result.json`` so that ``simulate`` can load the same input again.
     """
     stage = on_stage or (lambda _text: None)
     t_start = time.perf_counter()
@@ -153,6 +155,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "channels": lf.channels,
         "interpolation": settings.interpolation,
         "input": input_desc,
+        **({"input_options": input_options} if input_options else {}),
         "scene": scene,
         "solver": result.solver,
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),

@@ -6,7 +6,12 @@ import argparse
 import sys
 
 from layered3d.errors import UserError
-from layered3d.options import add_display_options, add_input_options, add_solver_options, load_input
+from layered3d.options import (
+    add_display_options,
+    add_input_options,
+    add_solver_options,
+    open_input,
+)
 from layered3d.pipeline import SolveSettings, plan_summary, run_optimize
 from layered3d.progress import solver_progress
 
@@ -35,9 +40,18 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
         raise UserError(str(exc)) from None
 
 
-def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str, input_desc: str) -> dict:
+def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str, input_desc: str,
+                     input_options: dict | None = None, geometry_source: str | None = None,
+                     notes: tuple[str, ...] = ()) -> dict:
     """Print the plan, run the pipeline with progress, print the outcome; returns metrics."""
     plan = plan_summary(lf, display, settings)
+    u, v = lf.views
+    s, t = lf.resolution
+    if geometry_source:
+        print(f"input: {u}×{v} views × {s}×{t} px × {lf.channels} channel(s); "
+              f"{lf.geometry.kind} geometry from {geometry_source}")
+    for note in notes:
+        print(f"note: {note}")
     print(f"plan: {plan['rays']:,} rays × {plan['channels']} channel(s), {plan['unknowns']:,} unknowns; "
           f"light field {plan['light_field_mb']:.0f} MB, estimated peak {plan['estimated_peak_mb']:.0f} MB; "
           f"{settings.solver}, {settings.iterations} iterations, {settings.interpolation}, "
@@ -45,6 +59,7 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str,
     on_step, close = solver_progress(settings.iterations, settings.solver.upper())
     try:
         metrics = run_optimize(lf, display, settings, out, scene=scene, input_desc=input_desc,
+                               input_options=input_options,
                                on_step=on_step,
                                on_stage=lambda text: print(f"  {text} …", file=sys.stderr, flush=True))
     finally:
@@ -63,6 +78,7 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str,
 def run(args: argparse.Namespace) -> int:
     """Run ``optimize``."""
     settings = settings_from_args(args)
-    lf, display, scene = load_input(args)
-    solve_and_report(lf, display, settings, args.out, scene, args.input)
+    loaded = open_input(args)
+    solve_and_report(loaded.light_field, loaded.display, settings, args.out, loaded.scene,
+                     args.input, loaded.options, loaded.geometry_source, loaded.notes)
     return 0

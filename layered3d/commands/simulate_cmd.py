@@ -17,9 +17,9 @@ import numpy as np
 
 from layered3d import images
 from layered3d.errors import UserError
+from layered3d.options import open_lazy
 from optimize.atomic import write_text
-from optimize.io import load_light_field
-from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry
+from optimize.lightfield import Geometry, LightField, ObliqueGeometry, PerspectiveGeometry
 from optimize.metrics import error_map, per_view_metrics
 from optimize.resultdir import read_result
 from optimize.scenes import sample_scene
@@ -62,15 +62,25 @@ def _novel_geometry(geometry: Geometry, y: float, x: float) -> Geometry:
 
 
 def _reload_input(meta: dict, geometry: Geometry):
-    """The input light field again, if it can be found; else ``None``."""
+    """The input light field again (with the selection it was solved with), if it can be
+    found; else ``None``."""
     src = meta.get("input", "")
     views = tuple(meta["views"])
     res = tuple(meta["resolution"])
+    options = meta.get("input_options")
     try:
         if src.startswith("sample:"):
+            if options and (options.get("angular") or options.get("crop")
+                            or options.get("downsample", 1) != 1):
+                return None  # the solved scene was a selection of a differently sized one
             return sample_scene(src[len("sample:"):], views, res).light_field
         if src and Path(src).exists():
-            return load_light_field(src, geometry, views)
+            if options is None:  # results written before input options were recorded
+                options = {"grid": list(views)} if Path(src).is_dir() else {}
+            lazy = open_lazy(src, options)
+            if lazy.views != views or lazy.resolution != res:
+                return None
+            return LightField(lazy.read_window(), geometry, name=src)
     except (ValueError, OSError):
         return None
     return None

@@ -69,6 +69,55 @@ class ArraySource:
         return out
 
 
+class NpyFileSource(ArraySource):
+    """A C-ordered ``.npy`` read by positioned file reads: a window of every view costs only
+    its own bytes of RAM (a memory map would also keep the pages it faults in — and the
+    kernel's read-around — resident, several times the window)."""
+
+    def __init__(self, path: Path, mapped: np.memmap) -> None:
+        super().__init__(mapped, str(path))
+        self.path = path
+        self.offset = int(mapped.offset)
+        self.dtype = mapped.dtype
+        self.array = None  # not kept: reads go through the file
+
+    @cached_property
+    def stored_format(self) -> str:
+        """dtype of the array."""
+        return str(self.dtype)
+
+    def read(self, u_idx: np.ndarray, v_idx: np.ndarray, rows: slice, cols: slice) -> np.ndarray:
+        """Read the window of each selected view row segment by row segment."""
+        s, t = self.resolution
+        c = self.channels
+        r0, r1, _ = rows.indices(s)
+        c0, c1, _ = cols.indices(t)
+        h, w = r1 - r0, c1 - c0
+        item = self.dtype.itemsize
+        out = np.empty((len(u_idx), len(v_idx), h, w, c), np.float32)
+        full_rows = c0 == 0 and c1 == t
+        buf = np.empty((h, w, c) if full_rows else (w, c), dtype=self.dtype)
+        with self.path.open("rb", buffering=0) as fh:
+            fd = fh.fileno()
+            for a, i in enumerate(u_idx):
+                for b, j in enumerate(v_idx):
+                    view_start = self.offset + (int(i) * self.views[1] + int(j)) * s * t * c * item
+                    if full_rows:
+                        _read_exact(fd, buf, view_start + r0 * t * c * item, self.path)
+                        out[a, b] = buf
+                        continue
+                    for r in range(h):
+                        _read_exact(fd, buf, view_start + ((r0 + r) * t + c0) * c * item, self.path)
+                        out[a, b, r] = buf
+        return out
+
+
+def _read_exact(fd: int, buf: np.ndarray, offset: int, path: Path) -> None:
+    n = os.preadv(fd, [memoryview(buf).cast("B")], offset)
+    if n != buf.nbytes:
+        raise ValueError(f"{path}: file is truncated (read {n} of {buf.nbytes} bytes at {offset})")
+
+
 def _read_sidecar(path: Path, shape: tuple[int, ...]) -> GeometryHint | None:
     side = sidecar_path(path)
     if not side.is_file():
@@ -123,7 +172,10 @@ def open_array(path: Path) -> LazyLightField:
                                  f"({exc.__class__.__name__}: {exc})") from None
     else:
         arr = loaded
-    source = ArraySource(arr, str(path))
+    if npy and isinstance(arr, np.memmap) and arr.flags.c_contiguous and hasattr(os, "preadv"):
+        source: ArraySource = NpyFileSource(path, arr)
+    else:
+        source = ArraySource(arr, str(path))
     shape = (*source.views, *source.resolution, source.channels)
     hint = _read_sidecar(path, shape)
     return LazyLightField(source, name=str(path), format="array", hint=hint,

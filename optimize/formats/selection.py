@@ -128,3 +128,26 @@ def select_geometry(geometry: Geometry, full_views: tuple[int, int], full_res: t
     assert isinstance(geometry, ObliqueGeometry)
     return replace(geometry, fov_y_deg=ext_y, fov_x_deg=ext_x, image_size_mm=size,
                    angle_y_deg=tuple(py.tolist()), angle_x_deg=tuple(px.tolist()))
+
+
+def scale_geometry(geometry: Geometry, factor: float) -> Geometry:
+    """Scale every length of ``geometry`` by ``factor`` (ray directions stay the same).
+
+    A light field captured at scene scale (the HCI benchmark's image plane is about a metre
+    wide) shows the same views on a display of another size when its geometry is scaled
+    uniformly: the rays keep their angles, depths scale with the factor.
+    """
+    if not factor > 0:
+        raise ValueError(f"geometry scale must be > 0, got {factor!r}")
+    size = None if geometry.image_size_mm is None else (
+        geometry.image_size_mm[0] * factor, geometry.image_size_mm[1] * factor)
+    if isinstance(geometry, ObliqueGeometry):
+        return replace(geometry, image_size_mm=size)
+    return replace(
+        geometry, baseline_y_mm=geometry.baseline_y_mm * factor,
+        baseline_x_mm=geometry.baseline_x_mm * factor,
+        camera_distance_mm=geometry.camera_distance_mm * factor, image_size_mm=size,
+        camera_y_mm=None if geometry.camera_y_mm is None else tuple(
+            c * factor for c in geometry.camera_y_mm),
+        camera_x_mm=None if geometry.camera_x_mm is None else tuple(
+            c * factor for c in geometry.camera_x_mm))

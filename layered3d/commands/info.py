@@ -1,0 +1,114 @@
+"""``layered3d info INPUT``: what a light field is, before solving it.
+
+Prints the detected format, grid, resolution, channels, bit depth, value range and dynamic
+range, the geometry and where it came from, the memory the selection needs as float32, and
+warnings (views of different exposure, saturated pixels, pixels darker than the minimum
+transmission). Takes the same input and selection options as ``optimize``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from layered3d.options import add_input_options, finite_float, open_input_lazy, resolve_geometry
+from optimize.formats.stats import exposure_outliers, light_field_stats
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``info`` subcommand."""
+    p = sub.add_parser("info", help="describe a light field: format, size, colour, geometry",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_input_options(p)
+    p.add_argument("--min-transmission", type=finite_float, default=0.01, metavar="T",
+                   help="report pixels darker than T (default 0.01)")
+    p.add_argument("--no-stats", action="store_true", help="do not read the pixels")
+    p.add_argument("--json", action="store_true", help="print the facts as JSON")
+    p.set_defaults(func=run)
+
+
+def describe(args: argparse.Namespace) -> dict:
+    """The facts ``info`` prints, as a JSON-ready dict."""
+    lazy, _options, _scene = open_input_lazy(args)
+    geometry, source, missing = resolve_geometry(args, lazy)
+    fmt = getattr(lazy.source, "stored_format", "float32")
+    facts: dict = {
+        "input": lazy.name, "format": lazy.format,
+        "views": list(lazy.views), "resolution": list(lazy.resolution),
+        "channels": lazy.channels, "bit_depth": fmt,
+        "colour": ("linear" if args.linear or not fmt.endswith("bit")
+                   else "sRGB, linearised on import"),
+        "memory_float32_mb": round(lazy.nbytes / 2**20, 2),
+        "geometry": geometry.to_dict() if geometry else None,
+        "geometry_source": source if geometry else None,
+        "geometry_missing": missing,
+        "details": {k: v for k, v in lazy.details.items() if k != "parameters"},
+        "warnings": list(lazy.warnings),
+    }
+    if lazy.is_selected:
+        facts["stored"] = {"views": list(lazy.full_views), "resolution": list(lazy.full_resolution)}
+    if not args.no_stats:
+        st = light_field_stats(lazy, dark_below=args.min_transmission)
+        facts["values"] = {"min": st.minimum, "max": st.maximum, "mean": round(st.mean, 6),
+                           "min_positive": st.min_positive,
+                           "dynamic_range_stops": (round(st.dynamic_range_stops, 2)
+                                                   if st.dynamic_range_stops is not None else None),
+                           "saturated_fraction": st.saturated_fraction,
+                           "dark_fraction": st.dark_fraction}
+        odd = exposure_outliers(st.view_means)
+        if odd:
+            worst = max(odd, key=lambda o: abs(o[2] - 1))
+            facts["warnings"].append(
+                f"{len(odd)} view(s) differ in mean brightness by more than 10% from the median "
+                f"(view {worst[0]},{worst[1]}: ×{worst[2]:.2f}): different exposure?")
+        if st.saturated_fraction > 0.001:
+            facts["warnings"].append(f"{100 * st.saturated_fraction:.1f}% of pixels are saturated "
+                                     "(clipped highlights look flat)")
+        if st.dark_fraction > 0.001:
+            facts["warnings"].append(
+                f"{100 * st.dark_fraction:.1f}% of pixels are darker than "
+                f"{args.min_transmission:g} "
+                "and will show the minimum transmission")
+    return facts
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``info``."""
+    f = describe(args)
+    if args.json:
+        print(json.dumps(f, indent=2))
+        return 0
+    u, v = f["views"]
+    s, t = f["resolution"]
+    print(f"input:       {f['input']}")
+    details = "".join(f"; {k} {val}" for k, val in f["details"].items())
+    print(f"format:      {f['format']}{details}")
+    line = f"grid:        {u}×{v} views, {s}×{t} px, {f['channels']} channel(s)"
+    if "stored" in f:
+        su, sv = f["stored"]["views"]
+        ss, st = f["stored"]["resolution"]
+        line += f" (selected from {su}×{sv} views, {ss}×{st} px)"
+    print(line)
+    print(f"samples:     {f['bit_depth']}, {f['colour']}")
+    if "values" in f:
+        val = f["values"]
+        dr = val["dynamic_range_stops"]
+        print(f"values:      {val['min']:.4g} … {val['max']:.4g} (mean {val['mean']:.4g}); "
+              f"dynamic range {'n/a' if dr is None else f'{dr:.1f} stops'}")
+    if f["geometry"]:
+        g = f["geometry"]
+        if g["projection"] == "perspective":
+            desc = (f"perspective, baseline {g['baseline_mm'][0]:.4g} × "
+                    f"{g['baseline_mm'][1]:.4g} mm, "
+                    f"camera distance {g['camera_distance_mm']:.4g} mm")
+        else:
+            desc = f"oblique, field of view {g['fov_deg'][0]:.4g} × {g['fov_deg'][1]:.4g}°"
+        if g["image_size_mm"]:
+            desc += f", image plane {g['image_size_mm'][0]:.4g} × {g['image_size_mm'][1]:.4g} mm"
+        print(f"geometry:    {desc} (from {f['geometry_source']})")
+    else:
+        print(f"geometry:    not known: {f['geometry_missing']}")
+    print(f"memory:      {f['memory_float32_mb']:.1f} MB as float32")
+    for w in f["warnings"]:
+        print(f"warning:     {w}")
+    return 0
