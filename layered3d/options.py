@@ -308,7 +308,7 @@ def open_input(args: argparse.Namespace) -> LoadedInput:
             geo_source += f", scaled ×{k:.4g} to the layer width"
             notes.append(f"geometry scaled ×{k:.4g} so its image plane matches --layer-size "
                          "(ray angles kept; give --image-size to place the image plane yourself)")
-    lf = lazy.materialise(geometry)
+    lf = LightField(lazy.read_window(), geometry, name=lazy.name)  # geometry is the selection's
     s, t = lf.resolution
     base = scene.display if scene else None
     res = _pair("--resolution", args.resolution)
