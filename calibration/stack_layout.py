@@ -1,0 +1,154 @@
+"""The assembled stack as the calibration sees it: sheets, depths and fiducial corners.
+
+Read from the fiducial sidecar that ``layered3d pdf`` writes (``masks.fiducials.json``, see
+``fab/README.md``). Marker corners are in the *layer frame* (mm, origin at the mask's top-left
+as the viewer sees it, x right, y down); ``z_mm`` grows toward the viewer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from calibration.errors import FiducialError
+from fab.fiducials import DICTIONARY_NAME
+from fab.mask_pdf import SIDECAR_FORMAT
+
+
+@dataclass(frozen=True)
+class SheetMarkers:
+    """One printed sheet of the stack and its markers.
+
+    Attributes
+    ----------
+    sheet
+        Index in the sidecar (0 = nearest the backlight).
+    layer, copy
+        Layer index (0-based) and copy (0, or 0/1 with double printing).
+    label
+        The label printed on the sheet (``"2/4"``, ``"2/4 b"``).
+    z_mm
+        Depth of the sheet.
+    markers
+        ``id -> (4, 2)`` corners in the layer frame (mm).
+    """
+
+    sheet: int
+    layer: int
+    copy: int
+    label: str
+    z_mm: float
+    markers: dict[int, np.ndarray]
+
+    @property
+    def name(self) -> str:
+        """Plain-words name, 1-based as printed: ``"layer 2"`` or ``"layer 2 sheet b"``."""
+        parts = self.label.split()
+        base = f"layer {self.layer + 1}"
+        return base + (f" sheet {parts[1]}" if len(parts) > 1 else "")
+
+
+@dataclass(frozen=True)
+class StackLayout:
+    """Every sheet of a stack with its fiducials."""
+
+    sheets: tuple[SheetMarkers, ...]
+    layer_size_mm: tuple[float, float]
+    marker_size_mm: float
+    source: str
+    dictionary: str = DICTIONARY_NAME
+
+    @property
+    def mask_centre_mm(self) -> np.ndarray:
+        """Centre of the mask in the layer frame ``(x, y)``: the pivot of rotation and scale."""
+        h, w = self.layer_size_mm
+        return np.array([w / 2, h / 2])
+
+    def owner_of(self) -> dict[int, int]:
+        """``marker id -> sheet index``."""
+        return {i: s.sheet for s in self.sheets for i in s.markers}
+
+    def sheet(self, index: int) -> SheetMarkers:
+        """The sheet with index ``index``."""
+        return self.sheets[index]
+
+
+def _fail(where: str, msg: str) -> FiducialError:
+    return FiducialError(f"{where}: {msg}")
+
+
+def parse_layout(data: object, source: str = "<memory>") -> StackLayout:
+    """Build a :class:`StackLayout` from sidecar JSON content (validated)."""
+    if not isinstance(data, dict) or data.get("format") != SIDECAR_FORMAT:
+        raise _fail(source, f"not a fiducial sidecar (format must be {SIDECAR_FORMAT!r}; "
+                            "`layered3d pdf` writes it next to the PDF)")
+    if data.get("dictionary") != DICTIONARY_NAME:
+        raise _fail(source, f"dictionary {data.get('dictionary')!r} is not {DICTIONARY_NAME}")
+    try:
+        h, w = (float(v) for v in data["layer_size_mm"])
+        msize = float(data["marker_size_mm"])
+        raw = data["sheets"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise _fail(source, f"missing or malformed key {exc}") from None
+    sheets = []
+    seen: set[int] = set()
+    for k, s in enumerate(raw):
+        try:
+            markers = {}
+            for m in s["markers"]:
+                mid = int(m["id"])
+                c = np.asarray(m["corners_mm"], dtype=np.float64)
+                if c.shape != (4, 2) or not np.all(np.isfinite(c)):
+                    raise _fail(source, f"sheets[{k}] marker {mid}: corners_mm must be 4 x 2")
+                if mid in seen:
+                    raise _fail(source, f"marker id {mid} appears on two sheets")
+                seen.add(mid)
+                markers[mid] = c
+            sheets.append(SheetMarkers(int(s.get("sheet", k)), int(s["layer"]),
+                                       int(s.get("copy", 0)), str(s.get("label", "")),
+                                       float(s["z_mm"]), markers))
+        except (KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, FiducialError):
+                raise
+            raise _fail(source, f"sheets[{k}]: missing or malformed key {exc}") from None
+    if not sheets:
+        raise _fail(source, "lists no sheets")
+    if [s.sheet for s in sheets] != list(range(len(sheets))):
+        raise _fail(source, "sheets must be numbered 0, 1, 2, ... in order")
+    return StackLayout(tuple(sheets), (h, w), msize, source)
+
+
+def load_layout(path: str | os.PathLike[str]) -> StackLayout:
+    """Read a fiducial sidecar (``masks.fiducials.json``)."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise _fail(str(p), f"not valid JSON ({exc})") from None
+    return parse_layout(data, str(p))
+
+
+def find_sidecar(result_dir: str | os.PathLike[str]) -> Path:
+    """The fiducial sidecar next to a result: ``masks.fiducials.json`` or the only
+    ``*.fiducials.json`` in ``result_dir``.
+
+    Raises
+    ------
+    FileNotFoundError
+        Naming the folder and saying how to pass the sidecar.
+    """
+    d = Path(result_dir)
+    default = d / "masks.fiducials.json"
+    if default.is_file():
+        return default
+    found = sorted(d.glob("*.fiducials.json"))
+    if len(found) == 1:
+        return found[0]
+    what = "none" if not found else ", ".join(p.name for p in found)
+    raise FileNotFoundError(
+        f"{d}: no single fiducial sidecar (*.fiducials.json) found ({what}); pass the one "
+        "`layered3d pdf` wrote next to the printed PDF with --fiducials")

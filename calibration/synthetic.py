@@ -1,0 +1,101 @@
+"""Synthetic stacks and photos with known answers (tests, examples, self-checks).
+
+A stack: an optimizer result folder (smooth random masks) and its mask PDF + fiducial sidecar
+written by :mod:`fab.mask_pdf`; a photo: :func:`calibration.render.render_view` of the printed
+sheets with known misalignments, then :func:`calibration.render.camera_effects`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from calibration.camera import CameraModel, pinhole
+from calibration.geometry import Misalignment, Pose
+from calibration.render import camera_effects, render_view, stack_textures, texture_resolution
+from calibration.stack_layout import StackLayout
+from optimize.display import Display
+from optimize.lightfield import PerspectiveGeometry
+from optimize.resultdir import write_layers, write_result_json
+
+
+def smooth_masks(n: int, rows: int, cols: int, rng: np.random.Generator,
+                 low: float = 0.25, channels: int = 1) -> np.ndarray:
+    """``(n, rows, cols, C)`` float32 masks: smooth random texture in ``[low, 1]``."""
+    out = np.empty((n, rows, cols, channels), np.float32)
+    for i in range(n):
+        for c in range(channels):
+            a = cv2.GaussianBlur(rng.random((rows, cols)).astype(np.float32), (0, 0), 2.0)
+            a = (a - a.min()) / max(float(a.max() - a.min()), 1e-6)
+            out[i, :, :, c] = low + (1 - low) * a
+    return out
+
+
+def write_stack_result(directory: str | os.PathLike[str], masks: np.ndarray,
+                       layer_size_mm: tuple[float, float], thickness_mm: float,
+                       camera_distance_mm: float = 400.0) -> Path:
+    """Write an optimizer result folder for ``masks`` (evenly spaced layers)."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    n, rows, cols, ch = masks.shape
+    display = Display(n, rows, cols, layer_size_mm[0], layer_size_mm[1], thickness_mm,
+                      min_transmission=float(max(1e-3, min(0.5, masks.min()))))
+    geom = PerspectiveGeometry(20.0, 20.0, camera_distance_mm)
+    write_layers(d / "layers.npz", masks)
+    write_result_json(d / "result.json", {
+        "display": display.to_dict(), "geometry": geom.to_dict(), "views": [3, 3],
+        "resolution": [rows, cols], "channels": ch, "interpolation": "bilinear",
+        "input": "synthetic", "scene": "synthetic-stack", "solver": {"name": "none"},
+        "created": "2024-01-01T00:00:00", "metrics": {},
+    })
+    return d
+
+
+def test_camera(width: int = 1280, height: int = 960, focal_px: float = 2600.0) -> CameraModel:
+    """A distortion-free camera for synthetic photos."""
+    return pinhole(focal_px, (width, height), source="synthetic camera")
+
+
+def orbit_poses(layout: StackLayout, distance_mm: float,
+                angles_deg: Sequence[tuple[float, float]], roll_deg: float = 0.0) -> list[Pose]:
+    """Cameras ``distance_mm`` from the mask centre, tilted by ``(about y, about x)`` degrees
+    (horizontal angle first: positive = camera to the right; vertical: positive = above)."""
+    c = layout.mask_centre_mm
+    poses = []
+    for ax, ay in angles_deg:
+        a, b = np.radians(ax), np.radians(ay)
+        d = np.array([np.sin(a) * np.cos(b), -np.sin(b), np.cos(a) * np.cos(b)])
+        centre = np.array([c[0], c[1], 0.0]) + distance_mm * d
+        poses.append(Pose.looking_at(centre, np.array([c[0], c[1], 0.0]), roll_deg))
+    return poses
+
+
+def stack_photo(layout: StackLayout, masks: np.ndarray | None, camera: CameraModel, pose: Pose,
+                misalignments: dict[int, Misalignment] | None, rng: np.random.Generator,
+                *, supersample: int = 2, occlude_sheets: Sequence[int] = (),
+                **effects: float | str) -> np.ndarray:
+    """A synthetic photo of a lit stack (uint8 sRGB unless ``encoding``/``bits`` say otherwise).
+
+    Parameters
+    ----------
+    occlude_sheets
+        Sheets whose markers are covered (rendered without markers): a layer that cannot be
+        found.
+    effects
+        Passed to :func:`calibration.render.camera_effects` (``blur_px``, ``noise``, ...).
+    """
+    ppm = texture_resolution(camera, pose, supersample, tuple(layout.mask_centre_mm))
+    planes = stack_textures(layout, masks, ppm, misalignments)
+    if occlude_sheets:
+        from dataclasses import replace
+
+        bare = StackLayout(tuple(replace(s, markers={}) if s.sheet in occlude_sheets else s
+                                 for s in layout.sheets), layout.layer_size_mm,
+                           layout.marker_size_mm, layout.source)
+        planes = stack_textures(bare, masks, ppm, misalignments)
+    linear = render_view(camera, pose, planes, supersample=supersample)
+    return camera_effects(linear, rng, **effects)  # type: ignore[arg-type]
