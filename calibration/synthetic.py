@@ -55,7 +55,7 @@ def write_stack_result(directory: str | os.PathLike[str], masks: np.ndarray,
     return d
 
 
-def test_camera(width: int = 1280, height: int = 960, focal_px: float = 2600.0) -> CameraModel:
+def synthetic_camera(width: int = 1280, height: int = 960, focal_px: float = 2600.0) -> CameraModel:
     """A distortion-free camera for synthetic photos."""
     return pinhole(focal_px, (width, height), source="synthetic camera")
 

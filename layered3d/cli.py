@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "layered3d.commands.pdf",
     "layered3d.commands.target",
     "layered3d.commands.printer_profile",
+    "layered3d.commands.check_alignment",
 )
 
 

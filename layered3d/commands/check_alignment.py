@@ -1,0 +1,157 @@
+"""``layered3d check-alignment PHOTO... --result DIR --camera camera.json --out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from calibration.alignment import Tolerance, check_alignment
+from calibration.annotate import annotate_photo
+from calibration.camera import camera_from_exif, load_camera
+from calibration.compare import compare_with_simulation
+from calibration.errors import CalibrationError
+from calibration.photo import decode, read_photo, write_photo
+from calibration.stack_layout import StackLayout, find_sidecar, load_layout
+from layered3d.errors import UserError
+from layered3d.images import ensure_dir, error_colours, write_error_png, write_srgb_png
+from optimize.atomic import write_text
+from optimize.colour import to_uint8_srgb
+from optimize.resultdir import read_result
+
+#: Difference maps are colour-mapped over [0, DIFF_MAX] (linear RMSE).
+DIFF_MAX = 0.1
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``check-alignment`` subcommand."""
+    p = subparsers.add_parser(
+        "check-alignment",
+        help="measure each layer's misalignment from photos of the lit stack",
+        description="Detect every layer's fiducials in the photos, estimate each camera pose "
+        "from the reference layer, fit every other layer's offset, rotation and scale with "
+        "parallax modelled, combine all photos, and compare each photo with the simulated "
+        "view. Writes alignment.json, annotated photos and comparison images to --out.",
+    )
+    p.add_argument("photos", nargs="+", metavar="PHOTO", help="photos of the lit stack")
+    p.add_argument("--result", required=True, metavar="RESULT_DIR",
+                   help="optimizer result folder the masks were printed from")
+    p.add_argument("--camera", metavar="JSON",
+                   help="camera.json from `layered3d camera-calibrate` (default: approximate "
+                   "intrinsics from the first photo's EXIF)")
+    p.add_argument("--focal-mm", type=float, help="focal length when EXIF lacks it")
+    p.add_argument("--sensor-width-mm", type=float, help="sensor width when EXIF lacks it")
+    p.add_argument("--fiducials", metavar="JSON",
+                   help="fiducial sidecar of the printed PDF (default: RESULT_DIR/"
+                   "masks.fiducials.json or the only *.fiducials.json there)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--encoding", default="srgb",
+                   help="how the photos encode light: srgb (JPEG, default), linear (RAW "
+                   "converted to linear 16-bit), gamma:G")
+    p.add_argument("--reference-layer", type=int, default=1, metavar="N",
+                   help="layer the others are measured against, as printed (1 = nearest the "
+                   "backlight, default)")
+    p.add_argument("--tolerance-mm", type=float, default=0.1, help="offset tolerance (mm)")
+    p.add_argument("--tolerance-deg", type=float, default=0.1, help="rotation tolerance (deg)")
+    p.add_argument("--tolerance-scale-pct", type=float, default=0.2,
+                   help="scale tolerance (percent)")
+    p.add_argument("--no-compare", action="store_true",
+                   help="skip the photo-against-simulation comparison")
+    p.set_defaults(func=run)
+
+
+def _check_layout(layout: StackLayout, layer_z: np.ndarray, result: str) -> None:
+    layers = {s.layer for s in layout.sheets}
+    if layers != set(range(len(layer_z))):
+        raise UserError(f"{layout.source}: describes layers {sorted(i + 1 for i in layers)} "
+                        f"but {result} has {len(layer_z)} layers; pass the sidecar of the PDF "
+                        "printed from this result (--fiducials)")
+    for s in layout.sheets:
+        if abs(s.z_mm - float(layer_z[s.layer])) > 1e-3:
+            raise UserError(f"{layout.source}: {s.name} is at z = {s.z_mm:g} mm but {result} "
+                            f"puts it at {float(layer_z[s.layer]):g} mm; sidecar and result "
+                            "do not belong together")
+
+
+def _stem(k: int, photo: str) -> str:
+    return f"{k:02d}_" + re.sub(r"[^A-Za-z0-9_-]+", "_", Path(photo).stem)[:40]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``layered3d check-alignment``."""
+    stored = read_result(args.result)
+    side = Path(args.fiducials) if args.fiducials else find_sidecar(args.result)
+    layout = load_layout(side)
+    _check_layout(layout, stored.display.layer_z, args.result)
+    ref_layer = args.reference_layer - 1
+    ref = [s.sheet for s in layout.sheets if s.layer == ref_layer]
+    if not ref:
+        raise UserError(f"--reference-layer {args.reference_layer}: the stack has layers "
+                        f"1–{stored.display.layers}")
+    if args.camera:
+        camera = load_camera(args.camera)
+    else:
+        camera = camera_from_exif(args.photos[0], focal_mm=args.focal_mm,
+                                  sensor_width_mm=args.sensor_width_mm)
+        print(f"note: no --camera given; {camera.note} (f = {camera.focal_px:.0f} px). "
+              "Calibrate with `layered3d camera-calibrate` for exact results.")
+    photos = [(p, read_photo(p)) for p in args.photos]
+    tol = Tolerance(args.tolerance_mm, args.tolerance_deg, args.tolerance_scale_pct)
+    report = check_alignment(photos, camera, layout, encoding=args.encoding, reference=ref[0],
+                             tolerance=tol,
+                             progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
+    out = ensure_dir(args.out)
+    data = report.to_dict()
+    data["result"] = str(args.result)
+    data["fiducials"] = str(side)
+    comparisons = []
+    for k, (name, img) in enumerate(photos):
+        stem = _stem(k, name)
+        write_photo(out / f"annotated_{stem}.png", annotate_photo(img, report, layout, k,
+                                                                  encoding=args.encoding))
+        if args.no_compare or name not in report.fit.photos:
+            continue
+        pose = report.fit.poses[report.fit.photos.index(name)]
+        try:
+            cmp_ = compare_with_simulation(decode(img, args.encoding), camera, pose, layout,
+                                           stored.transmittance, report.fit.misalignment)
+        except CalibrationError as exc:
+            print(f"warning: {name}: no comparison with the simulation: {exc}")
+            continue
+        write_srgb_png(out / f"simulated_{stem}.png", cmp_.simulated)
+        write_srgb_png(out / f"registered_{stem}.png", cmp_.photo_registered)
+        write_error_png(out / f"difference_{stem}.png", cmp_.difference, DIFF_MAX)
+        def rgb(v: np.ndarray) -> np.ndarray:
+            u = to_uint8_srgb(v)
+            return np.repeat(u, 3, axis=2) if u.shape[2] == 1 else u
+
+        side_by_side = np.concatenate([rgb(cmp_.photo_registered), rgb(cmp_.simulated),
+                                       error_colours(cmp_.difference, DIFF_MAX)], axis=1)
+        write_photo(out / f"compare_{stem}.png", side_by_side)
+        comparisons.append({"photo": name, **cmp_.summary()})
+    data["comparison"] = comparisons
+    write_text(out / "alignment.json", json.dumps(data, indent=1, allow_nan=False) + "\n")
+    used = len(report.fit.photos)
+    print(f"alignment of {len(layout.sheets)} sheets from {used} of {len(photos)} photo(s), "
+          f"reference {layout.sheet(report.reference).name}, corner rms "
+          f"{report.fit.rms_px:.2f} px:")
+    for s in report.sheets:
+        if s.misalignment is not None and s.status != "reference":
+            m, sd = s.misalignment, s.sigma
+            print(f"  {s.name}: x {m.dx_mm:+.3f} ± {sd.dx_mm:.3f} mm, y {m.dy_mm:+.3f} ± "
+                  f"{sd.dy_mm:.3f} mm, rotation {m.rotation_deg:+.3f} ± {sd.rotation_deg:.3f}°, "
+                  f"scale {100 * m.scale:+.3f} ± {100 * sd.scale:.3f} %  [{s.status}]")
+    print("corrections:")
+    for line in report.corrections():
+        print(f"  {line}")
+    for c in comparisons:
+        print(f"  {c['photo']}: photo vs simulation PSNR {c['psnr_db']:.2f} dB, SSIM "
+              f"{c['ssim']:.3f} ({'ECC' if c['ecc_used'] else 'markers only'})")
+    for n in report.notes:
+        print(f"note: {n}")
+    print(f"wrote {out / 'alignment.json'}")
+    return 0

@@ -1,0 +1,237 @@
+"""Alignment check on synthetic photos of a misaligned stack (issue 7, parts 2, 3 and 5)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from calibration.alignment import Tolerance, check_alignment, plain_words
+from calibration.alignment_fit import assign_markers
+from calibration.camera import CameraModel, pinhole
+from calibration.compare import compare_with_simulation, ssim
+from calibration.errors import CameraModelError, FiducialError
+from calibration.geometry import Misalignment, Pose, predict_fiducials
+from calibration.markers import normalize_ids, normalize_points
+from calibration.photo import decode
+from calibration.stack_layout import StackLayout, load_layout
+from calibration.synthetic import (
+    orbit_poses,
+    smooth_masks,
+    stack_photo,
+    synthetic_camera,
+    write_stack_result,
+)
+from fab.mask_pdf import write_mask_pdf
+from fab.profile import load_profile
+from fab.result_dir import load_result
+
+TRUE = {1: Misalignment(0.20, -0.10, 0.30, 0.002),
+        2: Misalignment(-0.40, 0.30, -0.50, -0.003),
+        3: Misalignment(0.05, 0.50, 0.10, 0.001)}
+#: (horizontal, vertical) camera angles; the second is 20° oblique
+VIEWS = [(0.0, 0.0), (20.0, 0.0), (-8.0, 10.0)]
+
+
+class Stack:
+    """A 4-layer stack (9 mm thick) with its sidecar, camera and photos."""
+
+    def __init__(self, root):
+        rng = np.random.default_rng(7)
+        self.masks = smooth_masks(4, 72, 96, rng)
+        self.result = write_stack_result(root / "result", self.masks, (36.0, 48.0), 9.0)
+        write_mask_pdf(load_result(self.result), load_profile("generic-inkjet"),
+                       root / "result" / "masks.pdf", sheet="A3")
+        self.sidecar = root / "result" / "masks.fiducials.json"
+        self.layout = load_layout(self.sidecar)
+        self.camera = synthetic_camera()
+        self.poses = orbit_poses(self.layout, 300.0, VIEWS)
+        self.photos = [(f"view{k}.png", stack_photo(self.layout, self.masks, self.camera, p,
+                                                    TRUE, rng))
+                       for k, p in enumerate(self.poses)]
+        self.rng = rng
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    return Stack(tmp_path_factory.mktemp("stack"))
+
+
+def _errors(report, truth):
+    out = {}
+    for s in report.sheets:
+        if s.status in ("ok", "out of tolerance"):
+            out[s.sheet] = s.misalignment.vector() - truth.get(s.sheet, Misalignment()).vector()
+    return out
+
+
+def _assert_acceptance(errs):
+    for sheet, e in errs.items():
+        assert abs(e[0]) <= 0.03 and abs(e[1]) <= 0.03, (sheet, e)
+        assert abs(e[2]) <= 0.05, (sheet, e)
+        assert abs(100 * e[3]) <= 0.05, (sheet, e)
+
+
+def test_three_viewpoints_recover_misalignment(stack):
+    report = check_alignment(stack.photos, stack.camera, stack.layout)
+    errs = _errors(report, TRUE)
+    assert sorted(errs) == [1, 2, 3]
+    _assert_acceptance(errs)
+    assert report.fit.rms_px < 1.0
+    assert len(report.fit.photos) == 3
+    # every sheet out of tolerance (offsets up to 0.5 mm): corrections in plain words
+    by = {s.sheet: s for s in report.sheets}
+    assert by[0].status == "reference"
+    assert by[2].status == "out of tolerance"
+    assert "move 0.40 mm right" in by[2].advice and "rotate 0.50° clockwise" in by[2].advice
+    # uncertainty from the joint fit and from the spread of per-photo estimates
+    for s in (1, 2, 3):
+        assert 0 < by[s].sigma.dx_mm < 0.03 and by[s].spread is not None
+    d = report.to_dict()
+    assert d["sheets"][2]["misalignment"]["dx_mm"] == pytest.approx(-0.40, abs=0.03)
+    assert len(d["photos"]) == 3 and all(p["used"] for p in d["photos"])
+
+
+def test_each_photo_alone_including_the_oblique_one(stack):
+    for k, photo in enumerate(stack.photos):
+        report = check_alignment([photo], stack.camera, stack.layout)
+        _assert_acceptance(_errors(report, TRUE))
+        assert report.fit.poses[0].centre_stack()[2] > 250
+        if k == 1:  # the 20° view: the camera sits to the right
+            c = report.fit.poses[0].centre_stack() - [*stack.layout.mask_centre_mm, 0]
+            assert np.degrees(np.arctan2(c[0], c[2])) == pytest.approx(20.0, abs=0.5)
+
+
+def test_aligned_stack_seen_obliquely_reports_no_misalignment(stack):
+    pose = orbit_poses(stack.layout, 300.0, [(22.0, 0.0)])[0]
+    photo = stack_photo(stack.layout, stack.masks, stack.camera, pose, None, stack.rng)
+    report = check_alignment([("oblique.png", photo)], stack.camera, stack.layout)
+    errs = _errors(report, {})
+    assert sorted(errs) == [1, 2, 3]
+    for e in errs.values():
+        assert np.hypot(e[0], e[1]) <= 0.03
+    assert all(s.status in ("ok", "reference") for s in report.sheets)
+    # the parallax a model without depths would mistake for misalignment is large
+    flat = StackLayout(tuple(replace(s, z_mm=0.0) for s in stack.layout.sheets),
+                       stack.layout.layer_size_mm, stack.layout.marker_size_mm, "flat")
+    naive = check_alignment([("oblique.png", photo)], stack.camera, flat)
+    worst = max(abs(s.misalignment.dx_mm) for s in naive.sheets if s.misalignment is not None)
+    assert worst > 0.5
+
+
+def test_occluded_layer_gives_partial_results(stack):
+    photo = stack_photo(stack.layout, stack.masks, stack.camera, stack.poses[0], TRUE,
+                        stack.rng, occlude_sheets=(2,))
+    report = check_alignment([("covered.png", photo)], stack.camera, stack.layout)
+    by = {s.sheet: s for s in report.sheets}
+    assert by[2].status == "not found" and by[2].markers_found == 0
+    assert "layer 3: not measured: 0 of its 10 markers found" in by[2].advice
+    errs = _errors(report, TRUE)
+    assert sorted(errs) == [1, 3]
+    _assert_acceptance(errs)
+
+
+def test_missing_reference_falls_back_and_says_so(stack):
+    photo = stack_photo(stack.layout, stack.masks, stack.camera, stack.poses[0], None,
+                        stack.rng, occlude_sheets=(0,))
+    report = check_alignment([("noref.png", photo)], stack.camera, stack.layout)
+    assert report.reference != 0
+    assert any("reference layer 1 not found" in n for n in report.notes)
+
+
+def test_no_fiducials_is_a_clear_error(stack):
+    blank = np.full((960, 1280), 200, np.uint8)
+    with pytest.raises(FiducialError, match=r"blank.png: no fiducial markers found.*"
+                                            r"backlight is on"):
+        check_alignment([("blank.png", blank)], stack.camera, stack.layout)
+
+
+def test_photo_of_another_stack_is_a_clear_error(stack):
+    shifted = StackLayout(tuple(replace(s, markers={i + 100: c for i, c in s.markers.items()})
+                                for s in stack.layout.sheets), stack.layout.layer_size_mm,
+                          stack.layout.marker_size_mm, "other.fiducials.json")
+    with pytest.raises(FiducialError, match="none of them belongs to this stack"):
+        check_alignment(stack.photos[:1], stack.camera, shifted)
+
+
+def test_intrinsics_for_another_image_size_are_a_clear_error(stack):
+    cam = pinhole(2600.0, (1920, 1080), source="camera.json")
+    with pytest.raises(CameraModelError, match=r"view0.png: photo is 1280 x 960 px but the "
+                                               r"intrinsics \(camera.json\) are for 1920 x 1080"):
+        check_alignment(stack.photos[:1], cam, stack.layout)
+
+
+def test_plain_words_give_the_correction():
+    tol = Tolerance()
+    w = plain_words("layer 3", Misalignment(-0.21, 0.0, -0.08 * 2, 0.0), tol, None)
+    assert w == "layer 3: move 0.21 mm right, rotate 0.16° counter-clockwise" or \
+        w.startswith("layer 3: move 0.21 mm right")
+    assert "clockwise" in plain_words("layer 2", Misalignment(0.0, 0.3, 0.5, 0.0), tol, None)
+    assert "move 0.30 mm up" in plain_words("layer 2", Misalignment(0.0, 0.3, 0.0, 0.0), tol,
+                                            None)
+    ok = plain_words("layer 2", Misalignment(0.02, -0.01, 0.01, 0.0), tol, None)
+    assert "within tolerance" in ok
+
+
+def test_clockwise_means_clockwise_on_screen():
+    # a positive rotation moves the point right of the centre downward (y down): clockwise
+    m = Misalignment(rotation_deg=10.0)
+    p = m.apply(np.array([[10.0, 0.0]]), np.zeros(2))[0]
+    assert p[0] > 0 and p[1] > 0
+
+
+def test_prediction_models_parallax():
+    cam = synthetic_camera()
+    pose = Pose.looking_at(np.array([100.0, 0.0, 300.0]), np.zeros(3))
+    near = predict_fiducials(cam, pose, np.zeros((1, 2)), 5.0)
+    far = predict_fiducials(cam, pose, np.zeros((1, 2)), -5.0)
+    # the same (x, y) 10 mm nearer the camera (to the right) appears shifted by the parallax
+    # of eq. 2.5, about 10 mm * tan(angle), seen at the camera's scale
+    shift_mm = 10.0 * 100.0 / 300.0  # geometric parallax on the display plane
+    px_per_mm = cam.focal_px / np.hypot(100, 300)
+    assert abs(abs(near[0, 0] - far[0, 0]) - shift_mm * px_per_mm) < 0.25 * shift_mm * px_per_mm
+
+
+def test_opencv_shapes_are_normalised():
+    assert normalize_ids(None).shape == (0,)
+    assert normalize_ids([]).shape == (0,)
+    assert normalize_ids(np.array([[3], [5]])).tolist() == [3, 5]
+    assert normalize_ids(np.array([3, 5])).tolist() == [3, 5]
+    assert normalize_points(None).shape == (0, 2)
+    assert normalize_points(np.zeros((4, 1, 2))).shape == (4, 2)
+    assert normalize_points(np.zeros((4, 2))).shape == (4, 2)
+
+
+def test_assign_markers_reports_unknown_ids(stack):
+    det = {0: np.zeros((4, 2)), 1: np.ones((4, 2)), 240: np.ones((4, 2))}
+    obs = assign_markers(stack.layout, det, "x.png")
+    assert obs.unknown_ids == (240,) and sum(len(v) for v in obs.by_sheet.values()) == 2
+
+
+def test_photo_against_simulation(stack):
+    report = check_alignment(stack.photos, stack.camera, stack.layout)
+    name, img = stack.photos[1]
+    pose = report.fit.poses[report.fit.photos.index(name)]
+    c = compare_with_simulation(decode(img), stack.camera, pose, stack.layout, stack.masks,
+                                report.fit.misalignment)
+    assert c.ecc_used and c.ecc_shift_px < 1.0 and c.ecc_correlation > 0.95
+    assert c.markers_matched >= 20
+    assert c.psnr_db > 35.0 and c.ssim > 0.9
+    assert 0.7 < c.gain_mean < 1.0  # exposure 0.85 with vignetting
+    assert c.difference.shape == c.region.shape and np.isfinite(c.difference).all()
+    # the same photo against a simulation without the fitted misalignment matches worse
+    c0 = compare_with_simulation(decode(img), stack.camera, pose, stack.layout, stack.masks,
+                                 None)
+    assert c0.psnr_db < c.psnr_db - 3.0
+
+
+def test_ssim_of_identical_and_different_images(rng):
+    a = rng.random((64, 64))
+    assert ssim(a, a) == pytest.approx(1.0)
+    assert ssim(a, rng.random((64, 64))) < 0.2
+
+
+def test_camera_model_rejects_bad_matrix():
+    with pytest.raises(CameraModelError, match="fx, fy > 0"):
+        CameraModel(np.diag([0.0, 1.0, 1.0]), np.zeros(5), (10, 10))
