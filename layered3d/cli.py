@@ -23,6 +23,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "layered3d.commands.pdf",
     "layered3d.commands.target",
     "layered3d.commands.printer_profile",
+    "layered3d.commands.charuco_board",
+    "layered3d.commands.camera_calibrate",
     "layered3d.commands.check_alignment",
 )
 
