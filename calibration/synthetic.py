@@ -8,7 +8,7 @@ sheets with known misalignments, then :func:`calibration.render.camera_effects`.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import cv2
@@ -16,7 +16,14 @@ import numpy as np
 
 from calibration.camera import CameraModel, pinhole
 from calibration.geometry import Misalignment, Pose
-from calibration.render import camera_effects, render_view, stack_textures, texture_resolution
+from calibration.render import (
+    PlaneTexture,
+    add_marker_coverage,
+    camera_effects,
+    render_view,
+    stack_textures,
+    texture_resolution,
+)
 from calibration.stack_layout import StackLayout
 from optimize.display import Display
 from optimize.lightfield import PerspectiveGeometry
@@ -99,3 +106,70 @@ def stack_photo(layout: StackLayout, masks: np.ndarray | None, camera: CameraMod
         planes = stack_textures(bare, masks, ppm, misalignments)
     linear = render_view(camera, pose, planes, supersample=supersample)
     return camera_effects(linear, rng, **effects)  # type: ignore[arg-type]
+
+
+def printed_target(meta: dict, transmittance_for: Callable[[float], float],
+                   psf_sigma_px: float, px_per_mm: float, film: float = 0.92,
+                   ink: float | None = None) -> PlaneTexture:
+    """The calibration target as printed: a transmittance texture of the whole page.
+
+    Parameters
+    ----------
+    meta
+        The target sidecar (:func:`fab.target.write_target`).
+    transmittance_for
+        The printer's true tone curve: printed value → transmittance relative to the film.
+    psf_sigma_px
+        True Gaussian ink spread in printer pixels (applied to absorbance).
+    film
+        Transmittance of the unprinted film.
+    ink
+        Transmittance of full ink (default ``transmittance_for(0)``).
+    """
+    from fab.fiducials import marker_bits
+    from fab.target import knife_edge
+
+    pw, ph = meta["page_size_mm"]
+    cols, rows = round(pw * px_per_mm), round(ph * px_per_mm)
+    absorb = np.zeros((rows, cols), np.float64)
+    a_ink = -np.log(ink if ink is not None else transmittance_for(0.0))
+    for p in meta["patches"]:
+        if p["channel"] != "gray":
+            continue
+        x, y, w, h = (v * px_per_mm for v in p["rect_mm"])
+        cover = np.zeros((rows, cols), np.float64)
+        add_marker_coverage(cover, np.ones((1, 1), bool), x, y, max(w, h))
+        absorb += cover * -np.log(transmittance_for(float(p["value"])))
+    pitch = 25.4 / float(meta["profile"]["dpi"])
+    for s in meta["spread_patterns"]:
+        if s["name"] != "knife_edge":
+            continue
+        x, y, w, _ = s["rect_mm"]
+        n = round(w / pitch)
+        bits = knife_edge(n) < 128
+        cover = np.zeros((rows, cols), np.float64)
+        add_marker_coverage(cover, bits, x * px_per_mm, y * px_per_mm, w * px_per_mm)
+        absorb += cover * a_ink
+    for m in meta["markers"]:
+        c = np.asarray(m["corners_mm"])
+        cover = np.zeros((rows, cols), np.float64)
+        add_marker_coverage(cover, marker_bits(int(m["id"])), c[0, 0] * px_per_mm,
+                            c[0, 1] * px_per_mm, (c[1, 0] - c[0, 0]) * px_per_mm)
+        absorb += cover * a_ink
+    if psf_sigma_px > 0:
+        absorb = cv2.GaussianBlur(absorb, (0, 0), psf_sigma_px * pitch * px_per_mm)
+    img = (film * np.exp(-absorb)).astype(np.float32)[..., None]
+    return PlaneTexture(img, (0.0, 0.0), px_per_mm, 0.0, outside=1.0)
+
+
+def target_photos(meta: dict, transmittance_for: Callable[[float], float], psf_sigma_px: float,
+                  camera: CameraModel, pose: Pose, rng: np.random.Generator,
+                  **effects: float | str) -> tuple[np.ndarray, np.ndarray]:
+    """Synthetic photos of the printed target over the backlight and of the bare backlight."""
+    ppm = texture_resolution(camera, pose, 2, (meta["page_size_mm"][0] / 2,
+                                               meta["page_size_mm"][1] / 2))
+    tex = printed_target(meta, transmittance_for, psf_sigma_px, ppm)
+    lit = render_view(camera, pose, [tex], supersample=2)
+    flat = np.ones_like(lit)
+    return (camera_effects(lit, rng, **effects),  # type: ignore[arg-type]
+            camera_effects(flat, rng, **effects))  # type: ignore[arg-type]
