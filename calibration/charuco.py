@@ -22,9 +22,9 @@ from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
 from calibration.markers import detect_charuco
 from calibration.render import PlaneTexture
-from fab.atomic import write_bytes_atomic
 from fab.pdf_tools import PageCanvas, finish_pdf
 from fab.sheet import parse_sheet
+from optimize.atomic import write_bytes
 
 BOARD_FORMAT = "layered3d-charuco-board"
 BOARD_DICTIONARY = "DICT_5X5_250"
@@ -134,7 +134,7 @@ def write_board_pdf(spec: BoardSpec, out_path: str | os.PathLike[str], *, sheet:
              "square with calipers; mount flat.", 6.5, "center")
     jp = Path(json_path) if json_path is not None else Path(out_path).with_suffix(".json")
     blob = (json.dumps(spec.to_dict(Path(out_path).name), indent=1) + "\n").encode()
-    finish_pdf(doc.save_bytes(), out_path, before_replace=lambda: write_bytes_atomic(jp, blob))
+    finish_pdf(doc.save_bytes(), out_path, before_replace=lambda: write_bytes(jp, blob))
     return jp
 
 
