@@ -15,6 +15,8 @@ from optimize.display import Display
 from optimize.io import load_light_field
 from optimize.lightfield import Geometry, LightField, ObliqueGeometry, PerspectiveGeometry
 from optimize.scenes import SCENE_NAMES, SampleScene, sample_scene
+from optimize.solvers.registry import SOLVER_NAMES
+from optimize.solvers.subsets import ORDERINGS
 
 SAMPLE_PREFIX = "sample:"
 
@@ -85,13 +87,25 @@ def add_display_options(p: argparse.ArgumentParser) -> None:
                    help="darkest printable transmittance, in (0, 1) (default 0.01)")
 
 
-def add_solver_options(p: argparse.ArgumentParser) -> None:
-    """Solver options."""
+def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -> None:
+    """Solver options (``choose_solver=False`` leaves out ``--solver``)."""
     g = p.add_argument_group("solver")
-    g.add_argument("--solver", default="sart", choices=("sart",), help="solver (default sart)")
-    g.add_argument("--iterations", type=int, default=50, metavar="N", help="iterations (default 50)")
-    g.add_argument("--relaxation", type=finite_float, default=1.0, metavar="L",
-                   help="SART relaxation λ in (0, 2) (default 1)")
+    if choose_solver:
+        g.add_argument("--solver", default="sart", choices=SOLVER_NAMES,
+                       help="solver (default sart)")
+    g.add_argument("--iterations", type=int, default=50, metavar="N",
+                   help="iterations (default 50)")
+    g.add_argument("--relaxation", type=finite_float, metavar="L",
+                   help="relaxation: λ in (0, 2) for sart, os-sart and the SART warm start of "
+                        "transmittance; step in (0, 1] for fista (default 1)")
+    g.add_argument("--tolerance", type=finite_float, metavar="TOL",
+                   help="stop once the relative change of the layers falls below TOL")
+    g.add_argument("--subsets", type=positive_int, metavar="N",
+                   help="os-sart: number of view subsets (default min(3, view rows))")
+    g.add_argument("--ordering", choices=ORDERINGS,
+                   help="os-sart: subset ordering (default angular-distance)")
+    g.add_argument("--warm-start", type=int, metavar="N",
+                   help="transmittance: SART iterations before L-BFGS-B (default 5)")
     g.add_argument("--interp", choices=("nearest", "bilinear"), default="bilinear",
                    help="ray–layer interpolation (default bilinear)")
     g.add_argument("--projector", choices=("matrix-free", "explicit"), default="matrix-free",
@@ -164,3 +178,25 @@ def load_input(args: argparse.Namespace) -> tuple[LightField, Display, str]:
     except ValueError as exc:
         raise UserError(str(exc)) from None
     return lf, display, scene_name
+
+
+#: Solver options of the command line, per option destination: (solver, keyword).
+SOLVER_OPTION_FLAGS = {"subsets": ("os-sart", "subsets"), "ordering": ("os-sart", "ordering"),
+                       "warm_start": ("transmittance", "warm_start")}
+
+
+def solver_options_from_args(args: argparse.Namespace, solvers: list[str]) -> dict[str, dict]:
+    """Per solver name, the solver-specific options given on the command line.
+
+    Raises :class:`UserError` if an option belongs to none of ``solvers``.
+    """
+    out: dict[str, dict] = {name: {} for name in solvers}
+    for dest, (solver, key) in SOLVER_OPTION_FLAGS.items():
+        value = getattr(args, dest, None)
+        if value is None:
+            continue
+        if solver not in solvers:
+            flag = "--" + dest.replace("_", "-")
+            raise UserError(f"{flag} applies to the {solver} solver only")
+        out[solver][key] = value
+    return out

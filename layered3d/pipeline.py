@@ -6,7 +6,7 @@ import datetime as _dt
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -17,33 +17,50 @@ from optimize.atomic import write_text
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
-from optimize.problem import prepare_problem
-from optimize.projector import make_projector
+from optimize.problem import Problem, prepare_problem
+from optimize.projector import Projector, make_projector
 from optimize.rays import Interpolation
 from optimize.resultdir import LAYERS_FILE, RESULT_FILE, write_layers, write_result_json
 from optimize.solvers.base import Step, StopRules
-from optimize.solvers.sart import sart, validate_relaxation
+from optimize.solvers.registry import SOLVER_NAMES, check_options, get_solver, run_solver
 
-SOLVERS = ("sart",)
+SOLVERS = SOLVER_NAMES
 
 
 @dataclass(frozen=True)
 class SolveSettings:
-    """How to solve: solver, stopping rules, interpolation and projector implementation."""
+    """How to solve: solver, stopping rules, interpolation and projector implementation.
+
+    ``relaxation`` ``None`` means the solver's default; ``options`` are solver-specific
+    keyword options (see :data:`optimize.solvers.registry.SOLVERS`).
+    """
 
     solver: str = "sart"
     iterations: int = 50
-    relaxation: float = 1.0
+    relaxation: float | None = None
     interpolation: Interpolation = "bilinear"
     projector: str = "matrix-free"
     time_budget: float | None = None
     target_psnr: float | None = None
+    tolerance: float | None = None
+    options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.solver not in SOLVERS:
-            raise ValueError(f"unknown solver {self.solver!r}; choose one of {', '.join(SOLVERS)}")
-        validate_relaxation(self.relaxation)
-        StopRules(self.iterations, self.time_budget, self.target_psnr)
+        get_solver(self.solver).check_relaxation(self.relaxation)
+        check_options(self.solver, self.options)
+        self.rules()
+
+    def rules(self) -> StopRules:
+        """The stopping rules."""
+        return StopRules(self.iterations, self.time_budget, self.target_psnr, self.tolerance)
+
+
+def setup_problem(lf: LightField, display: Display,
+                  settings: SolveSettings) -> tuple[Projector, Problem]:
+    """Build the projector and the problem of ``lf`` on ``display``."""
+    proj = make_projector(lf.geometry, display, lf.views, lf.resolution, settings.interpolation,
+                          settings.projector)
+    return proj, prepare_problem(proj, lf.data)
 
 
 def report_views(views: tuple[int, int]) -> list[tuple[int, int]]:
@@ -89,13 +106,12 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     t_start = time.perf_counter()
     out = images.ensure_dir(out_dir)
     stage("setting up the projector")
-    proj = make_projector(lf.geometry, display, lf.views, lf.resolution, settings.interpolation,
-                          settings.projector)
-    problem = prepare_problem(proj, lf.data)
+    proj, problem = setup_problem(lf, display, settings)
     setup_seconds = time.perf_counter() - t_start
     stage("solving")
-    rules = StopRules(settings.iterations, settings.time_budget, settings.target_psnr)
-    result = sart(problem, rules=rules, relaxation=settings.relaxation, callback=on_step)
+    result = run_solver(settings.solver, problem, rules=settings.rules(),
+                        relaxation=settings.relaxation, callback=on_step,
+                        options=settings.options)
     del problem  # frees the log-domain target before the simulation allocates its light field
     stage("simulating and writing outputs")
     alpha = result.absorbance

@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Callable
 
 from optimize.solvers.base import Step
 
 
-def solver_progress(total: int, label: str = "SART") -> tuple[Callable[[Step], object], Callable[[], None]]:
-    """Return ``(callback, close)``: the callback updates a bar with iteration and PSNR."""
+def solver_progress(total: int | None, label: str = "SART"
+                    ) -> tuple[Callable[[Step], object], Callable[[], None]]:
+    """Return ``(callback, close)``: the callback updates a bar with iteration and PSNR.
+
+    ``total`` ``None`` (a time-budgeted solve) shows a counter, and off a terminal prints a
+    line about once a second.
+    """
     if sys.stderr.isatty():
         from tqdm import tqdm
 
@@ -21,6 +27,18 @@ def solver_progress(total: int, label: str = "SART") -> tuple[Callable[[Step], o
             bar.set_postfix(psnr=f"{step.psnr_db:.2f} dB", refresh=False)
 
         return on_step, bar.close
+
+    if total is None:
+        last = [time.perf_counter()]
+
+        def on_step_timed(step: Step) -> None:
+            now = time.perf_counter()
+            if step.iteration == 0 or now - last[0] >= 1.0:
+                last[0] = now
+                print(f"  {label} iteration {step.iteration:4d}: {step.psnr_db:6.2f} dB "
+                      f"after {step.seconds:.2f} s", file=sys.stderr, flush=True)
+
+        return on_step_timed, lambda: None
 
     every = max(1, total // 5)
 

@@ -6,7 +6,13 @@ import argparse
 import sys
 
 from layered3d.errors import UserError
-from layered3d.options import add_display_options, add_input_options, add_solver_options, load_input
+from layered3d.options import (
+    add_display_options,
+    add_input_options,
+    add_solver_options,
+    load_input,
+    solver_options_from_args,
+)
 from layered3d.pipeline import SolveSettings, plan_summary, run_optimize
 from layered3d.progress import solver_progress
 
@@ -27,10 +33,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def settings_from_args(args: argparse.Namespace) -> SolveSettings:
     """Build and validate the solve settings."""
     try:
+        options = solver_options_from_args(args, [args.solver])[args.solver]
         return SolveSettings(solver=args.solver, iterations=args.iterations,
                              relaxation=args.relaxation, interpolation=args.interp,
                              projector=args.projector, time_budget=args.time_budget,
-                             target_psnr=args.target_psnr)
+                             target_psnr=args.target_psnr, tolerance=args.tolerance,
+                             options=options)
     except ValueError as exc:
         raise UserError(str(exc)) from None
 

@@ -8,10 +8,14 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from optimize.validation import require_int_at_least
+
+if TYPE_CHECKING:
+    from optimize.problem import Problem
 
 
 @dataclass(frozen=True)
@@ -69,7 +73,8 @@ class StopRules:
         for name in ("time_budget", "target_psnr", "tolerance"):
             v = getattr(self, name)
             if v is not None and (not math.isfinite(v) or (name != "target_psnr" and v <= 0)):
-                raise ValueError(f"{name} must be a finite number{' > 0' if name != 'target_psnr' else ''}, got {v!r}")
+                bound = " > 0" if name != "target_psnr" else ""
+                raise ValueError(f"{name} must be a finite number{bound}, got {v!r}")
 
 
 @dataclass
@@ -86,7 +91,8 @@ class SolveResult:
         One :class:`HistoryEntry` per iteration, starting with iteration 0.
     stopped_by
         Which rule ended the solve: ``iterations``, ``time_budget``, ``target_psnr``,
-        ``tolerance`` or ``callback``.
+        ``tolerance`` or ``callback``; ``converged`` where a solver's own convergence test
+        (scipy's, for ``lsq`` and ``transmittance``) ended it first.
     solver
         Solver name and parameters.
     info
@@ -136,7 +142,8 @@ class Recorder:
             raise FloatingPointError(f"non-finite error at iteration {iteration}: rmse={rmse}")
         self.history.append(HistoryEntry(iteration, seconds, rmse, psnr_db))
         r = self.rules
-        if self.callback is not None and self.callback(Step(iteration, seconds, rmse, psnr_db, alpha)) is True:
+        step = Step(iteration, seconds, rmse, psnr_db, alpha)
+        if self.callback is not None and self.callback(step) is True:
             self.stopped_by = "callback"
             return True
         if r.target_psnr is not None and psnr_db >= r.target_psnr:
@@ -152,3 +159,29 @@ class Recorder:
             self.stopped_by = "time_budget"
             return True
         return False
+
+
+def initial_absorbance(problem: Problem, initial: np.ndarray | None) -> np.ndarray:
+    """A fresh, clamped starting absorbance in the projector's dtype (zeros: clear layers).
+
+    Raises ``ValueError`` if ``initial`` has the wrong shape or holds NaN/Inf.
+    """
+    shape = problem.layer_array_shape
+    dtype = problem.projector.dtype
+    if initial is None:
+        return np.zeros(shape, dtype=dtype)
+    a = np.asarray(initial)
+    if a.shape != shape:
+        raise ValueError(f"initial absorbance must have shape {shape}, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError("initial absorbance holds NaN or Inf values")
+    return problem.clamp(np.array(a, dtype=dtype))
+
+
+def relative_change(current: np.ndarray, previous: np.ndarray) -> float:
+    """``‖current − previous‖ / ‖current‖`` (0 when both are 0), computed in float64."""
+    norm = float(np.linalg.norm(current.ravel().astype(np.float64)))
+    diff = float(np.linalg.norm((current - previous).ravel().astype(np.float64)))
+    if norm > 0:
+        return diff / norm
+    return 0.0 if diff == 0 else math.inf

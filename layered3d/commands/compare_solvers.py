@@ -1,0 +1,124 @@
+"""``layered3d compare-solvers INPUT --solvers a,b,c --time-budget S --out DIR``.
+
+Runs every listed solver on the same problem (same projector, same targets, compiled code
+warmed up first) and writes ``compare.csv`` (solver, iteration, seconds, psnr_db, rmse),
+``compare.png`` (PSNR against seconds, all solvers on one plot), ``time_to_target.csv``,
+``compare.json`` and ``report.html``. The time-to-target table uses the final PSNR of the
+first listed solver (the reference) and every ``--targets`` value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from layered3d import images
+from layered3d.compare_report import plot_comparison, table_csv, table_text, write_compare_report
+from layered3d.errors import UserError
+from layered3d.options import (
+    add_display_options,
+    add_input_options,
+    add_solver_options,
+    finite_float,
+    load_input,
+    solver_options_from_args,
+)
+from layered3d.pipeline import SolveSettings, setup_problem
+from layered3d.progress import solver_progress
+from optimize.atomic import write_text
+from optimize.solvers.base import StopRules
+from optimize.solvers.compare import compare_solvers, comparison_csv, target_table
+from optimize.solvers.registry import SOLVER_NAMES
+
+#: Iteration cap when only a time budget is given.
+UNLIMITED_ITERATIONS = 1_000_000
+
+
+def _names(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("expected a comma-separated list of solvers")
+    bad = [n for n in names if n not in SOLVER_NAMES]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown solver(s) {', '.join(bad)}; choose from {', '.join(SOLVER_NAMES)}")
+    return names
+
+
+def _targets(text: str) -> list[float]:
+    return [finite_float(t) for t in text.split(",") if t.strip()]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``compare-solvers`` subcommand."""
+    p = sub.add_parser("compare-solvers", help="run several solvers on one problem; "
+                       "PSNR against run time", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_input_options(p)
+    add_display_options(p)
+    add_solver_options(p, choose_solver=False)
+    p.set_defaults(iterations=None)
+    p.add_argument("--solvers", type=_names, required=True, metavar="A,B,C",
+                   help=f"solvers to compare, first = reference ({', '.join(SOLVER_NAMES)})")
+    p.add_argument("--targets", type=_targets, default=[], metavar="DB,DB",
+                   help="further PSNR targets of the time-to-target table")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``compare-solvers``."""
+    if args.time_budget is None and args.iterations is None:
+        raise UserError("give --time-budget S (and/or --iterations N) so every solver stops")
+    names = args.solvers
+    if len(set(names)) != len(names):
+        raise UserError(f"--solvers lists a solver twice: {','.join(names)}")
+    iterations = args.iterations if args.iterations is not None else UNLIMITED_ITERATIONS
+    try:
+        rules = StopRules(iterations, args.time_budget, args.target_psnr, args.tolerance)
+        settings = SolveSettings(solver=names[0], iterations=iterations,
+                                 interpolation=args.interp, projector=args.projector)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    options = solver_options_from_args(args, names)
+    lf, display, scene = load_input(args)
+    out = images.ensure_dir(args.out)
+    t0 = time.perf_counter()
+    _proj, problem = setup_problem(lf, display, settings)
+    print(f"problem: {lf.views[0]}×{lf.views[1]} views × {lf.resolution[0]}×{lf.resolution[1]}"
+          f" × {lf.channels} channel(s), {display.layers} layers {display.rows}×{display.cols}; "
+          f"set up in {time.perf_counter() - t0:.2f} s; solvers: {', '.join(names)}")
+    closers = []
+
+    def callback_for(name: str):
+        on_step, close = solver_progress(args.iterations, name.upper())
+        closers.append(close)
+        return on_step
+
+    try:
+        results = compare_solvers(problem, names, rules, relaxation=args.relaxation,
+                                  options=options, callback_for=callback_for)
+    finally:
+        for close in closers:
+            close()
+    reference = results[names[0]].final.psnr_db
+    targets = [reference, *args.targets]
+    rows = target_table(results, targets)
+    write_text(out / "compare.csv", comparison_csv(results))
+    write_text(out / "time_to_target.csv", table_csv(rows, targets))
+    desc = {"input": args.input, "scene": scene, "views": list(lf.views),
+            "resolution": list(lf.resolution), "channels": lf.channels,
+            "display": display.to_dict(), "interpolation": args.interp,
+            "projector": args.projector, "time_budget": args.time_budget,
+            "iterations": args.iterations, "relaxation": args.relaxation,
+            "solvers": {n: r.solver for n, r in results.items()}}
+    write_text(out / "compare.json", json.dumps({"problem": desc, "targets": targets,
+                                                 "table": rows}, indent=2) + "\n")
+    plot_comparison(out / "compare.png", results, targets)
+    write_compare_report(out, problem_desc=desc, rows=rows, targets=targets)
+    print(table_text(rows, targets))
+    print(f"wrote {out}/compare.csv, compare.png, time_to_target.csv, compare.json, report.html",
+          file=sys.stdout)
+    return 0
