@@ -31,7 +31,7 @@ DEFAULT_SUBSETS = 3
 def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: float = 1.0,
             initial: np.ndarray | None = None, callback: Callback | None = None,
             subsets: int | None = None, ordering: str = "angular-distance",
-            seed: int = 0) -> SolveResult:
+            seed: int = 0, decay: float = 1.0) -> SolveResult:
     """Solve ``problem`` with OS-SART.
 
     Parameters
@@ -54,6 +54,10 @@ def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: flo
         ``ordered``, ``random`` or ``angular-distance`` (see :mod:`optimize.solvers.subsets`).
     seed
         Seed of the ``random`` ordering.
+    decay
+        Relaxation reduction per cycle in (0, 1] (TIGRE's ``lambdared``): cycle ``k`` uses
+        ``λ · decay^k``. With constant λ (``decay = 1``, default) OS-SART is fastest early but
+        ends in a limit cycle a little off the least-squares solution; ``decay < 1`` removes it.
 
     Returns
     -------
@@ -61,6 +65,8 @@ def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: flo
         ``info["subsets"]``: the view lines of each subset and the axis they index.
     """
     lam = validate_relaxation(relaxation)
+    if not isinstance(decay, int | float) or not 0.0 < decay <= 1.0:
+        raise ValueError(f"OS-SART relaxation decay must lie in (0, 1], got {decay!r}")
     rules = rules or StopRules()
     u_count, v_count = problem.projector.layout.views
     if subsets is None:
@@ -88,12 +94,13 @@ def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: flo
         if rec.record(iteration, seconds, rmse, psnr_db, alpha, change):
             break
         np.copyto(previous, alpha)
-        alpha += steps[order[0]] * pr.backprojection
+        factor = alpha.dtype.type(decay ** iteration)
+        alpha += factor * steps[order[0]] * pr.backprojection
         problem.clamp(alpha)
         for m in order[1:]:
             p = parts[m]
             pr = p.projector.residual_backprojection(alpha, p.target, p.linear)
-            alpha += steps[m] * pr.backprojection
+            alpha += factor * steps[m] * pr.backprojection
             problem.clamp(alpha)
         iteration += 1
         seconds = rec.elapsed()
@@ -104,7 +111,7 @@ def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: flo
         history=rec.history,
         stopped_by=rec.stopped_by,
         solver={"name": "os-sart", "relaxation": lam, "subsets": len(parts),
-                "ordering": ordering, "seed": seed},
+                "ordering": ordering, "seed": seed, "decay": decay},
         info={
             "unreached_pixels": problem.unreached_pixels,
             "missed_rays": problem.missed_rays,

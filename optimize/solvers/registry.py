@@ -70,7 +70,7 @@ SOLVERS: dict[str, SolverSpec] = {
     s.name: s for s in (
         SolverSpec("sart", sart, "SART, thesis eq. 3.16 (the reference)", (0.0, 2.0, False)),
         SolverSpec("os-sart", os_sart, "SART over ordered subsets of view rows",
-                   (0.0, 2.0, False), ("subsets", "ordering", "seed")),
+                   (0.0, 2.0, False), ("subsets", "ordering", "seed", "decay")),
         SolverSpec("fista", fista, "accelerated projected gradient (FISTA, restart) on "
                    "SART's weighted problem", (0.0, 1.0, True), ("restart",)),
         SolverSpec("transmittance", transmittance_solver, "L-BFGS-B on the displayed error "
