@@ -178,10 +178,18 @@ def initial_absorbance(problem: Problem, initial: np.ndarray | None) -> np.ndarr
     return problem.clamp(np.array(a, dtype=dtype))
 
 
-def relative_change(current: np.ndarray, previous: np.ndarray) -> float:
-    """``‖current − previous‖ / ‖current‖`` (0 when both are 0), computed in float64."""
-    norm = float(np.linalg.norm(current.ravel().astype(np.float64)))
-    diff = float(np.linalg.norm((current - previous).ravel().astype(np.float64)))
+def relative_change(current: np.ndarray, previous: np.ndarray,
+                    scratch: np.ndarray | None = None) -> float:
+    """``‖current − previous‖ / ‖current‖`` (0 when both are 0).
+
+    ``scratch`` (same shape and dtype) avoids a temporary array; the norms use BLAS in the
+    arrays' dtype (float32 norms are accurate to ~1e-7 relative, ample for a stopping rule).
+    """
+    diff = np.subtract(current, previous, out=scratch)
+    d = diff.ravel()
+    c = current.ravel()
+    norm = math.sqrt(max(float(np.dot(c, c)), 0.0))
+    change = math.sqrt(max(float(np.dot(d, d)), 0.0))
     if norm > 0:
-        return diff / norm
-    return 0.0 if diff == 0 else math.inf
+        return change / norm
+    return 0.0 if change == 0 else math.inf

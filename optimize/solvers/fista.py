@@ -94,7 +94,9 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
         x_new += y
         problem.clamp(x_new)
         np.subtract(x_new, x, out=diff)
-        if restart and iteration > 0 and float(np.vdot(y - x_new, diff)) > 0.0:
+        # ⟨y − x_new, x_new − x⟩ > 0: the step opposes the momentum (no temporary array)
+        if restart and iteration > 0 and \
+                float(np.vdot(y, diff)) - float(np.vdot(x_new, diff)) > 0.0:
             t = 1.0
             restarts.append(iteration)
         t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
@@ -107,7 +109,7 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
         x, x_new = x_new, x
         iteration += 1
         seconds = rec.elapsed()
-        change = relative_change(y, previous_y)
+        change = relative_change(y, previous_y, scratch=previous_y)
     return SolveResult(
         transmittance=problem.transmittance(y),
         absorbance=y,

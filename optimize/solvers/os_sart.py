@@ -104,7 +104,7 @@ def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: flo
             problem.clamp(alpha)
         iteration += 1
         seconds = rec.elapsed()
-        change = relative_change(alpha, previous)
+        change = relative_change(alpha, previous, scratch=previous)
     return SolveResult(
         transmittance=problem.transmittance(alpha),
         absorbance=alpha,
