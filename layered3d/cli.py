@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "layered3d.commands.info",
     "layered3d.commands.convert",
     "layered3d.commands.optimize_cmd",
+    "layered3d.commands.compare_solvers",
     "layered3d.commands.simulate_cmd",
     "layered3d.commands.pdf",
     "layered3d.commands.target",

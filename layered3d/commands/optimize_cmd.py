@@ -12,6 +12,7 @@ from layered3d.options import (
     add_solver_options,
     load_printer,
     open_input,
+    solver_options_from_args,
 )
 from layered3d.pipeline import SolveSettings, plan_summary, run_optimize
 from layered3d.progress import solver_progress
@@ -33,10 +34,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def settings_from_args(args: argparse.Namespace) -> SolveSettings:
     """Build and validate the solve settings."""
     try:
+        options = solver_options_from_args(args, [args.solver])[args.solver]
         return SolveSettings(solver=args.solver, iterations=args.iterations,
                              relaxation=args.relaxation, interpolation=args.interp,
                              projector=args.projector, time_budget=args.time_budget,
-                             target_psnr=args.target_psnr)
+                             target_psnr=args.target_psnr, tolerance=args.tolerance,
+                             options=options)
     except ValueError as exc:
         raise UserError(str(exc)) from None
 

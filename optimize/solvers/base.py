@@ -8,10 +8,14 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from optimize.validation import require_int_at_least
+
+if TYPE_CHECKING:
+    from optimize.problem import Problem
 
 
 @dataclass(frozen=True)
@@ -87,7 +91,8 @@ class SolveResult:
         One :class:`HistoryEntry` per iteration, starting with iteration 0.
     stopped_by
         Which rule ended the solve: ``iterations``, ``time_budget``, ``target_psnr``,
-        ``tolerance`` or ``callback``.
+        ``tolerance`` or ``callback``; ``converged`` where a solver's own convergence test
+        (scipy's, for ``lsq`` and ``transmittance``) ended it first.
     solver
         Solver name and parameters.
     info
@@ -137,7 +142,8 @@ class Recorder:
             raise FloatingPointError(f"non-finite error at iteration {iteration}: rmse={rmse}")
         self.history.append(HistoryEntry(iteration, seconds, rmse, psnr_db))
         r = self.rules
-        if self.callback is not None and self.callback(Step(iteration, seconds, rmse, psnr_db, alpha)) is True:
+        step = Step(iteration, seconds, rmse, psnr_db, alpha)
+        if self.callback is not None and self.callback(step) is True:
             self.stopped_by = "callback"
             return True
         if r.target_psnr is not None and psnr_db >= r.target_psnr:
@@ -153,3 +159,37 @@ class Recorder:
             self.stopped_by = "time_budget"
             return True
         return False
+
+
+def initial_absorbance(problem: Problem, initial: np.ndarray | None) -> np.ndarray:
+    """A fresh, clamped starting absorbance in the projector's dtype (zeros: clear layers).
+
+    Raises ``ValueError`` if ``initial`` has the wrong shape or holds NaN/Inf.
+    """
+    shape = problem.layer_array_shape
+    dtype = problem.projector.dtype
+    if initial is None:
+        return np.zeros(shape, dtype=dtype)
+    a = np.asarray(initial)
+    if a.shape != shape:
+        raise ValueError(f"initial absorbance must have shape {shape}, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError("initial absorbance holds NaN or Inf values")
+    return problem.clamp(np.array(a, dtype=dtype))
+
+
+def relative_change(current: np.ndarray, previous: np.ndarray,
+                    scratch: np.ndarray | None = None) -> float:
+    """``‖current − previous‖ / ‖current‖`` (0 when both are 0).
+
+    ``scratch`` (same shape and dtype) avoids a temporary array; the norms use BLAS in the
+    arrays' dtype (float32 norms are accurate to ~1e-7 relative, ample for a stopping rule).
+    """
+    diff = np.subtract(current, previous, out=scratch)
+    d = diff.ravel()
+    c = current.ravel()
+    norm = math.sqrt(max(float(np.dot(c, c)), 0.0))
+    change = math.sqrt(max(float(np.dot(d, d)), 0.0))
+    if norm > 0:
+        return change / norm
+    return 0.0 if change == 0 else math.inf
