@@ -1,290 +1,394 @@
 """Compiled (numba) kernels of the matrix-free projector.
 
-All three kernels walk the rays in the same order: for every (view row ``i``, image row ``k``)
-they first interpolate the layer rows that this image row reads (``yrow``, shared by all
-view columns of the row), then gather, for each view column ``j``, along the column tables.
-The back projection mirrors it: scatter along the columns into ``trow``, then spread
-``trow`` onto the layer rows. Work is split into ``chunks`` contiguous ranges of
-``(i, k)``; each chunk owns its accumulator, so no two threads ever write the same memory.
+``P`` is separable: ray ``(i, j, k, l)`` reads layer ``n`` at the rows of the row table
+``(i, n, k)`` and at the columns of the column table ``(j, n, l)``. The kernels apply the
+column tables first, once per view column ``j`` and layer row: ``Z[n, y]`` is ``alpha[n, y]``
+resampled at the columns of view ``j``. Every ray row ``(i, j, k)`` is then a weighted sum of
+two rows of ``Z`` per layer: contiguous, vectorised work over ``(l, c)``. The back projection
+mirrors it: each ray row is spread onto two rows of ``Zt`` per layer, and every row of ``Zt``
+is scattered back along the column tables of view ``j``. The per-ray work is row arithmetic;
+the indexed column work is done once per (view column, layer row) instead of once per ray.
+
+Work per view column runs in parallel by layer rows (column steps) and by ``chunks``
+contiguous ranges of image rows ``k`` (row steps; the view rows ``i`` of one image row are
+done together, so the rows of ``Z`` and ``Zt`` they touch stay in cache). Chunk ``ch`` spreads
+into its own slice ``zt[ch]`` (layer rows ``base[ch, n] …``, see :func:`chunk_rows`), so no
+two threads ever write the same memory.
 """
 
 from __future__ import annotations
+
+import math
 
 import numba as nb
 import numpy as np
 from numba import njit, prange
 
+# ---------------------------------------------------------------------------- setup
+
+
+@njit(cache=True)
+def chunk_rows(r_i0, r_i1, r_w0, r_w1, chunks):
+    """Layer rows touched by each chunk of image rows: ``(base, stop)``, each ``(chunks, N)``.
+
+    Chunk ``ch`` owns image rows ``ch·S/chunks ≤ k < (ch+1)·S/chunks`` of every view row; its
+    rays read (and spread onto) rows ``base[ch, n] ≤ y < stop[ch, n]`` of layer ``n``
+    (``base == stop`` where they all miss the layer).
+    """
+    u_count, n_layers, s_count = r_i0.shape
+    base = np.zeros((chunks, n_layers), dtype=np.int32)
+    stop = np.zeros((chunks, n_layers), dtype=np.int32)
+    for ch in range(chunks):
+        for n in range(n_layers):
+            first = np.iinfo(np.int32).max
+            last = 0
+            for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
+                for i in range(u_count):
+                    if r_w0[i, n, k] + r_w1[i, n, k] > 0:
+                        first = min(first, r_i0[i, n, k], r_i1[i, n, k])
+                        last = max(last, r_i0[i, n, k] + 1, r_i1[i, n, k] + 1)
+            base[ch, n] = min(first, last)
+            stop[ch, n] = last
+    return base, stop
+
+
+def exp_constants(dtype: type) -> tuple[tuple, tuple]:
+    """Constants of :func:`exp_neg` as tuples of ``dtype`` scalars: ``(reduction, taylor)``.
+
+    ``reduction = (log2 e, ln 2 high part, ln 2 low part, clamp, exponent bias,
+    2^mantissa bits, 1/2)``; ``taylor = (1/d!, …, 1/1!, 1)`` (Horner order), ``d = 7`` for
+    float32 and ``d = 12`` for float64: truncation error below the dtype's rounding.
+    """
+    cast = np.dtype(dtype).type
+    if cast is np.float32:
+        reduction = (math.log2(math.e), 0.693359375, -2.12194440e-4, 87.0, 127.0, 2.0**23, 0.5)
+        degree = 7
+    else:
+        reduction = (math.log2(math.e), 6.93147180369123816490e-01, 1.90821492927058770002e-10,
+                     708.0, 1023.0, 2.0**52, 0.5)
+        degree = 12
+    taylor = tuple(1.0 / math.factorial(d) for d in range(degree, -1, -1))
+    return tuple(cast(c) for c in reduction), tuple(cast(c) for c in taylor)
+
+
+# ---------------------------------------------------------------------------- row helpers
+
 
 @njit(cache=True, nogil=True, fastmath=True)
-def _row_interpolate(alpha, i, k, r_i0, r_i1, r_w0, r_w1, yrow, active):
-    n_layers, _h, width, chans = alpha.shape
-    size = width * chans
-    for n in range(n_layers):
+def exp_neg(q, reduction, taylor, out, bits):
+    """``out = exp(−q)`` for 1-D ``q`` (``|q|`` clamped to the ``reduction`` clamp), vectorised.
+
+    ``−q = n ln 2 + r`` with ``|r| ≤ ln 2 / 2`` (Cody–Waite), ``exp(r)`` by the Taylor polynomial
+    ``taylor``, and ``2^n`` built from its exponent bits in ``bits`` (an integer array of the
+    float's size, ``int32`` for float32, ``int64`` for float64). Constants from
+    :func:`exp_constants`.
+    """
+    log2e, ln2_hi, ln2_lo, limit, bias, scale, half = reduction
+    for m in range(q.size):
+        x = min(max(-q[m], -limit), limit)
+        fn = np.floor(x * log2e + half)
+        r = (x - fn * ln2_hi) - fn * ln2_lo
+        p = taylor[0]
+        for d in range(1, len(taylor)):
+            p = p * r + taylor[d]
+        out[m] = p
+        bits[m] = (fn + bias) * scale
+    two_n = bits.view(out.dtype)
+    for m in range(q.size):
+        out[m] *= two_n[m]
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _combine_rows(z, i, k, r_i0, r_i1, r_w0, r_w1, q):
+    """``q = Σ_n w0 · z[n, i0] + w1 · z[n, i1]`` over the row tables of ``(i, k)`` (flat rows)."""
+    size = q.size
+    empty = True
+    for n in range(z.shape[0]):
         wa = r_w0[i, n, k]
         wb = r_w1[i, n, k]
         if wa + wb > 0:
-            active[n] = True
-            a0 = alpha[n, r_i0[i, n, k]].reshape(size)
-            a1 = alpha[n, r_i1[i, n, k]].reshape(size)
-            yr = yrow[n].reshape(size)
-            for m in range(size):
-                yr[m] = wa * a0[m] + wb * a1[m]
-        else:
-            active[n] = False
+            z0 = z[n, r_i0[i, n, k]].reshape(size)
+            z1 = z[n, r_i1[i, n, k]].reshape(size)
+            if empty:
+                for m in range(size):
+                    q[m] = wa * z0[m] + wb * z1[m]
+                empty = False
+            else:
+                for m in range(size):
+                    q[m] += wa * z0[m] + wb * z1[m]
+    if empty:
+        q[:] = 0
 
 
 @njit(cache=True, nogil=True, fastmath=True)
-def _gather_view(yrow, active, j, c_i0, c_i1, c_w0, c_w1, q, rs):
-    """``q[l, c] = Σ_n interpolated layer value``; ``rs[l]`` = layers hit (row sum)."""
-    n_layers = yrow.shape[0]
-    t_count, chans = q.shape
-    q[:, :] = 0
-    rs[:] = 0
-    for n in range(n_layers):
-        if not active[n]:
-            continue
-        yr = yrow[n]
-        i0 = c_i0[j, n]
-        i1 = c_i1[j, n]
-        w0 = c_w0[j, n]
-        w1 = c_w1[j, n]
-        if chans == 3:
-            for l in range(t_count):
-                wa = w0[l]
-                wb = w1[l]
-                rs[l] += wa + wb
-                x0 = i0[l]
-                x1 = i1[l]
-                q[l, 0] += wa * yr[x0, 0] + wb * yr[x1, 0]
-                q[l, 1] += wa * yr[x0, 1] + wb * yr[x1, 1]
-                q[l, 2] += wa * yr[x0, 2] + wb * yr[x1, 2]
-        else:
-            for l in range(t_count):
-                wa = w0[l]
-                wb = w1[l]
-                rs[l] += wa + wb
-                x0 = i0[l]
-                x1 = i1[l]
-                for c in range(chans):
-                    q[l, c] += wa * yr[x0, c] + wb * yr[x1, c]
-
-
-@njit(cache=True, nogil=True, fastmath=True)
-def _scatter_view(res, active, j, c_i0, c_i1, c_w0, c_w1, trow):
-    n_layers = trow.shape[0]
-    t_count, chans = res.shape
-    for n in range(n_layers):
-        if not active[n]:
-            continue
-        tr = trow[n]
-        i0 = c_i0[j, n]
-        i1 = c_i1[j, n]
-        w0 = c_w0[j, n]
-        w1 = c_w1[j, n]
-        if chans == 3:
-            for l in range(t_count):
-                wa = w0[l]
-                wb = w1[l]
-                x0 = i0[l]
-                x1 = i1[l]
-                v0 = res[l, 0]
-                v1 = res[l, 1]
-                v2 = res[l, 2]
-                tr[x0, 0] += wa * v0
-                tr[x0, 1] += wa * v1
-                tr[x0, 2] += wa * v2
-                tr[x1, 0] += wb * v0
-                tr[x1, 1] += wb * v1
-                tr[x1, 2] += wb * v2
-        else:
-            for l in range(t_count):
-                wa = w0[l]
-                wb = w1[l]
-                x0 = i0[l]
-                x1 = i1[l]
-                for c in range(chans):
-                    v = res[l, c]
-                    tr[x0, c] += wa * v
-                    tr[x1, c] += wb * v
-
-
-@njit(cache=True, nogil=True, fastmath=True)
-def _spread_rows(trow, active, i, k, r_i0, r_i1, r_w0, r_w1, g):
-    n_layers, width, chans = trow.shape
-    size = width * chans
-    for n in range(n_layers):
-        if not active[n]:
-            continue
+def _spread_rows(res, i, k, r_i0, r_i1, r_w0, r_w1, zt, base):
+    """``zt[n, i0 − base[n]] += w0 · res`` and ``zt[n, i1 − base[n]] += w1 · res`` over the
+    row tables of ``(i, k)``: the transpose of :func:`_combine_rows` (flat rows)."""
+    size = res.size
+    for n in range(zt.shape[0]):
         wa = r_w0[i, n, k]
         wb = r_w1[i, n, k]
-        g0 = g[n, r_i0[i, n, k]].reshape(size)
-        g1 = g[n, r_i1[i, n, k]].reshape(size)
-        tr = trow[n].reshape(size)
-        for m in range(size):
-            g0[m] += wa * tr[m]
-        for m in range(size):
-            g1[m] += wb * tr[m]
-        tr[:] = 0
-
-#: ``exp(-q)`` by table and polynomial: ``q`` in ``[EXP_LOW, EXP_HIGH]`` is split as
-#: ``q = EXP_LOW + m / EXP_STEPS + r`` with ``0 ≤ r < 1 / EXP_STEPS``; ``exp(-q) = table[m] · p(r)``
-#: with a degree-5 Taylor polynomial (relative error < 1e-9, below float32 rounding). Unlike
-#: ``np.exp`` inside a numba loop this vectorises, which makes the per-iteration linear-domain
-#: error nearly free.
-EXP_LOW = -16.0
-EXP_HIGH = 87.0
-EXP_STEPS = 16
-
-
-def exp_table(dtype: type) -> np.ndarray:
-    """Table ``exp(-(EXP_LOW + m / EXP_STEPS))`` for ``m = 0 … M`` in ``dtype``."""
-    m = np.arange(int((EXP_HIGH - EXP_LOW) * EXP_STEPS) + 2, dtype=np.float64)
-    return np.exp(-(EXP_LOW + m / EXP_STEPS)).astype(dtype)
+        if wa + wb > 0:
+            y0 = r_i0[i, n, k] - base[n]
+            y1 = r_i1[i, n, k] - base[n]
+            z0 = zt[n, y0].reshape(size)
+            if y0 == y1:
+                w = wa + wb
+                for m in range(size):
+                    z0[m] += w * res[m]
+            else:
+                z1 = zt[n, y1].reshape(size)
+                for m in range(size):
+                    z0[m] += wa * res[m]
+                    z1[m] += wb * res[m]
 
 
 @njit(cache=True, nogil=True, fastmath=True)
-def exp_neg(q, table, out):
-    """``out = exp(-q)`` elementwise for 1-D ``q`` (clamped to the table's range)."""
-    one = table[0] - table[0] + 1
-    lo = one * EXP_LOW
-    hi = one * EXP_HIGH
-    steps = one * EXP_STEPS
-    inv = one / steps
-    c2 = one / 2
-    c3 = one / 6
-    c4 = one / 24
-    c5 = one / 120
-    for m in range(q.size):
-        x = min(max(q[m], lo), hi) - lo
-        idx = np.int32(x * steps)
-        r = x - idx * inv
-        p = one - r * (one - r * (c2 - r * (c3 - r * (c4 - r * c5))))
-        out[m] = table[idx] * p
+def _inverse_row_sums(i, k, j, r_w0, r_w1, c_w0, c_w1, ay, rsum, inv):
+    """``inv[l·C + c] = 1 / r`` for the rays ``(i, j, k, l)`` with row sum ``r > 0``, else 0.
 
-
-@njit(cache=True, nogil=True, fastmath=True)
-def _squared_error_row(q, ln, table, qflat, eflat):
-    """``Σ (exp(−q) − ln)²`` over one row of rays (float32 partial sum, returned as float)."""
-    exp_neg(qflat, table, eflat)
-    lf = ln.reshape(eflat.size)
-    acc = eflat[0] - eflat[0]
-    for m in range(eflat.size):
-        e = eflat[m] - lf[m]
-        acc += e * e
-    return acc
-
-
-@njit(cache=True, nogil=True)
-def _weighted_residual_row(q, tg, rs):
-    """Replace ``q`` by ``(tg − q) / r`` (0 where ``r = 0``); return ``Σ (tg − q)² / r``."""
-    t_count, chans = q.shape
-    acc = 0.0
+    ``r = Σ_n ay[n] · (w0 + w1)[j, n, l]`` with ``ay[n] = (w0 + w1)[i, n, k]``: the number of
+    layers the ray crosses. ``inv`` depends on ``(i, k)`` only through ``ay``, which is kept
+    between calls: when it is unchanged, ``inv`` is left as it is.
+    """
+    n_layers, t_count = c_w0.shape[1], c_w0.shape[2]
+    same = True
+    for n in range(n_layers):
+        a = r_w0[i, n, k] + r_w1[i, n, k]
+        if a != ay[n]:
+            ay[n] = a
+            same = False
+    if same:
+        return
+    rsum[:] = 0
+    for n in range(n_layers):
+        a = ay[n]
+        if a > 0:
+            for l in range(t_count):
+                rsum[l] += a * (c_w0[j, n, l] + c_w1[j, n, l])
+    one = rsum.dtype.type(1)
+    zero = rsum.dtype.type(0)
     for l in range(t_count):
-        r = rs[l]
-        if r > 0:
-            inv = 1 / r
-            for c in range(chans):
-                d = tg[l, c] - q[l, c]
-                acc += d * d * inv
-                q[l, c] = d * inv
-        else:
-            for c in range(chans):
-                q[l, c] = 0
+        r = rsum[l]
+        rsum[l] = one / r if r > 0 else zero
+    chans = inv.size // t_count
+    for l in range(t_count):
+        for c in range(chans):
+            inv[l * chans + c] = rsum[l]
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _squared_error(e, ln):
+    """``Σ (e − ln)²`` over a flat row (accumulated in the row's dtype)."""
+    acc = e[0] - e[0]
+    for m in range(e.size):
+        d = e[m] - ln[m]
+        acc += d * d
     return acc
 
 
-@njit(cache=True, parallel=True)
-def forward_kernel(alpha, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1, out):
-    """``out[i, j, k, l, c] = Σ_n P · alpha`` for every ray (the log-domain forward projection)."""
-    n_layers, _h, width, chans = alpha.shape
-    u_count, v_count, s_count, t_count, _c = out.shape
-    for kk in prange(u_count * s_count):
-        i = kk // s_count
-        k = kk - i * s_count
-        yrow = np.zeros((n_layers, width, chans), dtype=alpha.dtype)
-        active = np.zeros(n_layers, dtype=np.bool_)
-        rs = np.zeros(t_count, dtype=alpha.dtype)
-        _row_interpolate(alpha, i, k, r_i0, r_i1, r_w0, r_w1, yrow, active)
-        for j in range(v_count):
-            _gather_view(yrow, active, j, c_i0, c_i1, c_w0, c_w1, out[i, j, k], rs)
+@njit(cache=True, nogil=True, fastmath=True)
+def _weighted_residual(q, tg, inv):
+    """Replace ``q`` by ``(tg − q) · inv``; return ``Σ (tg − q)² · inv`` (flat rows)."""
+    acc = q[0] - q[0]
+    for m in range(q.size):
+        d = tg[m] - q[m]
+        dw = d * inv[m]
+        acc += d * dw
+        q[m] = dw
+    return acc
+
+
+# ---------------------------------------------------------------------------- column steps
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _resample_columns(src, i0, i1, w0, w1, dst):
+    """``dst[l, c] = w0[l] · src[i0[l], c] + w1[l] · src[i1[l], c]`` (one layer row, one view)."""
+    t_count, chans = dst.shape
+    if chans == 3:
+        for l in range(t_count):
+            wa = w0[l]
+            wb = w1[l]
+            x0 = i0[l]
+            x1 = i1[l]
+            dst[l, 0] = wa * src[x0, 0] + wb * src[x1, 0]
+            dst[l, 1] = wa * src[x0, 1] + wb * src[x1, 1]
+            dst[l, 2] = wa * src[x0, 2] + wb * src[x1, 2]
+    else:
+        for l in range(t_count):
+            for c in range(chans):
+                dst[l, c] = w0[l] * src[i0[l], c] + w1[l] * src[i1[l], c]
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _scatter_columns(src, i0, i1, w0, w1, dst):
+    """``dst[i0[l], c] += w0[l] · src[l, c]``, ``dst[i1[l], c] += w1[l] · src[l, c]``: the
+    transpose of :func:`_resample_columns`."""
+    t_count, chans = src.shape
+    if chans == 3:
+        for l in range(t_count):
+            wa = w0[l]
+            wb = w1[l]
+            x0 = i0[l]
+            x1 = i1[l]
+            v0 = src[l, 0]
+            v1 = src[l, 1]
+            v2 = src[l, 2]
+            dst[x0, 0] += wa * v0
+            dst[x0, 1] += wa * v1
+            dst[x0, 2] += wa * v2
+            dst[x1, 0] += wb * v0
+            dst[x1, 1] += wb * v1
+            dst[x1, 2] += wb * v2
+    else:
+        for l in range(t_count):
+            for c in range(chans):
+                dst[i0[l], c] += w0[l] * src[l, c]
+                dst[i1[l], c] += w1[l] * src[l, c]
 
 
 @njit(cache=True, parallel=True)
-def adjoint_kernel(res, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1, gacc):
-    """Back projection ``Pᵀ res`` into per-chunk accumulators ``gacc[chunk]`` (summed by caller)."""
-    chunks, n_layers, _h, width, chans = gacc.shape
-    u_count, v_count, s_count, _t, _c = res.shape
-    total = u_count * s_count
+def _resample_view(alpha, j, c_i0, c_i1, c_w0, c_w1, base, stop, z):
+    """``z[n, y] = alpha[n, y]`` resampled at the columns of view ``j``, for the layer rows
+    some chunk reads (``min base ≤ y < max stop``), in parallel over layer rows."""
+    n_layers, height = alpha.shape[0], alpha.shape[1]
+    for ny in prange(n_layers * height):
+        n = ny // height
+        y = ny - n * height
+        if np.min(base[:, n]) <= y < np.max(stop[:, n]):
+            _resample_columns(alpha[n, y], c_i0[j, n], c_i1[j, n], c_w0[j, n], c_w1[j, n],
+                              z[n, y])
+
+
+@njit(cache=True, parallel=True)
+def _scatter_view(zt, j, c_i0, c_i1, c_w0, c_w1, base, stop, g):
+    """``g[n, y] += Σ_ch zt[ch, n, y − base[ch, n]]`` scattered along the columns of view
+    ``j``, in parallel over layer rows; clears ``zt`` for the next view."""
+    n_layers, height = g.shape[0], g.shape[1]
+    for ny in prange(n_layers * height):
+        n = ny // height
+        y = ny - n * height
+        row = zt[0, 0, 0]
+        owners = 0
+        for ch in range(zt.shape[0]):
+            if base[ch, n] <= y < stop[ch, n]:
+                src = zt[ch, n, y - base[ch, n]]
+                if owners == 0:
+                    row = src
+                else:
+                    row += src
+                    src[:] = 0
+                owners += 1
+        if owners > 0:
+            _scatter_columns(row, c_i0[j, n], c_i1[j, n], c_w0[j, n], c_w1[j, n], g[n, y])
+            row[:] = 0
+
+
+# ---------------------------------------------------------------------------- row steps
+
+
+@njit(cache=True, parallel=True)
+def _forward_rows(z, j, r_i0, r_i1, r_w0, r_w1, out):
+    """``out[i, j, k]`` = row tables of ``(i, k)`` applied to ``z`` (view ``j``), all ``(i, k)``."""
+    u_count, _v, s_count = out.shape[:3]
+    for ik in prange(u_count * s_count):
+        k = ik // u_count
+        i = ik - k * u_count
+        row = out[i, j, k]
+        _combine_rows(z, i, k, r_i0, r_i1, r_w0, r_w1, row.reshape(row.size))
+
+
+@njit(cache=True, parallel=True)
+def _adjoint_rows(res, j, r_i0, r_i1, r_w0, r_w1, base, zt):
+    """Spread every ray row ``res[i, j, k]`` onto ``zt`` (chunk ``ch`` onto ``zt[ch]``)."""
+    chunks = zt.shape[0]
+    u_count, _v, s_count = res.shape[:3]
     for ch in prange(chunks):
-        g = gacc[ch]
-        g[:] = 0
-        trow = np.zeros((n_layers, width, chans), dtype=gacc.dtype)
-        active = np.zeros(n_layers, dtype=np.bool_)
-        for kk in range(ch * total // chunks, (ch + 1) * total // chunks):
-            i = kk // s_count
-            k = kk - i * s_count
-            for n in range(n_layers):
-                active[n] = (r_w0[i, n, k] + r_w1[i, n, k]) > 0
-            for j in range(v_count):
-                _scatter_view(res[i, j, k], active, j, c_i0, c_i1, c_w0, c_w1, trow)
-            _spread_rows(trow, active, i, k, r_i0, r_i1, r_w0, r_w1, g)
+        for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
+            for i in range(u_count):
+                row = res[i, j, k]
+                _spread_rows(row.reshape(row.size), i, k, r_i0, r_i1, r_w0, r_w1, zt[ch],
+                             base[ch])
 
 
 @njit(cache=True, parallel=True)
+def _pass_rows(z, target, linear, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reduction, taylor,
+               base, zt, bits, stats):
+    """The fused SART work of view column ``j``, per ray row: ``q = P alpha`` (from ``z``),
+    ``stats[ch] += (Σ (exp(−q) − linear)², Σ (target − q)² / r)``, and ``(target − q) / r``
+    spread onto ``zt[ch]`` (rays with ``r = 0`` contribute nothing). ``bits[ch]`` is the
+    integer scratch of :func:`exp_neg`."""
+    chunks = zt.shape[0]
+    u_count, _v, s_count, t_count, chans = target.shape
+    size = t_count * chans
+    for ch in prange(chunks):
+        q = np.empty(size, dtype=z.dtype)
+        e = np.empty(size, dtype=z.dtype)
+        inv = np.empty(size, dtype=z.dtype)
+        rsum = np.empty(t_count, dtype=z.dtype)
+        ay = np.full(z.shape[0], -1.0, dtype=z.dtype)
+        sse = 0.0
+        wres = 0.0
+        for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
+            for i in range(u_count):
+                _combine_rows(z, i, k, r_i0, r_i1, r_w0, r_w1, q)
+                exp_neg(q, reduction, taylor, e, bits[ch])
+                sse += _squared_error(e, linear[i, j, k].reshape(size))
+                _inverse_row_sums(i, k, j, r_w0, r_w1, c_w0, c_w1, ay, rsum, inv)
+                wres += _weighted_residual(q, target[i, j, k].reshape(size), inv)
+                _spread_rows(q, i, k, r_i0, r_i1, r_w0, r_w1, zt[ch], base[ch])
+        stats[ch, 0] += sse
+        stats[ch, 1] += wres
+
+
+# ---------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True)
+def forward_kernel(alpha, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1, base, stop, z, out):
+    """``out[i, j, k, l, c] = (P alpha)`` for every ray (the log-domain forward projection).
+
+    ``z`` (``(N, H, T, C)``) is scratch for one view column's resampled layers.
+    """
+    for j in range(out.shape[1]):
+        _resample_view(alpha, j, c_i0, c_i1, c_w0, c_w1, base, stop, z)
+        _forward_rows(z, j, r_i0, r_i1, r_w0, r_w1, out)
+
+
+@njit(cache=True)
+def adjoint_kernel(res, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1, base, stop, zt, g):
+    """``g = Pᵀ res`` (the back projection); ``zt`` (``(chunks, N, rows, T, C)``, rows at
+    least ``max(stop − base)``) is scratch for the chunks' spread rows."""
+    g[:] = 0
+    zt[:] = 0
+    for j in range(res.shape[1]):
+        _adjoint_rows(res, j, r_i0, r_i1, r_w0, r_w1, base, zt)
+        _scatter_view(zt, j, c_i0, c_i1, c_w0, c_w1, base, stop, g)
+
+
+@njit(cache=True)
 def sart_pass_kernel(alpha, target, linear, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1,
-                     exp_table, gacc, stats):
+                     base, stop, reduction, taylor, z, zt, bits, g, stats):
     """One fused SART pass over all rays.
 
     For the current absorbance ``alpha`` computes ``q = P alpha`` ray by ray, the linear-domain
-    squared error ``Σ (exp(−q) − linear)²`` (``stats[ch, 0]``), the weighted residual
-    ``Σ (target − q)² / r`` over rays that hit a layer (``stats[ch, 1]``), and the back
-    projection ``Pᵀ R (target − q)`` into ``gacc[ch]``.
+    squared error ``Σ (exp(−q) − linear)²`` (into ``stats[:, 0]``, per chunk), the weighted
+    residual ``Σ (target − q)² / r`` over rays that hit a layer (``stats[:, 1]``), and the
+    back projection ``g = Pᵀ R (target − q)``. ``z`` and ``zt`` are scratch as in
+    :func:`forward_kernel` and :func:`adjoint_kernel`; ``reduction, taylor`` come from
+    :func:`exp_constants`; ``bits`` is ``(chunks, T·C)`` integer scratch of the float's size.
     """
-    chunks, n_layers, _h, width, chans = gacc.shape
-    u_count, v_count, s_count, t_count, _c = target.shape
-    total = u_count * s_count
-    for ch in prange(chunks):
-        g = gacc[ch]
-        g[:] = 0
-        yrow = np.zeros((n_layers, width, chans), dtype=alpha.dtype)
-        trow = np.zeros((n_layers, width, chans), dtype=alpha.dtype)
-        active = np.zeros(n_layers, dtype=np.bool_)
-        q = np.zeros((t_count, chans), dtype=alpha.dtype)
-        qflat = q.reshape(t_count * chans)
-        eflat = np.zeros(t_count * chans, dtype=alpha.dtype)
-        rs = np.zeros(t_count, dtype=alpha.dtype)
-        sse = 0.0
-        wres = 0.0
-        for kk in range(ch * total // chunks, (ch + 1) * total // chunks):
-            i = kk // s_count
-            k = kk - i * s_count
-            _row_interpolate(alpha, i, k, r_i0, r_i1, r_w0, r_w1, yrow, active)
-            for j in range(v_count):
-                _gather_view(yrow, active, j, c_i0, c_i1, c_w0, c_w1, q, rs)
-                sse += _squared_error_row(q, linear[i, j, k], exp_table, qflat, eflat)
-                wres += _weighted_residual_row(q, target[i, j, k], rs)
-                _scatter_view(q, active, j, c_i0, c_i1, c_w0, c_w1, trow)
-            _spread_rows(trow, active, i, k, r_i0, r_i1, r_w0, r_w1, g)
-        stats[ch, 0] = sse
-        stats[ch, 1] = wres
-
-
-@njit(cache=True, parallel=True)
-def sum_chunks(gacc, out):
-    """``out = gacc.sum(axis=0)``, in parallel over layer rows."""
-    chunks, n_layers, height, width, chans = gacc.shape
-    for nh in prange(n_layers * height):
-        n = nh // height
-        y = nh - n * height
-        o = out[n, y]
-        o[:, :] = gacc[0, n, y]
-        for ch in range(1, chunks):
-            src = gacc[ch, n, y]
-            for x in range(width):
-                for c in range(chans):
-                    o[x, c] += src[x, c]
+    g[:] = 0
+    zt[:] = 0
+    stats[:] = 0
+    for j in range(target.shape[1]):
+        _resample_view(alpha, j, c_i0, c_i1, c_w0, c_w1, base, stop, z)
+        _pass_rows(z, target, linear, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reduction, taylor,
+                   base, zt, bits, stats)
+        _scatter_view(zt, j, c_i0, c_i1, c_w0, c_w1, base, stop, g)
 
 
 def default_chunks() -> int:
-    """Accumulator chunks: one per numba thread (at most 8)."""
+    """Image-row chunks of the back projection: one per numba thread (at most 8)."""
     return max(1, min(8, nb.get_num_threads()))

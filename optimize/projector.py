@@ -172,37 +172,55 @@ class MatrixFreeProjector(Projector):
     dtype
         ``float32`` (default) or ``float64``.
     chunks
-        Accumulator chunks for the back projection (default: one per thread, at most 8).
+        Image-row chunks of the back projection (default: one per thread, at most 8).
+
+    Besides the tables it keeps per-channel-count scratch: one view column of resampled
+    layers (``(N, H, T, C)``) and the chunks' spread rows (about ``(N, H, T, C)`` in all).
     """
 
     def __init__(self, layout: RayLayout, dtype: type = np.float32, chunks: int | None = None):
         super().__init__(layout, dtype)
-        self.chunks = chunks or kernels.default_chunks()
         r, c = layout.rows, layout.cols
+        self.chunks = min(chunks or kernels.default_chunks(), r.i0.shape[2])
         cast = self.dtype.type
-        self._tables = (r.i0, r.i1, r.w0.astype(cast), r.w1.astype(cast),
-                        c.i0, c.i1, c.w0.astype(cast), c.w1.astype(cast))
-        self._gacc: np.ndarray | None = None
-        self._exp_table = kernels.exp_table(self.dtype)
+        self._rows = (r.i0, r.i1, r.w0.astype(cast), r.w1.astype(cast))
+        self._cols = (c.i0, c.i1, c.w0.astype(cast), c.w1.astype(cast))
+        self._chunk_rows = kernels.chunk_rows(*self._rows, self.chunks)
+        self._exp = kernels.exp_constants(self.dtype)
+        self._scratch: dict[str, np.ndarray] = {}
 
-    def _accumulators(self, chans: int) -> np.ndarray:
-        shape = (self.chunks, *self.layer_shape, chans)
-        if self._gacc is None or self._gacc.shape != shape:
-            self._gacc = np.empty(shape, dtype=self.dtype)
-        return self._gacc
+    def _buffer(self, name: str, shape: tuple[int, ...],
+                dtype: np.dtype | None = None) -> np.ndarray:
+        """Scratch array ``name``, reused while its shape stays the same."""
+        buf = self._scratch.get(name)
+        if buf is None or buf.shape != shape:
+            buf = self._scratch[name] = np.empty(shape, dtype=dtype or self.dtype)
+        return buf
+
+    def _views(self, chans: int) -> np.ndarray:
+        """Scratch for one view column's resampled layers, ``(N, H, T, C)``."""
+        n_layers, height, _width = self.layer_shape
+        return self._buffer("z", (n_layers, height, self.layout.resolution[1], chans))
+
+    def _spread(self, chans: int) -> np.ndarray:
+        """Scratch for the chunks' spread rows, ``(chunks, N, rows, T, C)``."""
+        base, stop = self._chunk_rows
+        rows = max(1, int((stop - base).max()))
+        n_layers = self.layer_shape[0]
+        return self._buffer("zt", (self.chunks, n_layers, rows, self.layout.resolution[1], chans))
 
     def forward(self, alpha: np.ndarray) -> np.ndarray:
         a = self._check_layers(alpha)
         out = np.empty((*self.ray_shape, a.shape[3]), dtype=self.dtype)
-        kernels.forward_kernel(a, *self._tables, out)
+        kernels.forward_kernel(a, *self._rows, *self._cols, *self._chunk_rows,
+                               self._views(a.shape[3]), out)
         return out
 
     def adjoint(self, rays: np.ndarray) -> np.ndarray:
         r = self._check_rays(rays)
-        gacc = self._accumulators(r.shape[4])
-        kernels.adjoint_kernel(r, *self._tables, gacc)
-        out = np.empty(gacc.shape[1:], dtype=self.dtype)
-        kernels.sum_chunks(gacc, out)
+        out = np.empty((*self.layer_shape, r.shape[4]), dtype=self.dtype)
+        kernels.adjoint_kernel(r, *self._rows, *self._cols, *self._chunk_rows,
+                               self._spread(r.shape[4]), out)
         return out
 
     def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray,
@@ -210,11 +228,16 @@ class MatrixFreeProjector(Projector):
         a = self._check_layers(alpha)
         t = self._check_rays(target, "target")
         lin = self._check_rays(linear, "light field")
-        gacc = self._accumulators(a.shape[3])
+        chans = a.shape[3]
+        if t.shape[4] != chans or lin.shape[4] != chans:
+            raise ValueError("alpha, target and light field must have the same channels")
+        bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
+                            np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
+        out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
         stats = np.zeros((self.chunks, 2), dtype=np.float64)
-        kernels.sart_pass_kernel(a, t, lin, *self._tables, self._exp_table, gacc, stats)
-        out = np.empty(gacc.shape[1:], dtype=self.dtype)
-        kernels.sum_chunks(gacc, out)
+        kernels.sart_pass_kernel(a, t, lin, *self._rows, *self._cols, *self._chunk_rows,
+                                 *self._exp, self._views(chans), self._spread(chans), bits,
+                                 out, stats)
         return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
 
 
