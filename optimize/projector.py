@@ -287,7 +287,14 @@ def make_projector(geometry: Geometry, display: Display, views: tuple[int, int],
 
     ``kind`` is ``"matrix-free"`` (default) or ``"explicit"``.
     """
-    layout = ray_layout(geometry, display, views, resolution, interpolation)
+    return projector_for_layout(ray_layout(geometry, display, views, resolution, interpolation),
+                                kind, dtype)
+
+
+def projector_for_layout(layout: RayLayout, kind: str = "matrix-free",
+                         dtype: type = np.float32) -> Projector:
+    """A projector of ``kind`` (``"matrix-free"`` or ``"explicit"``) over ready ray tables
+    (e.g. a tile's, from :mod:`optimize.tiling`)."""
     if kind == "matrix-free":
         return MatrixFreeProjector(layout, dtype)
     if kind == "explicit":
