@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,12 +21,15 @@ from optimize.atomic import write_text
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
+from optimize.plan import Plan, make_plan
 from optimize.problem import prepare_problem
 from optimize.projector import make_projector
 from optimize.rays import Interpolation
 from optimize.resultdir import LAYERS_FILE, RESULT_FILE, write_layers, write_result_json
-from optimize.solvers.base import Step, StopRules
+from optimize.solvers.base import HistoryEntry, SolveResult, Step, StopRules
 from optimize.solvers.sart import sart, validate_relaxation
+from optimize.tiling import solve_tiled
+from optimize.windows import ArrayWindow
 
 SOLVERS = ("sart",)
 
@@ -60,40 +64,64 @@ def report_views(views: tuple[int, int]) -> list[tuple[int, int]]:
     return seen
 
 
-def plan_summary(lf: LightField, display: Display, settings: SolveSettings) -> dict:
-    """Sizes and a memory estimate of the solve, printed before it starts."""
-    u, v = lf.views
-    s, t = lf.resolution
-    rays = u * v * s * t
-    unknowns = display.unknowns
-    lf_bytes = lf.nbytes
-    layer_bytes = unknowns * lf.channels * 4
-    # light field + log target + displayed light field (after the solve, target freed), plus
-    # absorbance, step, accumulators and the previous iterate.
-    peak = 2 * lf_bytes + 8 * layer_bytes
-    return {
-        "rays": rays, "channels": lf.channels, "unknowns": unknowns * lf.channels,
-        "light_field_mb": lf_bytes / 2**20, "estimated_peak_mb": peak / 2**20,
-        "solver": settings.solver, "iterations": settings.iterations,
-        "interpolation": settings.interpolation, "projector": settings.projector,
-    }
+def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
+             memory_budget: int | None = None, workers: int = 1, tile_px: int | None = None,
+             overlap: float = 0.5, printer: PrinterProfile | None = None,
+             baseline_scale: float = 1.0, baseline_reason: str = "baseline as given") -> Plan:
+    """The plan of solving ``lf`` on ``display`` (see :func:`optimize.plan.make_plan`)."""
+    return make_plan(lf.geometry, display, lf.views, lf.resolution, lf.channels, ArrayWindow(lf.data),
+                     interpolation=settings.interpolation, iterations=settings.iterations,
+                     memory_budget=memory_budget, resident_bytes=lf.nbytes, workers=workers,
+                     overlap=overlap, tile_px=tile_px, allow_tiling=printer is None,
+                     baseline_scale=baseline_scale, baseline_reason=baseline_reason)
+
+
+def _solve_planned(lf_data: np.ndarray, display: Display, settings: SolveSettings, plan: Plan,
+                   proj, rules: StopRules, on_step, on_tile, executor, workers: int
+                   ) -> tuple[np.ndarray, list[HistoryEntry], str, dict, list[dict]]:
+    """Solve as planned; returns absorbance with the solved channels, history, stop rule, solver, tiles."""
+    data = lf_data[..., :1] if plan.channels_solved == 1 and lf_data.shape[4] > 1 else lf_data
+    if plan.grid is None:
+        problem = prepare_problem(proj, data)
+        result = sart(problem, rules=rules, relaxation=settings.relaxation, callback=on_step)
+        return result.absorbance, result.history, result.stopped_by, result.solver, []
+    tiled = solve_tiled(proj.layout, ArrayWindow(data), data.shape[4], plan.grid, sart, rules=rules,
+                        relaxation=settings.relaxation, projector=settings.projector,
+                        executor=executor, max_pending=2 * workers, on_tile=on_tile)
+    iters = max((t["iterations"] for t in tiled.tiles), default=0)
+    return tiled.absorbance, [HistoryEntry(iters, tiled.seconds, 0.0, 0.0)], "iterations", \
+        {"name": "sart", "relaxation": settings.relaxation, "tiled": True}, tiled.tiles
 
 
 def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_dir: str | Path,
                  *, scene: str, input_desc: str,
                  on_step: Callable[[Step], object] | None = None,
                  on_stage: Callable[[str], None] | None = None,
-                 printer: PrinterProfile | None = None) -> dict:
+                 printer: PrinterProfile | None = None, plan: Plan | None = None,
+                 executor=None, workers: int = 1,
+                 on_tile: Callable[[int, int, object], object] | None = None) -> dict:
     """Solve for the layers of ``lf`` on ``display`` and write every output to ``out_dir``.
 
     Returns the metrics written to ``metrics.json``. ``on_step`` receives every solver step
     (progress bars, early stop); ``on_stage`` a short text when a new stage begins. With a
     ``printer`` profile the model includes its ink spread (``P K``): the layers written are
     what to print, and the simulated views show the printed (blurred) masks.
+
+    ``plan`` (default: :func:`plan_for` with its defaults) says what is solved: views dropped,
+    one channel for a grey scene, 1-D row bands, tiles (run on ``executor`` if given, e.g. a
+    process pool or a dask client's executor, with ``workers`` tiles in flight), the geometry
+    (baseline scaled or not). It is written to ``plan.json``.
     """
     stage = on_stage or (lambda _text: None)
     t_start = time.perf_counter()
     out = images.ensure_dir(out_dir)
+    plan = plan or plan_for(lf, display, settings, printer=printer)
+    write_text(out / "plan.json", json.dumps(plan.to_dict(), indent=2) + "\n")
+    if (len(plan.keep_view_rows), len(plan.keep_view_cols)) != lf.views:
+        lf = LightField(lf.data[np.ix_(plan.keep_view_rows, plan.keep_view_cols)], plan.geometry,
+                        name=lf.name)
+    elif plan.geometry != lf.geometry:
+        lf = LightField(lf.data, plan.geometry, name=lf.name)
     stage("setting up the projector")
     proj = make_projector(lf.geometry, display, lf.views, lf.resolution, settings.interpolation,
                           settings.projector)
@@ -101,23 +129,35 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         blur = InkBlur.from_profile(printer, (display.height_mm, display.width_mm),
                                     (display.rows, display.cols))
         proj = PrintedProjector(proj, blur)
-    problem = prepare_problem(proj, lf.data)
     setup_seconds = time.perf_counter() - t_start
-    stage("solving")
+    stage("solving" if plan.grid is None else f"solving {len(plan.grid.tiles())} tiles")
     rules = StopRules(settings.iterations, settings.time_budget, settings.target_psnr)
-    result = sart(problem, rules=rules, relaxation=settings.relaxation, callback=on_step)
-    del problem  # frees the log-domain target before the simulation allocates its light field
+    alpha, history, stopped_by, solver_info, tiles = _solve_planned(
+        lf.data, display, settings, plan, proj, rules, on_step, on_tile, executor, workers)
+    if alpha.shape[3] != lf.channels:
+        alpha = np.repeat(alpha, lf.channels, axis=3)
+    amax = display.max_absorbance
+    transmittance = np.clip(np.exp(-alpha.astype(np.float64)), math.exp(-amax), 1.0).astype(np.float32)
     stage("simulating and writing outputs")
-    alpha = result.absorbance
-    shown = proj.forward(alpha)
+    shown = proj.forward(alpha[..., :plan.channels_solved])
     np.negative(shown, out=shown)
     np.exp(shown, out=shown)
+    if shown.shape[4] != lf.channels:
+        shown = np.repeat(shown, lf.channels, axis=4)
+    if tiles:  # the tiled solve has no global iterations: record start and end
+        clear = float(np.mean((1.0 - lf.data.astype(np.float64)) ** 2))
+        end = float(np.mean((shown.astype(np.float64) - lf.data) ** 2))
+        h = history[-1]
+        history = [HistoryEntry(0, 0.0, math.sqrt(clear), psnr_from_mse(clear)),
+                   HistoryEntry(h.iteration, h.seconds, math.sqrt(end), psnr_from_mse(end))]
+    rs = proj.row_sums() if hasattr(proj, "row_sums") else None
+    missed = int(np.count_nonzero(rs == 0)) if rs is not None else 0
     view_rmse, view_psnr = per_view_metrics(shown, lf.data)
     mse_total = float(np.mean(view_rmse**2))
-    write_layers(out / LAYERS_FILE, result.transmittance)
+    write_layers(out / LAYERS_FILE, transmittance)
     jobs: list[tuple] = []
     for n in range(display.layers):
-        jobs.append((images.write_layer_png, out / f"layer_{n:02d}.png", result.transmittance[n]))
+        jobs.append((images.write_layer_png, out / f"layer_{n:02d}.png", transmittance[n]))
     views_dir = images.ensure_dir(out / "views")
     u_count, v_count = lf.views
     for i in range(u_count):
@@ -130,9 +170,10 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         jobs.append((images.write_srgb_png, views_dir / f"input_{images.view_name(i, j)}.png",
                      lf.data[i, j]))
     images.write_many(jobs)
-    write_text(out / "history.csv", result.history_csv())
+    write_text(out / "history.csv", SolveResult(transmittance, alpha, history, stopped_by,
+                                                solver_info).history_csv())
     total_seconds = time.perf_counter() - t_start
-    final = result.final
+    final = history[-1]
     metrics = {
         "psnr_db": psnr_from_mse(mse_total),
         "rmse": float(np.sqrt(mse_total)),
@@ -140,17 +181,19 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "setup_seconds": setup_seconds,
         "total_seconds": total_seconds,
         "iterations": final.iteration,
-        "stopped_by": result.stopped_by,
+        "stopped_by": stopped_by,
         "layers": display.layers,
         "resolution": [display.rows, display.cols],
         "views": list(lf.views),
         "light_field_resolution": list(lf.resolution),
         "channels": lf.channels,
-        "solver": result.solver,
+        "solver": solver_info,
         "interpolation": settings.interpolation,
         "projector": settings.projector,
-        "unreached_pixels": result.info["unreached_pixels"],
-        "missed_rays": result.info["missed_rays"],
+        "unreached_pixels": plan.unreached_pixels,
+        "missed_rays": missed,
+        "channels_solved": plan.channels_solved,
+        "tiles": tiles,
         "per_view_psnr_db": np.round(view_psnr, 3).tolist(),
         "per_view_rmse": np.round(view_rmse, 6).tolist(),
     }
@@ -164,7 +207,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "interpolation": settings.interpolation,
         "input": input_desc,
         "scene": scene,
-        "solver": result.solver,
+        "solver": solver_info,
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "printer": None if printer is None else {
             "name": printer.name, "source": printer.source, "dpi": printer.dpi,
@@ -173,6 +216,6 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "metrics": {k: metrics[k] for k in ("psnr_db", "rmse", "seconds", "iterations")},
     }
     write_result_json(out / RESULT_FILE, meta)
-    write_report(out, meta=meta, metrics=metrics, history=result.history,
+    write_report(out, meta=meta, metrics=metrics, history=history,
                  views=report_views(lf.views))
     return metrics

@@ -1,0 +1,341 @@
+"""The plan of a solve: what the scene needs, what is left out, and why.
+
+:func:`make_plan` looks at the light field and the display before anything is solved and
+decides, each with a reason: which views to drop (their rays miss the display), whether one
+channel suffices (a grey scene), whether the problem is 1-D (one angular axis of size 1 and
+rows that do not couple), which layer pixels no ray reaches (left transparent), whether to
+tile (memory budget) and with which tiles, and the baseline scale the caller chose. It also
+estimates the peak memory and the run time. The plan is data (:meth:`Plan.to_dict`); the
+application prints it and writes ``plan.json``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from optimize.display import Display
+from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry
+from optimize.projector import MatrixFreeProjector
+from optimize.rays import AxisTables, RayLayout, ray_layout
+from optimize.tiling import TileGrid, tile_problem
+from optimize.windows import WindowReader
+
+#: Seconds per ray–layer crossing and iteration, fused matrix-free SART, measured on the
+#: project's 2-core reference machine (NOTES.md: 9×9×512² RGB, 5 layers, 0.20 s/iteration);
+#: one channel costs 1/2.3 of three.
+SECONDS_PER_CROSSING = {1: 0.83e-9, 3: 1.9e-9}
+#: Light field bytes per 1-D band (bands of this size stay in cache; see bench/RESULTS.md).
+BAND_BYTES = 4 * 2**20
+
+
+def available_memory() -> int:
+    """Bytes of memory available to new allocations (``MemAvailable``, else free pages)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def solve_bytes(views: tuple[int, int], resolution: tuple[int, int], channels: int,
+                layer_shape: tuple[int, int, int], chunks: int = 8) -> int:
+    """Estimated peak bytes of one untiled solve: light field, log target, row sums, layer arrays.
+
+    Layer arrays: absorbance, previous iterate, step, back projection, change, transmittance,
+    column sums and ``chunks`` accumulators (float32).
+    """
+    rays = views[0] * views[1] * resolution[0] * resolution[1]
+    layer = int(np.prod(layer_shape)) * channels * 4
+    return 2 * rays * channels * 4 + rays * 4 + (7 + chunks) * layer
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One decision of the plan: what (``name``), the choice, and why."""
+
+    name: str
+    choice: str
+    reason: str
+
+    def to_dict(self) -> dict:
+        """JSON-ready form."""
+        return {"name": self.name, "choice": self.choice, "reason": self.reason}
+
+
+@dataclass
+class Plan:
+    """What will be solved and how; see the module docstring.
+
+    Attributes
+    ----------
+    keep_view_rows, keep_view_cols
+        Indices of the views kept (rows/columns of the grid whose rays reach the display).
+    geometry
+        Geometry of the kept views (baseline scaled if chosen).
+    channels_solved
+        1 for a grey scene, else the input's channels.
+    one_d
+        ``"rows"`` when image rows decouple (1-D parallax, solved in row bands), else ``None``.
+    grid
+        Tiles, or ``None`` for an untiled solve.
+    """
+
+    views: tuple[int, int]
+    resolution: tuple[int, int]
+    channels: int
+    keep_view_rows: list[int]
+    keep_view_cols: list[int]
+    geometry: Geometry
+    channels_solved: int
+    one_d: str | None
+    grid: TileGrid | None
+    rays: int
+    unknowns: int
+    unreached_pixels: int
+    estimated_peak_bytes: int
+    estimated_seconds: float
+    memory_budget_bytes: int
+    baseline_scale: float
+    decisions: list[Decision] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (``plan.json``)."""
+        return {
+            "views": list(self.views), "resolution": list(self.resolution), "channels": self.channels,
+            "views_kept": [len(self.keep_view_rows), len(self.keep_view_cols)],
+            "channels_solved": self.channels_solved, "one_d": self.one_d,
+            "tiling": None if self.grid is None else self.grid.to_dict(),
+            "rays": self.rays, "unknowns": self.unknowns, "unreached_pixels": self.unreached_pixels,
+            "estimated_peak_mb": round(self.estimated_peak_bytes / 2**20, 1),
+            "estimated_seconds": round(self.estimated_seconds, 2),
+            "memory_budget_mb": round(self.memory_budget_bytes / 2**20, 1),
+            "baseline_scale": self.baseline_scale, "geometry": self.geometry.to_dict(),
+            "decisions": [d.to_dict() for d in self.decisions], "warnings": list(self.warnings),
+        }
+
+
+def is_grey(reader: WindowReader, resolution: tuple[int, int], channels: int,
+            tolerance: float = 1e-6, band_rows: int = 64) -> bool:
+    """``True`` if every channel equals the first (within ``tolerance``), read band by band."""
+    if channels == 1:
+        return False
+    s_count, t_count = resolution
+    for r0 in range(0, s_count, band_rows):
+        w = reader(slice(r0, min(s_count, r0 + band_rows)), slice(0, t_count))
+        if np.max(np.abs(w - w[..., :1])) > tolerance:
+            return False
+    return True
+
+
+def _decoupled(tables: AxisTables, image_count: int) -> bool:
+    """One view on this axis, and every image pixel reads one layer pixel, the same on every layer."""
+    if tables.w0.shape[0] != 1:
+        return False
+    w0, w1 = tables.w0[0], tables.w1[0]  # (N, pixels)
+    major = np.where(w1 > w0, tables.i1[0], tables.i0[0])
+    strong = np.maximum(w0, w1)
+    if not np.all(strong >= 1 - 1e-5) or not np.all(np.minimum(w0, w1) <= 1e-5):
+        return False
+    if not np.all(major == major[:1]):
+        return False
+    return np.unique(major[0]).size == image_count
+
+
+def view_hits(layout: RayLayout) -> tuple[np.ndarray, np.ndarray]:
+    """Per view row and per view column: does any of its rays reach any layer (per axis)."""
+    return layout.rows.hit.any(axis=(1, 2)), layout.cols.hit.any(axis=(1, 2))
+
+
+def select_views(geometry: Geometry, rows: list[int], cols: list[int], views: tuple[int, int]) -> Geometry:
+    """``geometry`` restricted to the view rows ``rows`` and columns ``cols`` (explicit positions)."""
+    if len(rows) == views[0] and len(cols) == views[1]:
+        return geometry
+    if isinstance(geometry, PerspectiveGeometry):
+        cy, cx = geometry.positions(*views)
+        return PerspectiveGeometry(geometry.baseline_y_mm, geometry.baseline_x_mm,
+                                   geometry.camera_distance_mm, geometry.image_size_mm,
+                                   tuple(float(cy[i]) for i in rows), tuple(float(cx[j]) for j in cols))
+    ty, tx = geometry.tangents(*views)
+    assert isinstance(geometry, ObliqueGeometry)
+    return ObliqueGeometry(geometry.fov_y_deg, geometry.fov_x_deg, geometry.image_size_mm,
+                           tuple(math.degrees(math.atan(ty[i])) for i in rows),
+                           tuple(math.degrees(math.atan(tx[j])) for j in cols))
+
+
+def _tile_bytes(layout: RayLayout, grid: TileGrid, channels: int) -> int:
+    """Peak bytes of the largest tile of ``grid``: window read + gathered data + its solve."""
+    worst = 0
+    tiles = grid.tiles()
+    for t in {tiles[0], tiles[len(tiles) // 2], tiles[-1]}:
+        tp = tile_problem(layout, t)
+        if tp is None:
+            continue
+        rs, cs = tp.window
+        u, v = layout.views
+        window = u * v * (rs.stop - rs.start) * (cs.stop - cs.start) * channels * 4
+        shape = tp.layout.display
+        worst = max(worst, window + solve_bytes(layout.views, tp.layout.resolution, channels,
+                                                (shape.layers, shape.rows, shape.cols)))
+    return worst
+
+
+def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
+              resolution: tuple[int, int], channels: int, reader: WindowReader, *,
+              interpolation: str = "bilinear", iterations: int = 50,
+              memory_budget: int | None = None, resident_bytes: int = 0, workers: int = 1,
+              overlap: float = 0.5, tile_px: int | None = None, allow_tiling: bool = True,
+              baseline_scale: float = 1.0, baseline_reason: str = "baseline as given") -> Plan:
+    """Decide how to solve; see the module docstring.
+
+    Parameters
+    ----------
+    geometry, display, views, resolution, channels
+        The light field (after any baseline scaling the caller chose) and the display.
+    reader
+        Window reader of the light field (:mod:`optimize.windows`), used to test greyness.
+    interpolation, iterations
+        Of the solve (for the ray tables and the time estimate).
+    memory_budget
+        Bytes the solve may use (default: half of the available memory).
+    resident_bytes
+        Bytes of input already held in memory (an in-memory light field), outside the budget's
+        free part.
+    workers
+        Tiles solved at once (each holds its own tile).
+    overlap
+        Tile overlap as a fraction of the tile size, in [0, 1).
+    tile_px
+        Force tiles of this size (pixels, square); ``None``: tile only if over budget.
+    allow_tiling
+        ``False`` where the model cannot be tiled (the plan says why when it would be needed).
+    baseline_scale, baseline_reason
+        The baseline decision, made by the caller (:func:`optimize.depth.suggest_baseline`).
+    """
+    if not 0 <= overlap < 1:
+        raise ValueError(f"tile overlap must lie in [0, 1), got {overlap!r}")
+    budget = int(memory_budget if memory_budget is not None else available_memory() // 2)
+    if budget <= 0:
+        raise ValueError(f"memory budget must be > 0 bytes, got {budget}")
+    decisions: list[Decision] = []
+    warnings: list[str] = []
+    layout = ray_layout(geometry, display, views, resolution, interpolation)  # type: ignore[arg-type]
+
+    row_hit, col_hit = view_hits(layout)
+    keep_rows = [int(i) for i in np.flatnonzero(row_hit)]
+    keep_cols = [int(j) for j in np.flatnonzero(col_hit)]
+    if not keep_rows or not keep_cols:
+        raise ValueError("no view's rays reach the display: check the geometry (camera distance, "
+                         "baseline or field of view) against the layer size")
+    dropped = (views[0] - len(keep_rows), views[1] - len(keep_cols))
+    if any(dropped):
+        msg = (f"{dropped[0]} view row(s) {sorted(set(range(views[0])) - set(keep_rows))} and "
+               f"{dropped[1]} view column(s) {sorted(set(range(views[1])) - set(keep_cols))} "
+               f"have no ray that reaches a layer: dropped")
+        warnings.append(msg)
+        decisions.append(Decision("views", f"dropped {dropped[0]} row(s), {dropped[1]} column(s)", msg))
+        geometry = select_views(geometry, keep_rows, keep_cols, views)
+        layout = ray_layout(geometry, display, (len(keep_rows), len(keep_cols)), resolution,
+                            interpolation)  # type: ignore[arg-type]
+    else:
+        decisions.append(Decision("views", "all kept", "every view row and column reaches the display"))
+    kept_views = (len(keep_rows), len(keep_cols))
+
+    grey = is_grey(reader, resolution, channels)
+    solved_c = 1 if grey else channels
+    if grey:
+        decisions.append(Decision("channels", "1 of 3 solved",
+                                  "grey scene: all channels are equal, so one solve serves all three"))
+    else:
+        decisions.append(Decision("channels", f"{channels} solved",
+                                  "single-channel input" if channels == 1 else "channels differ"))
+
+    one_d = None
+    if kept_views[0] == 1 and _decoupled(layout.rows, resolution[0]):
+        one_d = "rows"
+        decisions.append(Decision("parallax", "1-D (rows solved independently in bands)",
+                                  "one view row and every image row reads one layer row on every "
+                                  "layer: rows do not couple"))
+    elif 1 in kept_views:
+        decisions.append(Decision("parallax", "2-D",
+                                  "one angular axis has size 1, but rays move between layer rows "
+                                  "(perspective magnification or resampling), so rows couple"))
+    else:
+        decisions.append(Decision("parallax", "2-D", f"{kept_views[0]}×{kept_views[1]} views"))
+
+    unreached = int(np.count_nonzero(MatrixFreeProjector(layout).column_sums() == 0))
+    if unreached:
+        decisions.append(Decision("unreached pixels", f"{unreached} left transparent",
+                                  f"{unreached} of {display.unknowns} layer pixels are reached by no "
+                                  f"ray: not optimised, kept clear"))
+    else:
+        decisions.append(Decision("unreached pixels", "none", "every layer pixel is reached by a ray"))
+
+    layer_shape = (display.layers, display.rows, display.cols)
+    untiled = solve_bytes(kept_views, resolution, solved_c, layer_shape)
+    free = budget - resident_bytes
+    grid: TileGrid | None = None
+    rays = kept_views[0] * kept_views[1] * resolution[0] * resolution[1]
+    crossings = rays * display.layers
+    if one_d == "rows" and not allow_tiling:
+        peak = resident_bytes + untiled
+        decisions.append(Decision("tiling", "none", "1-D, but the ink-spread model is not tiled: "
+                                  "solved whole"))
+    elif one_d == "rows":
+        band_bytes = kept_views[1] * resolution[1] * solved_c * 4
+        band = min(display.rows, max(8, BAND_BYTES // max(1, band_bytes)))
+        while band > 1 and band * band_bytes * 3 * workers > free:
+            band //= 2
+        grid = TileGrid((display.rows, display.cols), (band, display.cols), (0, 0))
+        peak = resident_bytes + workers * solve_bytes(kept_views, (band, resolution[1]), solved_c,
+                                                      (display.layers, band, display.cols))
+        decisions.append(Decision("tiling", f"{grid.counts[0]} row band(s) of {band} rows, no overlap",
+                                  "1-D: bands are exact (no ray crosses between rows), need no "
+                                  "blending and stay in cache"))
+    elif tile_px is not None or (untiled > free and allow_tiling):
+        size = tile_px or max(display.rows, display.cols)
+        while True:
+            o = round(overlap * size)
+            cand = TileGrid((display.rows, display.cols), (size, size), (o, o))
+            need = workers * _tile_bytes(layout, cand, solved_c)
+            if tile_px is not None or need <= free or size <= 16:
+                break
+            size = max(16, int(size * 0.8))
+        if need > free and tile_px is None:
+            raise ValueError(f"memory budget {budget / 2**20:.0f} MB is too small: even 16-pixel tiles "
+                             f"need {need / 2**20:.0f} MB")
+        grid = cand
+        peak = resident_bytes + need
+        why = (f"forced by --tile {tile_px}" if tile_px is not None else
+               f"the untiled solve needs ~{untiled / 2**20:.0f} MB, over the "
+               f"{free / 2**20:.0f} MB free of the budget")
+        decisions.append(Decision("tiling", f"{grid.counts[0]}×{grid.counts[1]} tiles of "
+                                  f"{grid.tile[0]}×{grid.tile[1]} px, overlap {grid.overlap[0]} px",
+                                  why + f"; each of {workers} worker(s) holds "
+                                  f"~{need / workers / 2**20:.0f} MB"))
+        crossings = sum(
+            (tp.layout.n_rays if tp is not None else 0) for tp in
+            (tile_problem(layout, t) for t in grid.tiles())) * display.layers
+    elif untiled > free:
+        peak = resident_bytes + untiled
+        decisions.append(Decision("tiling", "none (over budget)",
+                                  "the ink-spread model is not tiled; solved whole"))
+        warnings.append(f"the solve needs ~{untiled / 2**20:.0f} MB, over the budget's "
+                        f"{free / 2**20:.0f} MB free")
+    else:
+        peak = resident_bytes + untiled
+        decisions.append(Decision("tiling", "none", f"fits the memory budget: ~{untiled / 2**20:.0f} MB "
+                                  f"of {free / 2**20:.0f} MB free"))
+    decisions.append(Decision("baseline", "scaled by " + f"{baseline_scale:.3g}"
+                              if baseline_scale != 1.0 else "not scaled", baseline_reason))
+    seconds = iterations * crossings * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)
+    return Plan(views, resolution, channels, keep_rows, keep_cols, geometry, solved_c, one_d, grid,
+                rays, display.unknowns * solved_c, unreached, int(peak), float(seconds), budget,
+                float(baseline_scale), decisions, warnings)
