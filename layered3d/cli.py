@@ -19,6 +19,8 @@ from layered3d.errors import REPORTED_ERRORS
 COMMAND_MODULES: tuple[str, ...] = (
     "layered3d.commands.demo",
     "layered3d.commands.optimize_cmd",
+    "layered3d.commands.plan_cmd",
+    "layered3d.commands.refocus_cmd",
     "layered3d.commands.simulate_cmd",
     "layered3d.commands.pdf",
     "layered3d.commands.target",

@@ -50,6 +50,19 @@ def finite_float(text: str) -> float:
     return v
 
 
+def baseline_value(text: str) -> float | str:
+    """argparse type: a finite float or the word ``auto``."""
+    return "auto" if text == "auto" else finite_float(text)
+
+
+def _split_baseline(args: argparse.Namespace) -> None:
+    """Move ``auto`` out of ``--baseline`` into ``args.baseline_auto``."""
+    values = getattr(args, "baseline", None) or []
+    args.baseline_auto = "auto" in values
+    numbers = [v for v in values if v != "auto"]
+    args.baseline = numbers or None
+
+
 def add_input_options(p: argparse.ArgumentParser) -> None:
     """Light field input and geometry options."""
     p.add_argument("input", metavar="INPUT",
@@ -60,8 +73,10 @@ def add_input_options(p: argparse.ArgumentParser) -> None:
                    help="perspective (camera grid) or oblique (parallel views); required for files")
     g.add_argument("--grid", nargs=2, type=positive_int, metavar=("U", "V"),
                    help="views per column and per row of the grid (folders; sample scenes)")
-    g.add_argument("--baseline", nargs="+", type=finite_float, metavar="MM",
-                   help="camera grid extent, vertical [horizontal] (perspective)")
+    g.add_argument("--baseline", nargs="+", type=baseline_value, metavar="MM|auto",
+                   help="camera grid extent, vertical [horizontal] (perspective); 'auto' (alone "
+                        "or after the values) scales the baseline (or the oblique field of view) "
+                        "so the scene's estimated depth fits the display's depth of field")
     g.add_argument("--camera-distance", type=finite_float, metavar="MM",
                    help="camera plane to image plane distance (perspective)")
     g.add_argument("--image-size", nargs="+", type=finite_float, metavar="MM",
@@ -118,7 +133,8 @@ def _geometry_from_args(args: argparse.Namespace, base: Geometry | None) -> Geom
         distance = args.camera_distance if args.camera_distance is not None else (
             b.camera_distance_mm if b else None)
         if baseline is None or distance is None:
-            raise UserError("perspective light fields need --baseline MM [MM] and --camera-distance MM")
+            raise UserError("perspective light fields need --baseline MM [MM] and --camera-distance MM "
+                            "(with auto: --baseline MM [MM] auto scales that nominal baseline)")
         if args.fov is not None:
             raise UserError("--fov applies to oblique light fields; use --baseline for perspective")
         return PerspectiveGeometry(baseline[0], baseline[1], distance,
@@ -128,7 +144,7 @@ def _geometry_from_args(args: argparse.Namespace, base: Geometry | None) -> Geom
     if fov is None:
         raise UserError("oblique light fields need --fov DEG [DEG]")
     if args.baseline is not None or args.camera_distance is not None:
-        raise UserError("--baseline/--camera-distance apply to perspective light fields; use --fov")
+        raise UserError("--baseline MM/--camera-distance apply to perspective light fields; use --fov")
     return ObliqueGeometry(fov[0], fov[1], image_size or (o.image_size_mm if o else None))
 
 
@@ -146,6 +162,7 @@ def load_input(args: argparse.Namespace, printer: PrinterProfile | None = None
     With a ``printer`` profile the layer resolution defaults to the printer's pixels over the
     layer size and the minimum transmission to what one printed layer reaches.
     """
+    _split_baseline(args)
     scene: SampleScene | None = None
     if args.input.startswith(SAMPLE_PREFIX):
         name = args.input[len(SAMPLE_PREFIX):]

@@ -224,7 +224,8 @@ class BaselineSuggestion:
 
 
 def suggest_baseline(depth: DepthRange, geometry: Geometry, display: Display,
-                     resolution: tuple[int, int], *, frequency: float | None = None, bound: Bound = "expected") -> BaselineSuggestion:
+                     resolution: tuple[int, int], *, frequency: float | None = None,
+                     bound: Bound = "expected") -> BaselineSuggestion:
     """The smallest baseline scale that brings ``depth`` into the display's depth of field.
 
     The depth of field is where the bound (eq. 4.8 by default) reaches ``frequency`` (default:

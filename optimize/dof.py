@@ -122,3 +122,29 @@ def depth_of_field(display: Display, frequency: float, bound: Bound = "expected"
     half = half_depth_of_field(display, frequency, bound)
     zs = display.image_plane_mm
     return DepthOfField(frequency, bound, zs - half, zs + half)
+
+
+def emitted_epi_spectrum(layers: int, thickness_mm: float = 12.0, pixels: int = 64,
+                         views: int = 64, fov_deg: float = 40.0, oversample: int = 4,
+                         draws: int = 8, seed: int = 0) -> np.ndarray:
+    """Mean magnitude of the 2-D FFT of an EPI emitted by random layers (thesis fig. 4.3).
+
+    ``layers`` sheets of ``pixels`` random transmittances in [0.2, 1] (pixel pitch 1 mm) over
+    ``thickness_mm``; the EPI has ``views`` oblique views over ``fov_deg`` and ``oversample``
+    rays per layer pixel. Returns ``(views, pixels · oversample)``, zero frequency centred.
+    """
+    from optimize.lightfield import ObliqueGeometry
+    from optimize.projector import make_projector
+
+    disp = Display(layers=layers, rows=1, cols=pixels, height_mm=1.0, width_mm=float(pixels),
+                   thickness_mm=thickness_mm if layers > 1 else 1.0)
+    geo = ObliqueGeometry(0.0, fov_deg)
+    proj = make_projector(geo, disp, (1, views), (1, pixels * oversample), "nearest")
+    rng = np.random.default_rng(seed)
+    acc = np.zeros((views, pixels * oversample))
+    win = np.outer(np.hanning(views), np.hanning(pixels * oversample))
+    for _ in range(draws):
+        t = rng.uniform(0.2, 1.0, (layers, 1, pixels, 1)).astype(np.float32)
+        epi = np.exp(-proj.forward(-np.log(t)))[0, :, 0, :, 0].astype(np.float64)
+        acc += np.abs(np.fft.fftshift(np.fft.fft2((epi - epi.mean()) * win)))
+    return acc / draws

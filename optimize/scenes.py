@@ -114,7 +114,7 @@ def _to_grey(rgb: np.ndarray) -> np.ndarray:
 
 
 #: Names accepted by :func:`sample_scene`.
-SCENE_NAMES = ("perspective-rgb", "perspective-grey", "oblique-rgb", "oblique-grey")
+SCENE_NAMES = ("perspective-rgb", "perspective-grey", "oblique-rgb", "oblique-grey", "contrast")
 
 
 def sample_scene(name: str = "perspective-rgb", views: tuple[int, int] = (7, 7),
@@ -136,6 +136,8 @@ def sample_scene(name: str = "perspective-rgb", views: tuple[int, int] = (7, 7),
     """
     if name not in SCENE_NAMES:
         raise ValueError(f"unknown sample scene {name!r}; choose one of {', '.join(SCENE_NAMES)}")
+    if name == "contrast":
+        return contrast_scene(views, resolution)
     s_count, t_count = resolution
     if min(views) < 1 or min(resolution) < 4:
         raise ValueError(f"sample scene needs views >= 1 and resolution >= 4, got {views}, {resolution}")
@@ -167,3 +169,43 @@ def sample_scene(name: str = "perspective-rgb", views: tuple[int, int] = (7, 7),
         description=(f"{name}: four textured cards at z = -10, -3, +4, +8 mm and a background "
                      f"at -25 mm; display 5 layers over 12 mm"),
     )
+
+
+def contrast_pattern(resolution: tuple[int, int], min_period_px: float = 2.5,
+                     max_period_px: float | None = None) -> np.ndarray:
+    """Contrast-sensitivity chart (thesis 5.8): ``(S, T)`` float32 in [0.05, 0.95].
+
+    Spatial frequency rises from left to right (a chirp from ``max_period_px`` down to
+    ``min_period_px`` pixels per cycle, evenly in log frequency) and contrast rises from the
+    bottom (0) to the top (1) row.
+    """
+    s_count, t_count = resolution
+    longest = max_period_px or max(4.0, t_count / 4.0)
+    if not 2.0 <= min_period_px < longest:
+        raise ValueError(f"periods must satisfy 2 <= min < max, got {min_period_px}, {longest}")
+    x = (np.arange(t_count) + 0.5) / t_count
+    freq = np.exp(np.log(1 / longest) + x * (np.log(1 / min_period_px) - np.log(1 / longest)))
+    phase = 2 * np.pi * np.cumsum(freq)
+    contrast = np.linspace(1.0, 0.0, s_count)[:, None]  # row 0 is the top
+    return (0.5 + 0.45 * contrast * np.sin(phase)[None, :]).astype(np.float32)
+
+
+def contrast_scene(views: tuple[int, int] = (7, 7), resolution: tuple[int, int] = (128, 128),
+                   layers: int = 5) -> SampleScene:
+    """The contrast-sensitivity light field: the chart in every view (constant in angle).
+
+    Constant in angle means the chart lies on the image plane, the display's mid-plane; the
+    display and oblique geometry match :func:`sample_scene`'s (60 mm wide, 12 mm thick).
+    """
+    s_count, t_count = resolution
+    width = 60.0
+    display = Display(layers=layers, rows=s_count, cols=t_count, height_mm=width * s_count / t_count,
+                      width_mm=width, thickness_mm=12.0, min_transmission=0.01)
+    chart = contrast_pattern(resolution)
+    data = np.broadcast_to(chart[None, None, :, :, None], (*views, s_count, t_count, 1))
+    lf = LightField(np.ascontiguousarray(data), ObliqueGeometry(fov_y_deg=10.0, fov_x_deg=10.0),
+                    name="sample:contrast")
+    return SampleScene(name="contrast", light_field=lf, display=display,
+                       depths_mm=(display.image_plane_mm,),
+                       description="contrast: frequency rising left to right, contrast rising "
+                                   "bottom to top, constant in angle (on the image plane)")

@@ -13,7 +13,8 @@ from layered3d.options import (
     load_input,
     load_printer,
 )
-from layered3d.pipeline import SolveSettings, plan_summary, run_optimize
+from layered3d.pipeline import SolveSettings, plan_for, run_optimize
+from layered3d.planning import add_plan_options, build_plan, plan_text, tile_executor
 from layered3d.progress import solver_progress
 
 
@@ -26,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_input_options(p)
     add_display_options(p)
     add_solver_options(p)
+    add_plan_options(p)
     p.add_argument("--out", required=True, metavar="DIR", help="result directory")
     p.set_defaults(func=run)
 
@@ -42,23 +44,31 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
 
 
 def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str, input_desc: str,
-                     printer=None) -> dict:
+                     printer=None, plan=None, executor=None, workers: int = 1) -> dict:
     """Print the plan, run the pipeline with progress, print the outcome; returns metrics."""
-    plan = plan_summary(lf, display, settings)
-    print(f"plan: {plan['rays']:,} rays × {plan['channels']} channel(s), {plan['unknowns']:,} unknowns; "
-          f"light field {plan['light_field_mb']:.0f} MB, estimated peak {plan['estimated_peak_mb']:.0f} MB; "
-          f"{settings.solver}, {settings.iterations} iterations, {settings.interpolation}, "
+    plan = plan or plan_for(lf, display, settings, printer=printer)
+    print(plan_text(plan))
+    print(f"solver: {settings.solver}, {settings.iterations} iterations, {settings.interpolation}, "
           f"{settings.projector} projector")
     if printer is not None:
         print(f"printer: {printer.name} ({printer.dpi:g} dpi, ink spread {printer.psf.model}"
               f"{'' if printer.calibrated else ', UNCALIBRATED'}): layers {display.rows}×{display.cols}, "
               f"minimum transmission {display.min_transmission:g}")
-    on_step, close = solver_progress(settings.iterations, settings.solver.upper())
+    if plan.grid is None:
+        on_step, close = solver_progress(settings.iterations, settings.solver.upper())
+    else:
+        on_step, close = None, lambda: None
+
+    def on_tile(done: int, total: int, outcome) -> None:
+        print(f"  tile {done}/{total} {outcome.tile.index}: {outcome.psnr_db:.2f} dB in "
+              f"{outcome.seconds:.2f} s", file=sys.stderr, flush=True)
+
     try:
         metrics = run_optimize(lf, display, settings, out, scene=scene, input_desc=input_desc,
                                on_step=on_step,
                                on_stage=lambda text: print(f"  {text} …", file=sys.stderr, flush=True),
-                               printer=printer)
+                               printer=printer, plan=plan, executor=executor, workers=workers,
+                               on_tile=on_tile)
     finally:
         close()
     print(f"done: {metrics['psnr_db']:.2f} dB PSNR (RMSE {metrics['rmse']:.4f}) after "
@@ -77,5 +87,8 @@ def run(args: argparse.Namespace) -> int:
     settings = settings_from_args(args)
     printer = load_printer(args)
     lf, display, scene = load_input(args, printer)
-    solve_and_report(lf, display, settings, args.out, scene, args.input, printer)
+    plan, lf, _depth, _suggestion = build_plan(args, lf, display, settings, printer)
+    with tile_executor(args.workers, args.scheduler) as (executor, in_flight):
+        solve_and_report(lf, display, settings, args.out, scene, args.input, printer, plan=plan,
+                         executor=executor if plan.grid is not None else None, workers=in_flight)
     return 0

@@ -1,0 +1,61 @@
+"""``layered3d plan INPUT [options]``: what a solve would do, and why, without solving.
+
+Prints and writes ``plan.json`` (to ``--out``, default the current folder): rays, unknowns,
+estimated peak memory and time, and every decision with its reason (views dropped, channels,
+1-D or 2-D, unreached pixels, tiling, baseline). It also estimates the scene's depth range and
+the display's depth of field, and says which baseline scale ``--baseline auto`` would apply.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from layered3d.commands.optimize_cmd import settings_from_args
+from layered3d.options import (
+    add_display_options,
+    add_input_options,
+    add_solver_options,
+    load_input,
+    load_printer,
+)
+from layered3d.planning import add_plan_options, build_plan, plan_text, write_plan
+from layered3d.plots import plot_dof, plot_spectral_support
+from optimize.dof import default_frequency, emitted_epi_spectrum
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``plan`` subcommand."""
+    p = sub.add_parser("plan", help="show what a solve would do and why (plan.json), without solving",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_input_options(p)
+    add_display_options(p)
+    add_solver_options(p)
+    add_plan_options(p)
+    p.add_argument("--out", default=".", metavar="DIR", help="where to write plan.json (default .)")
+    p.set_defaults(func=run, analyse=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``plan``."""
+    settings = settings_from_args(args)
+    printer = load_printer(args)
+    lf, display, _scene = load_input(args, printer)
+    plan, _lf, depth, suggestion = build_plan(args, lf, display, settings, printer)
+    print(plan_text(plan))
+    extra = {}
+    if depth is not None:
+        extra = {"depth": depth.to_dict(), "baseline_suggestion": suggestion}
+        print(f"scene depth: z in [{depth.z_min_mm:.1f}, {depth.z_max_mm:.1f}] mm, disparity "
+              f"[{depth.disparity_px[0]:.2f}, {depth.disparity_px[1]:.2f}] px per view; "
+              f"suggested baseline scale ×{suggestion['scale']:.3g}")
+    path = write_plan(args.out, plan, extra)
+    freq = default_frequency(display, max(display.pixel_pitch_mm))
+    scene = (depth.z_min_mm, depth.z_max_mm) if depth is not None else None
+    scaled = tuple(suggestion["scaled_z_range_mm"]) if suggestion and suggestion["scale"] != 1 else None
+    if display.layers >= 2:
+        plot_dof(path.parent / "dof.png", display, frequency=freq, scene_range_mm=scene,
+                 scaled_range_mm=scaled)
+    plot_spectral_support(path.parent / "spectral_support.png",
+                          {n: emitted_epi_spectrum(n, display.thickness_mm) for n in (2, 3, 5)})
+    print(f"wrote {path}, dof.png, spectral_support.png")
+    return 0

@@ -1,0 +1,58 @@
+"""``layered3d refocus INPUT [geometry] --out DIR``: the light field back-projected on every layer.
+
+Each layer shows the mean of the rays through its pixels (``Pᵀ L`` normalised by the column
+sums, thesis 5.5): what lies at that layer's depth is sharp. Compare the front and back
+layers to see whether the scene's depth range fits the display (``--baseline auto`` applies
+the suggested baseline first). Writes ``refocus_NN.png`` per layer, ``contact.png`` with all
+layers side by side, and ``refocus.npz`` (key ``images``, linear, ``(N, H, W, C)``).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from layered3d import images
+from layered3d.options import add_display_options, add_input_options, load_input
+from layered3d.plots import contact_sheet
+from optimize.atomic import atomic_path
+from optimize.depth import estimate_depth_range, scale_baseline, suggest_baseline
+from optimize.projector import make_projector
+from optimize.refocus import back_project
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``refocus`` subcommand."""
+    p = sub.add_parser("refocus", help="back-project the light field onto every layer (refocus)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_input_options(p)
+    add_display_options(p)
+    p.add_argument("--interp", choices=("nearest", "bilinear"), default="bilinear",
+                   help="ray–layer interpolation (default bilinear)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``refocus``."""
+    lf, display, _scene = load_input(args)
+    geometry = lf.geometry
+    if getattr(args, "baseline_auto", False):
+        depth = estimate_depth_range(lf.data, geometry, display)
+        sugg = suggest_baseline(depth, geometry, display, lf.resolution)
+        geometry = scale_baseline(geometry, sugg.scale, lf.views)
+        print(f"baseline ×{sugg.scale:.3g}: {sugg.reason}")
+    proj = make_projector(geometry, display, lf.views, lf.resolution, args.interp)
+    refocused, unreached = back_project(proj, lf.data)
+    out = images.ensure_dir(args.out)
+    jobs = [(images.write_srgb_png, out / f"refocus_{n:02d}.png", refocused[n])
+            for n in range(display.layers)]
+    images.write_many(jobs)
+    labels = [f"layer {n} (z = {z:+.1f} mm)" for n, z in enumerate(display.depths_mm)]
+    contact_sheet(out / "contact.png", refocused, labels)
+    with atomic_path(out / "refocus.npz") as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, images=refocused)
+    print(f"wrote {display.layers} refocused layers, contact.png and refocus.npz to {out}"
+          + (f" ({unreached} layer pixels no ray reaches are black)" if unreached else ""))
+    return 0
