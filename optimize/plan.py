@@ -115,7 +115,7 @@ class Plan:
             "tiling": None if self.grid is None else self.grid.to_dict(),
             "rays": self.rays, "unknowns": self.unknowns, "unreached_pixels": self.unreached_pixels,
             "estimated_peak_mb": round(self.estimated_peak_bytes / 2**20, 1),
-            "estimated_seconds": round(self.estimated_seconds, 2),
+            "estimated_seconds": float(f"{self.estimated_seconds:.3g}"),
             "memory_budget_mb": round(self.memory_budget_bytes / 2**20, 1),
             "baseline_scale": self.baseline_scale, "geometry": self.geometry.to_dict(),
             "decisions": [d.to_dict() for d in self.decisions], "warnings": list(self.warnings),
