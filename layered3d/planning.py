@@ -107,7 +107,7 @@ def tile_executor(workers: int, scheduler: str | None) -> Iterator[tuple[object 
         except ImportError:
             raise UserError("--scheduler needs dask.distributed: pip install 'dask[distributed]'") from None
         try:
-            client = Client(scheduler, timeout=10)
+            client = Client(scheduler, timeout=5)
         except OSError as exc:
             raise UserError(f"cannot reach the dask scheduler {scheduler}: {exc}") from None
         try:

@@ -28,7 +28,7 @@ from optimize.windows import WindowReader
 #: project's 2-core reference machine (NOTES.md: 9×9×512² RGB, 5 layers, 0.20 s/iteration);
 #: one channel costs 1/2.3 of three.
 SECONDS_PER_CROSSING = {1: 0.83e-9, 3: 1.9e-9}
-#: Light field bytes per 1-D band (bands of this size stay in cache; see bench/RESULTS.md).
+#: Light field bytes per 1-D band when a 1-D problem must be split for memory.
 BAND_BYTES = 4 * 2**20
 
 
@@ -288,6 +288,11 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         peak = resident_bytes + untiled
         decisions.append(Decision("tiling", "none", "1-D, but the ink-spread model is not tiled: "
                                   "solved whole"))
+    elif one_d == "rows" and untiled <= free:
+        peak = resident_bytes + untiled
+        decisions.append(Decision("tiling", "none", f"1-D and fits the budget (~{untiled / 2**20:.0f} MB of "
+                                  f"{free / 2**20:.0f} MB free): solved whole; row bands are exact "
+                                  f"but measured no faster in one piece (bench/RESULTS.md)"))
     elif one_d == "rows":
         band_bytes = kept_views[1] * resolution[1] * solved_c * 4
         band = min(display.rows, max(8, BAND_BYTES // max(1, band_bytes)))
@@ -297,8 +302,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         peak = resident_bytes + workers * solve_bytes(kept_views, (band, resolution[1]), solved_c,
                                                       (display.layers, band, display.cols))
         decisions.append(Decision("tiling", f"{grid.counts[0]} row band(s) of {band} rows, no overlap",
-                                  "1-D: bands are exact (no ray crosses between rows), need no "
-                                  "blending and stay in cache"))
+                                  "1-D and over the budget: row bands are exact (no ray crosses "
+                                  "between rows), need no overlap or blending"))
     elif tile_px is not None or (untiled > free and allow_tiling):
         size = tile_px or max(display.rows, display.cols)
         while True:

@@ -53,9 +53,10 @@ def test_horizontal_only_light_field_solves_as_1d_and_matches_2d():
     geo = ObliqueGeometry(0.0, 14.0)
     d, proj, lf = _horizontal_only(geo)
     plan = make_plan(geo, d, (1, 5), (24, 32), 1, ArrayWindow(lf))
-    assert plan.one_d == "rows"
-    assert plan.grid is not None and plan.grid.overlap == (0, 0) and plan.grid.tile[1] == 32
-    plan_small = make_plan(geo, d, (1, 5), (24, 32), 1, ArrayWindow(lf))
+    assert plan.one_d == "rows" and plan.grid is None  # fits: solved whole
+    plan_small = make_plan(geo, d, (1, 5), (24, 32), 1, ArrayWindow(lf), memory_budget=20_000)
+    assert plan_small.grid is not None and plan_small.grid.overlap == (0, 0)
+    assert plan_small.grid.tile[1] == 32 and plan_small.grid.tile[0] < 24
     from optimize.tiling import TileGrid
     bands = TileGrid((24, 32), (8, 32), (0, 0))  # three exact bands
     two_d = sart(prepare_problem(proj, lf), rules=StopRules(30))
