@@ -22,6 +22,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "layered3d.commands.convert",
     "layered3d.commands.optimize_cmd",
     "layered3d.commands.compare_solvers",
+    "layered3d.commands.plan_cmd",
+    "layered3d.commands.refocus_cmd",
     "layered3d.commands.simulate_cmd",
     "layered3d.commands.pdf",
     "layered3d.commands.target",

@@ -78,6 +78,19 @@ def pixel_range(text: str) -> tuple[int, int]:
     return a, b
 
 
+def baseline_value(text: str) -> float | str:
+    """argparse type: a finite float or the word ``auto``."""
+    return "auto" if text == "auto" else finite_float(text)
+
+
+def _split_baseline(args: argparse.Namespace) -> None:
+    """Move ``auto`` out of ``--baseline`` into ``args.baseline_auto`` (idempotent)."""
+    values = getattr(args, "baseline", None) or []
+    args.baseline_auto = getattr(args, "baseline_auto", False) or "auto" in values
+    numbers = [v for v in values if v != "auto"]
+    args.baseline = numbers or None
+
+
 def add_input_options(p: argparse.ArgumentParser) -> None:
     """Light field input, selection and geometry options (shared by the commands that read one)."""
     p.add_argument("input", metavar="INPUT",
@@ -110,8 +123,10 @@ def add_input_options(p: argparse.ArgumentParser) -> None:
                              "default: what the format carries)")
     g.add_argument("--projection", choices=("perspective", "oblique"),
                    help="perspective (camera grid) or oblique (parallel views)")
-    g.add_argument("--baseline", nargs="+", type=finite_float, metavar="MM",
-                   help="camera grid extent, vertical [horizontal] (perspective)")
+    g.add_argument("--baseline", nargs="+", type=baseline_value, metavar="MM|auto",
+                   help="camera grid extent, vertical [horizontal] (perspective); 'auto' (alone "
+                        "or after the values) scales the baseline (or the oblique field of view) "
+                        "so the scene's estimated depth fits the display's depth of field")
     g.add_argument("--camera-distance", type=finite_float, metavar="MM",
                    help="camera plane to image plane distance (perspective)")
     g.add_argument("--image-size", nargs="+", type=finite_float, metavar="MM",
@@ -321,6 +336,7 @@ def open_input(args: argparse.Namespace, printer: PrinterProfile | None = None) 
     With a ``printer`` profile the layer resolution defaults to the printer's pixels over the
     layer size and the minimum transmission to what one printed layer reaches.
     """
+    _split_baseline(args)
     lazy, options, scene = open_input_lazy(args)
     if scene is not None and any(getattr(args, k) is not None for k in (
             "projection", "baseline", "camera_distance", "image_size", "fov")):

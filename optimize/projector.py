@@ -113,7 +113,7 @@ class Projector(ABC):
     def column_sums(self) -> np.ndarray:
         """Sum of ``P``'s entries per layer pixel, ``(N, H, W)``; 0 where no ray reaches."""
         if self._column_sums is None:
-            n_layers, height, width = self.layer_shape
+            _n, height, width = self.layer_shape
             per_row = _axis_column_sums(self.layout.rows, height)  # (N, H)
             per_col = _axis_column_sums(self.layout.cols, width)  # (N, W)
             self._column_sums = (per_row[:, :, None] * per_col[:, None, :]).astype(self.dtype)
@@ -154,7 +154,7 @@ class Projector(ABC):
 
 def _axis_column_sums(tables, count: int) -> np.ndarray:
     """Per layer, the total weight each pixel index receives from all views and pixels: ``(N, count)``."""
-    views, n_layers, _pixels = tables.w0.shape
+    _views, n_layers, _pixels = tables.w0.shape
     out = np.zeros((n_layers, count), dtype=np.float64)
     for n in range(n_layers):
         np.add.at(out[n], tables.i0[:, n].ravel(), tables.w0[:, n].ravel())
@@ -310,7 +310,14 @@ def make_projector(geometry: Geometry, display: Display, views: tuple[int, int],
 
     ``kind`` is ``"matrix-free"`` (default) or ``"explicit"``.
     """
-    layout = ray_layout(geometry, display, views, resolution, interpolation)
+    return projector_for_layout(ray_layout(geometry, display, views, resolution, interpolation),
+                                kind, dtype)
+
+
+def projector_for_layout(layout: RayLayout, kind: str = "matrix-free",
+                         dtype: type = np.float32) -> Projector:
+    """A projector of ``kind`` (``"matrix-free"`` or ``"explicit"``) over ready ray tables
+    (e.g. a tile's, from :mod:`optimize.tiling`)."""
     if kind == "matrix-free":
         return MatrixFreeProjector(layout, dtype)
     if kind == "explicit":
