@@ -19,7 +19,6 @@ import datetime as dt
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
@@ -109,7 +108,12 @@ def main() -> int:
         np.save(npy, lf.data)
         del lf, scene
         g = display.to_dict()
-        cmd = [sys.executable, "-m", "layered3d", "optimize", str(npy), "--out", str(Path(tmp) / "out"),
+        # the child reports its own peak RSS (RUSAGE_CHILDREN would count the parent's pages
+        # that a fork copies before exec)
+        wrapper = ("import resource, sys; from layered3d.cli import main; rc = main(sys.argv[1:]); "
+                   "print('PEAK_RSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, "
+                   "file=sys.stderr); sys.exit(rc)")
+        cmd = [sys.executable, "-c", wrapper, "optimize", str(npy), "--out", str(Path(tmp) / "out"),
                "--projection", "perspective", "--baseline", "50", "--camera-distance", "300",
                "--layer-size", str(g["layer_size_mm"][0]), str(g["layer_size_mm"][1]),
                "--layers", str(g["layers"]), "--thickness", str(g["thickness_mm"]),
@@ -120,7 +124,8 @@ def main() -> int:
         if proc.returncode != 0:
             print(proc.stdout, proc.stderr)
             return 1
-        peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        peak_kb = [line.split()[1] for line in proc.stderr.splitlines() if line.startswith("PEAK_RSS_KB")]
+        peak_mb = int(peak_kb[-1]) / 1024
         m = json.loads((Path(tmp) / "out" / "metrics.json").read_text())
     rows.append(("`layered3d optimize` wall time (s)", f"{wall:.1f}"))
     rows.append(("  of which solve (s)", f"{m['seconds']:.2f}"))

@@ -29,6 +29,10 @@ class PrintedProjector(Projector):
         self.inner = inner
         self.blur = blur
 
+    def restrict_views(self, view_rows: np.ndarray | None,
+                       view_cols: np.ndarray | None) -> PrintedProjector:
+        return PrintedProjector(self.inner.restrict_views(view_rows, view_cols), self.blur)
+
     def forward(self, alpha: np.ndarray) -> np.ndarray:
         a = self._check_layers(alpha)
         return self.inner.forward(self.blur.apply(a))
@@ -48,7 +52,7 @@ class PrintedProjector(Projector):
             self._column_sums = np.maximum(self.blur.adjoint(cs)[..., 0], 0)
         return self._column_sums
 
-    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray,
+    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
                                 linear: np.ndarray) -> PassResult:
         a = self._check_layers(alpha)
         pr = self.inner.residual_backprojection(self.blur.apply(a), target, linear)

@@ -8,6 +8,7 @@ parsed ``argparse.Namespace`` and returning an exit code.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import importlib
 import os
 import sys
@@ -49,8 +50,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def limit_heap_growth() -> None:
+    """Make glibc return every allocation of 1 MiB or more to the system when it is freed.
+
+    By default glibc raises its mmap threshold to 32 MiB after the first large ``free``, so
+    the many per-view-row arrays of the solve and of the output stage (1–30 MiB each) come from
+    the heap and stay resident: measured at the thesis reference size, peak RSS grew from
+    626 MB to 757 MB (light field 243 MB). A fixed threshold keeps peak memory that of the
+    arrays alive at once. No-op where glibc's ``mallopt`` is not available.
+    """
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return
+    m_mmap_threshold = -3
+    mallopt(ctypes.c_int(m_mmap_threshold), ctypes.c_int(1 << 20))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the process exit code."""
+    limit_heap_growth()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -130,6 +130,38 @@ def _solve_planned(lf_data: np.ndarray, display: Display, settings: SolveSetting
         {"name": settings.solver, "relaxation": settings.relaxation, "tiled": True}, tiled.tiles
 
 
+def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray,
+                views_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Simulate every view, write it with its error map (and the input for the report's views),
+    and return per-view RMSE and PSNR ``(U, V)``.
+
+    One view row at a time (a projector restricted to it), so the simulated light field never
+    exists whole: peak memory stays that of the solve. ``alpha`` may hold one channel for a
+    grey light field; it is repeated to the light field's channels.
+    """
+    u_count, v_count = light_field.shape[:2]
+    rmse = np.empty((u_count, v_count))
+    psnr = np.empty((u_count, v_count))
+    shown_views = set(report_views((u_count, v_count)))
+    for i in range(u_count):
+        row = proj.restrict_views(np.array([i]), None).forward(alpha)[0]
+        np.negative(row, out=row)
+        np.exp(row, out=row)
+        if row.shape[3] != light_field.shape[4]:
+            row = np.repeat(row, light_field.shape[4], axis=3)
+        rmse[i], psnr[i] = (a[0] for a in per_view_metrics(row[None], light_field[i][None]))
+        jobs: list[tuple] = []
+        for j in range(v_count):
+            name = images.view_name(i, j)
+            jobs.append((images.write_srgb_png, views_dir / f"sim_{name}.png", row[j]))
+            jobs.append((images.write_error_png, views_dir / f"error_{name}.png",
+                         error_map(row[j], light_field[i, j])))
+            if (i, j) in shown_views:
+                jobs.append((images.write_srgb_png, views_dir / f"input_{name}.png", light_field[i, j]))
+        images.write_many(jobs)
+    return rmse, psnr
+
+
 def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_dir: str | Path,
                  *, scene: str, input_desc: str, input_options: dict | None = None,
                  on_step: Callable[[Step], object] | None = None,
@@ -173,37 +205,19 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     amax = display.max_absorbance
     transmittance = np.clip(np.exp(-alpha.astype(np.float64)), math.exp(-amax), 1.0).astype(np.float32)
     stage("simulating and writing outputs")
-    shown = proj.forward(alpha[..., :plan.channels_solved])
-    np.negative(shown, out=shown)
-    np.exp(shown, out=shown)
-    if shown.shape[4] != lf.channels:
-        shown = np.repeat(shown, lf.channels, axis=4)
+    write_layers(out / LAYERS_FILE, transmittance)
+    images.write_many([(images.write_layer_png, out / f"layer_{n:02d}.png", transmittance[n])
+                       for n in range(display.layers)])
+    view_rmse, view_psnr = write_views(proj, alpha[..., :plan.channels_solved], lf.data,
+                                       images.ensure_dir(out / "views"))
+    mse_total = float(np.mean(view_rmse**2))
     if tiles:  # the tiled solve has no global iterations: record start and end
-        clear = float(np.mean((1.0 - lf.data.astype(np.float64)) ** 2))
-        end = float(np.mean((shown.astype(np.float64) - lf.data) ** 2))
+        clear = float(np.mean([np.mean((1.0 - lf.data[i].astype(np.float64)) ** 2)
+                               for i in range(lf.views[0])]))
         h = history[-1]
         history = [HistoryEntry(0, 0.0, math.sqrt(clear), psnr_from_mse(clear)),
-                   HistoryEntry(h.iteration, h.seconds, math.sqrt(end), psnr_from_mse(end))]
-    rs = proj.row_sums() if hasattr(proj, "row_sums") else None
-    missed = int(np.count_nonzero(rs == 0)) if rs is not None else 0
-    view_rmse, view_psnr = per_view_metrics(shown, lf.data)
-    mse_total = float(np.mean(view_rmse**2))
-    write_layers(out / LAYERS_FILE, transmittance)
-    jobs: list[tuple] = []
-    for n in range(display.layers):
-        jobs.append((images.write_layer_png, out / f"layer_{n:02d}.png", transmittance[n]))
-    views_dir = images.ensure_dir(out / "views")
-    u_count, v_count = lf.views
-    for i in range(u_count):
-        for j in range(v_count):
-            name = images.view_name(i, j)
-            jobs.append((images.write_srgb_png, views_dir / f"sim_{name}.png", shown[i, j]))
-            jobs.append((images.write_error_png, views_dir / f"error_{name}.png",
-                         error_map(shown[i, j], lf.data[i, j])))
-    for i, j in report_views(lf.views):
-        jobs.append((images.write_srgb_png, views_dir / f"input_{images.view_name(i, j)}.png",
-                     lf.data[i, j]))
-    images.write_many(jobs)
+                   HistoryEntry(h.iteration, h.seconds, math.sqrt(mse_total), psnr_from_mse(mse_total))]
+    missed = proj.missed_rays()
     write_text(out / "history.csv", SolveResult(transmittance, alpha, history, stopped_by,
                                                 solver_info).history_csv())
     total_seconds = time.perf_counter() - t_start

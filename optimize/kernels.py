@@ -71,7 +71,67 @@ def exp_constants(dtype: type) -> tuple[tuple, tuple]:
     return tuple(cast(c) for c in reduction), tuple(cast(c) for c in taylor)
 
 
+def log_constants(dtype: type) -> tuple[tuple, tuple]:
+    """Constants of :func:`log_target` as tuples: ``(bits, series)``.
+
+    ``bits = (mantissa bits, exponent bias, mantissa mask, bits of 1.0)`` (integers of the
+    float's size); ``series`` are the coefficients, highest degree first, of a polynomial
+    ``p`` with ``log(1 + t) ≈ t · p(t)`` for ``t = m − 1``, ``m ∈ [√½, √2)``: for float32
+    Cephes' ``logf`` minimax polynomial (degree 11, error below float32 rounding), for float64
+    the Taylor series to degree 44 (truncation ≤ 0.4143⁴⁵/45 < 1e-18). No division: the loop
+    vectorises (a division per element made it 7× slower than :func:`exp_neg`).
+    """
+    if np.dtype(dtype).type is np.float32:
+        ints = np.int32
+        bits = (23, 127, (1 << 23) - 1, 0x3F800000)
+        series = (7.0376836292e-2, -1.1514610310e-1, 1.1676998740e-1, -1.2420140846e-1,
+                  1.4249322787e-1, -1.6668057665e-1, 2.0000714765e-1, -2.4999993993e-1,
+                  3.3333331174e-1, -0.5, 1.0)
+    else:
+        ints = np.int64
+        bits = (52, 1023, (1 << 52) - 1, 0x3FF0000000000000)
+        series = tuple((-1.0) ** (k + 1) / k for k in range(44, 0, -1))
+    cast = np.dtype(dtype).type
+    return tuple(ints(b) for b in bits), tuple(cast(c) for c in series)
+
+
 # ---------------------------------------------------------------------------- row helpers
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def log_target(ln, inv, amax, bits_c, series, out, bits):
+    """``out = min(−log ln, amax / inv)`` for a flat row: the log-domain target of rays whose
+    inverse row sums are ``inv`` (a ray crossing ``r`` layers can show no less than
+    ``t_min^r``; ``inv = 0``, a ray crossing none, leaves ``−log ln``, which its zero weight
+    ignores). ``ln`` is clamped to the smallest normal float first, so exact zeros stay
+    finite. Vectorised: exponent and mantissa come from the float's bits (``bits`` is integer
+    scratch of the float's size), ``log`` of the mantissa from the polynomial ``series``
+    (constants from :func:`log_constants`)."""
+    mbits, bias, mask, one_bits = bits_c
+    tiny = out.dtype.type(np.finfo(out.dtype).tiny)
+    for m in range(ln.size):
+        out[m] = max(ln[m], tiny)
+    as_int = out.view(bits.dtype)
+    for m in range(ln.size):  # split x = mantissa · 2^exponent through the int view alone
+        b = as_int[m]
+        bits[m] = (b >> mbits) - bias
+        as_int[m] = (b & mask) | one_bits
+    one = out.dtype.type(1)
+    half = out.dtype.type(0.5)
+    root2 = out.dtype.type(1.4142135623730951)
+    ln2_hi = out.dtype.type(0.693359375)  # ln 2 = hi + lo, hi exact in a few bits (Cephes)
+    ln2_lo = out.dtype.type(-2.121944400546905827679e-4)
+    floor_w = out.dtype.type(1e-30)
+    for m in range(ln.size):  # out holds the mantissa in [1, 2) now, bits the exponent
+        x = out[m]
+        big = x > root2
+        t = (x * half if big else x) - one
+        e = out.dtype.type(bits[m]) + (one if big else one - one)  # keep the float's dtype
+        p = series[0]
+        for d in range(1, len(series)):
+            p = p * t + series[d]
+        value = -((t * p + e * ln2_lo) + e * ln2_hi)
+        out[m] = min(value, amax / max(inv[m], floor_w))
 
 
 @njit(cache=True, nogil=True, fastmath=True)
@@ -314,13 +374,14 @@ def _adjoint_rows(res, j, r_i0, r_i1, r_w0, r_w1, base, zt):
 
 @njit(cache=True, parallel=True)
 def _pass_rows(z, target, linear, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reduction, taylor,
-               base, zt, bits, stats):
+               log_bits, series, amax, base, zt, bits, stats):
     """The fused SART work of view column ``j``, per ray row: ``q = P alpha`` (from ``z``),
     ``stats[ch] += (Σ (exp(−q) − linear)², Σ (target − q)² / r)``, and ``(target − q) / r``
     spread onto ``zt[ch]`` (rays with ``r = 0`` contribute nothing). ``bits[ch]`` is the
-    integer scratch of :func:`exp_neg`."""
+    integer scratch of :func:`exp_neg`. ``target`` ``None`` derives each row's target from
+    ``linear`` (:func:`log_target`, bound ``amax`` per layer) instead of reading it."""
     chunks = zt.shape[0]
-    u_count, _v, s_count, t_count, chans = target.shape
+    u_count, _v, s_count, t_count, chans = linear.shape
     size = t_count * chans
     for ch in prange(chunks):
         q = np.empty(size, dtype=z.dtype)
@@ -328,6 +389,7 @@ def _pass_rows(z, target, linear, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reducti
         inv = np.empty(size, dtype=z.dtype)
         rsum = np.empty(t_count, dtype=z.dtype)
         ay = np.full(z.shape[0], -1.0, dtype=z.dtype)
+        tg = np.empty(size, dtype=z.dtype)
         sse = 0.0
         wres = 0.0
         for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
@@ -336,7 +398,12 @@ def _pass_rows(z, target, linear, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reducti
                 exp_neg(q, reduction, taylor, e, bits[ch])
                 sse += _squared_error(e, linear[i, j, k].reshape(size))
                 _inverse_row_sums(i, k, j, r_w0, r_w1, c_w0, c_w1, ay, rsum, inv)
-                wres += _weighted_residual(q, target[i, j, k].reshape(size), inv)
+                if target is None:
+                    log_target(linear[i, j, k].reshape(size), inv, amax, log_bits, series, tg,
+                               bits[ch])
+                    wres += _weighted_residual(q, tg, inv)
+                else:
+                    wres += _weighted_residual(q, target[i, j, k].reshape(size), inv)
                 _spread_rows(q, i, k, r_i0, r_i1, r_w0, r_w1, zt[ch], base[ch])
         stats[ch, 0] += sse
         stats[ch, 1] += wres
@@ -369,7 +436,7 @@ def adjoint_kernel(res, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1, base, st
 
 @njit(cache=True)
 def sart_pass_kernel(alpha, target, linear, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1,
-                     base, stop, reduction, taylor, z, zt, bits, g, stats):
+                     base, stop, reduction, taylor, log_bits, series, amax, z, zt, bits, g, stats):
     """One fused SART pass over all rays.
 
     For the current absorbance ``alpha`` computes ``q = P alpha`` ray by ray, the linear-domain
@@ -378,14 +445,17 @@ def sart_pass_kernel(alpha, target, linear, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, 
     back projection ``g = Pᵀ R (target − q)``. ``z`` and ``zt`` are scratch as in
     :func:`forward_kernel` and :func:`adjoint_kernel`; ``reduction, taylor`` come from
     :func:`exp_constants`; ``bits`` is ``(chunks, T·C)`` integer scratch of the float's size.
+    ``target`` may be ``None``: each ray's target is then ``min(−log linear, r · amax)``,
+    computed on the fly (:func:`log_target`, constants ``log_bits, series`` from
+    :func:`log_constants`), so no target array the size of the light field is needed.
     """
     g[:] = 0
     zt[:] = 0
     stats[:] = 0
-    for j in range(target.shape[1]):
+    for j in range(linear.shape[1]):
         _resample_view(alpha, j, c_i0, c_i1, c_w0, c_w1, base, stop, z)
         _pass_rows(z, target, linear, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reduction, taylor,
-                   base, zt, bits, stats)
+                   log_bits, series, amax, base, zt, bits, stats)
         _scatter_view(zt, j, c_i0, c_i1, c_w0, c_w1, base, stop, g)
 
 

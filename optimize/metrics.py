@@ -33,14 +33,19 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def per_view_metrics(simulated: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """RMSE and PSNR of every view: two ``(U, V)`` arrays for ``(U, V, S, T, C)`` inputs."""
+    """RMSE and PSNR of every view: two ``(U, V)`` arrays for ``(U, V, S, T, C)`` inputs.
+
+    One view at a time (float32 differences, float64 sums), so no temporary the size of the
+    light field is made.
+    """
     if simulated.shape != reference.shape or simulated.ndim != 5:
         raise ValueError(f"need two equal (U, V, S, T, C) arrays, got {simulated.shape}, {reference.shape}")
     u_count, v_count = simulated.shape[:2]
     view_mse = np.empty((u_count, v_count))
     for i in range(u_count):
-        d = simulated[i].astype(np.float64) - reference[i]
-        view_mse[i] = np.mean(d * d, axis=(1, 2, 3))
+        for j in range(v_count):
+            d = np.subtract(simulated[i, j], reference[i, j], dtype=np.float32)
+            view_mse[i, j] = float(np.mean(np.square(d, out=d), dtype=np.float64))
     view_psnr = np.vectorize(psnr_from_mse)(view_mse)
     return np.sqrt(view_mse), view_psnr
 

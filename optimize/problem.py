@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from optimize.metrics import psnr_from_mse
-from optimize.projector import Projector
+from optimize.projector import PassResult, Projector, log_target
 from optimize.validation import require_finite_array
 
 
@@ -22,10 +22,6 @@ class Problem:
         The propagation matrix.
     linear
         The input light field itself ``(U, V, S, T, C)``; errors are measured against it.
-    target
-        Log-domain target per ray, ``−log L`` clamped to what the ray can show: at most
-        ``r · (−log t_min)`` for a ray that crosses ``r`` layers (``t_min^r`` is the darkest it
-        can be), and finite where ``L = 0``.
     max_absorbance
         Upper bound of every layer pixel's absorbance, ``−log t_min``.
     inverse_column_sums
@@ -38,11 +34,35 @@ class Problem:
 
     projector: Projector
     linear: np.ndarray
-    target: np.ndarray
     max_absorbance: float
     inverse_column_sums: np.ndarray
     unreached_pixels: int
     missed_rays: int
+    _target: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def target(self) -> np.ndarray:
+        """Log-domain target per ray, ``−log L`` clamped to what the ray can show: at most
+        ``r · (−log t_min)`` for a ray that crosses ``r`` layers (``t_min^r`` is the darkest it
+        can be), finite where ``L = 0``.
+
+        Built on first use and kept (the size of the light field). The solvers do not need it:
+        they pass ``target=None`` to :meth:`Projector.residual_backprojection`, which derives
+        it ray by ray; :meth:`residual_backprojection` does that.
+        """
+        if self._target is None:
+            self._target = log_target(self.linear, self.projector.row_sums(), self.max_absorbance)
+        return self._target
+
+    @property
+    def stored_target(self) -> np.ndarray | None:
+        """The target array if it has been built (see :attr:`target`), else ``None``."""
+        return self._target
+
+    def residual_backprojection(self, alpha: np.ndarray) -> PassResult:
+        """One pass of :meth:`Projector.residual_backprojection` for this problem's target
+        (derived ray by ray unless :attr:`target` has been built)."""
+        return self.projector.residual_backprojection(alpha, self._target, self.linear)
 
     @property
     def channels(self) -> int:
@@ -90,12 +110,6 @@ def prepare_problem(projector: Projector, light_field: np.ndarray) -> Problem:
     dtype = projector.dtype
     linear = np.ascontiguousarray(lf, dtype=dtype)
     amax = projector.display.max_absorbance
-    rs = projector.row_sums()
-    target = np.empty_like(linear)
-    floor = np.asarray(math.exp(-amax * projector.display.layers), dtype=np.float64)
-    for i in range(linear.shape[0]):  # one view row at a time keeps temporaries small
-        view = np.maximum(linear[i], max(float(floor), 1e-30))
-        np.minimum(-np.log(view), rs[i][..., None] * amax, out=target[i])
     cs = projector.column_sums()
     reached = cs > 0
     inv = np.zeros(cs.shape, dtype=dtype)
@@ -103,9 +117,8 @@ def prepare_problem(projector: Projector, light_field: np.ndarray) -> Problem:
     return Problem(
         projector=projector,
         linear=linear,
-        target=target,
         max_absorbance=amax,
         inverse_column_sums=inv[..., None],
         unreached_pixels=int(np.count_nonzero(~reached)),
-        missed_rays=int(np.count_nonzero(rs == 0)),
+        missed_rays=projector.missed_rays(),
     )

@@ -15,7 +15,7 @@ Both implement :class:`Projector`; solvers only see that interface.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -110,6 +110,35 @@ class Projector(ABC):
             self._row_sums = np.einsum("ins,jnt->ijst", ay, ax, optimize=True).astype(self.dtype)
         return self._row_sums
 
+    def restrict_views(self, view_rows: np.ndarray | None,
+                       view_cols: np.ndarray | None) -> Projector:
+        """The rows of ``P`` that belong to the views ``view_rows × view_cols`` (``None``: all),
+        as a projector of the same kind built from the sliced per-axis tables."""
+        layout = self.layout
+        rows, cols = layout.rows, layout.cols
+        views = list(layout.views)
+        if view_rows is not None:
+            rows = rows.select(np.asarray(view_rows, dtype=np.intp))
+            views[0] = len(view_rows)
+        if view_cols is not None:
+            cols = cols.select(np.asarray(view_cols, dtype=np.intp))
+            views[1] = len(view_cols)
+        return type(self)(replace(layout, views=tuple(views), rows=rows, cols=cols), self.dtype)
+
+    def missed_rays(self) -> int:
+        """Rays that cross no layer (row sum 0), counted one view row at a time (no full array).
+
+        Blurring the layers (``P K``) keeps them: a blur of positive weights reaches wherever
+        ``P`` does.
+        """
+        rows, cols = self.layout.rows, self.layout.cols
+        ax = cols.w0 + cols.w1  # (V, N, T)
+        missed = 0
+        for i in range(rows.w0.shape[0]):
+            hits = np.einsum("ns,jnt->jst", rows.w0[i] + rows.w1[i], ax, optimize=True)
+            missed += int(np.count_nonzero(hits == 0))
+        return missed
+
     def column_sums(self) -> np.ndarray:
         """Sum of ``P``'s entries per layer pixel, ``(N, H, W)``; 0 where no ray reaches."""
         if self._column_sums is None:
@@ -119,13 +148,17 @@ class Projector(ABC):
             self._column_sums = (per_row[:, :, None] * per_col[:, None, :]).astype(self.dtype)
         return self._column_sums
 
-    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray,
+    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
                                 linear: np.ndarray) -> PassResult:
         """One SART pass: ``Pᵀ R (target − P alpha)`` plus error sums (see :class:`PassResult`).
 
         ``target`` is the log-domain target (absorbance per ray), ``linear`` the light field
-        the displayed ``exp(−P alpha)`` is compared with.
+        the displayed ``exp(−P alpha)`` is compared with. ``target=None`` derives it from
+        ``linear``, as :func:`log_target` does (the matrix-free projector does so ray by ray
+        without storing it).
         """
+        if target is None:
+            target = log_target(np.asarray(linear), self.row_sums(), self.display.max_absorbance)
         q = self.forward(alpha)
         rs = self.row_sums()[..., None].astype(np.float64)
         sq = float(np.sum((np.exp(-q.astype(np.float64)) - linear) ** 2))
@@ -152,6 +185,20 @@ class Projector(ABC):
                               dtype=self.dtype)
 
 
+def log_target(linear: np.ndarray, row_sums: np.ndarray, max_absorbance: float) -> np.ndarray:
+    """The log-domain target of every ray: ``min(−log L, r · amax)``.
+
+    A ray crossing ``r`` layers can show no less than ``t_min^r``; exact zeros in ``L`` map to
+    that bound (finite). Computed one view row at a time, returned in ``linear``'s dtype.
+    """
+    out = np.empty(linear.shape, dtype=linear.dtype)
+    tiny = np.finfo(linear.dtype).tiny
+    for i in range(linear.shape[0]):
+        np.minimum(-np.log(np.maximum(linear[i], tiny)), row_sums[i][..., None] * max_absorbance,
+                   out=out[i])
+    return out
+
+
 def _axis_column_sums(tables, count: int) -> np.ndarray:
     """Per layer, the total weight each pixel index receives from all views and pixels: ``(N, count)``."""
     _views, n_layers, _pixels = tables.w0.shape
@@ -160,6 +207,32 @@ def _axis_column_sums(tables, count: int) -> np.ndarray:
         np.add.at(out[n], tables.i0[:, n].ravel(), tables.w0[:, n].ravel())
         np.add.at(out[n], tables.i1[:, n].ravel(), tables.w1[:, n].ravel())
     return out
+
+
+_WARMED: set[np.dtype] = set()
+
+
+def warm_up_kernels(dtype: type = np.float32) -> None:
+    """Compile (or load from numba's cache) every kernel for ``dtype``, 1 and 3 channels.
+
+    Run once per process by :class:`MatrixFreeProjector`, so compilation happens while the
+    projector is set up and never inside a solver's timed iterations.
+    """
+    key = np.dtype(dtype)
+    if key in _WARMED:
+        return
+    _WARMED.add(key)
+    from optimize.lightfield import ObliqueGeometry  # local: avoids a cycle at import time
+
+    display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0)
+    proj = MatrixFreeProjector(ray_layout(ObliqueGeometry(2.0, 2.0), display, (2, 2), (4, 4)), key)
+    for chans in (1, 3):
+        alpha = np.full((2, 4, 4, chans), 0.1, dtype=key)
+        rays = np.full((2, 2, 4, 4, chans), 0.5, dtype=key)
+        proj.forward(alpha)
+        proj.adjoint(rays)
+        proj.residual_backprojection(alpha, rays, rays)
+        proj.residual_backprojection(alpha, None, rays)
 
 
 class MatrixFreeProjector(Projector):
@@ -187,7 +260,9 @@ class MatrixFreeProjector(Projector):
         self._cols = (c.i0, c.i1, c.w0.astype(cast), c.w1.astype(cast))
         self._chunk_rows = kernels.chunk_rows(*self._rows, self.chunks)
         self._exp = kernels.exp_constants(self.dtype)
+        self._log = kernels.log_constants(self.dtype)
         self._scratch: dict[str, np.ndarray] = {}
+        warm_up_kernels(self.dtype)
 
     def _buffer(self, name: str, shape: tuple[int, ...],
                 dtype: np.dtype | None = None) -> np.ndarray:
@@ -223,21 +298,21 @@ class MatrixFreeProjector(Projector):
                                self._spread(r.shape[4]), out)
         return out
 
-    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray,
+    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
                                 linear: np.ndarray) -> PassResult:
         a = self._check_layers(alpha)
-        t = self._check_rays(target, "target")
+        t = None if target is None else self._check_rays(target, "target")
         lin = self._check_rays(linear, "light field")
         chans = a.shape[3]
-        if t.shape[4] != chans or lin.shape[4] != chans:
+        if (t is not None and t.shape[4] != chans) or lin.shape[4] != chans:
             raise ValueError("alpha, target and light field must have the same channels")
         bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
                             np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
         out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
         stats = np.zeros((self.chunks, 2), dtype=np.float64)
         kernels.sart_pass_kernel(a, t, lin, *self._rows, *self._cols, *self._chunk_rows,
-                                 *self._exp, self._views(chans), self._spread(chans), bits,
-                                 out, stats)
+                                 *self._exp, *self._log, self.dtype.type(self.display.max_absorbance),
+                                 self._views(chans), self._spread(chans), bits, out, stats)
         return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
 
 

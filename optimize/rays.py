@@ -60,6 +60,10 @@ class AxisTables:
     w0: np.ndarray
     w1: np.ndarray
 
+    def select(self, views: np.ndarray) -> AxisTables:
+        """The tables of the views ``views`` only (a copy)."""
+        return AxisTables(*(np.ascontiguousarray(a[views]) for a in (self.i0, self.i1, self.w0, self.w1)))
+
     @property
     def hit(self) -> np.ndarray:
         """``True`` where the ray crosses the layer inside its area (per axis)."""

@@ -104,3 +104,25 @@ def test_shape_errors_name_the_input():
         mf.adjoint(np.zeros((3, 4, 18, 21, 1), np.float32))
     with pytest.raises(ValueError, match="projector kind"):
         make_projector(GEOMETRIES["oblique"], small_display(), (1, 1), (4, 4), kind="dense")
+
+
+@pytest.mark.parametrize("kind", ["matrix-free", "explicit"])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_target_derived_on_the_fly_equals_the_stored_target(kind, dtype, rng):
+    """``target=None`` derives ``min(−log L, r·amax)`` ray by ray: same pass as the array."""
+    from optimize.projector import log_target
+
+    d = small_display(t_min=0.02)
+    far = PerspectiveGeometry(60.0, 80.0, 150.0, image_size_mm=(40.0, 48.0))  # some rays miss
+    proj = make_projector(far, d, (3, 4), (18, 22), "bilinear", kind=kind, dtype=dtype)
+    lf = rng.random((3, 4, 18, 22, 3)).astype(dtype)
+    lf[0, 0, :4] = 0.0  # exact zeros: the bound r·amax applies
+    alpha = rng.uniform(0, 1, (3, 20, 24, 3)).astype(dtype)
+    target = log_target(lf, proj.row_sums(), d.max_absorbance)
+    assert np.isfinite(target).all()
+    a = proj.residual_backprojection(alpha, None, lf)
+    b = proj.residual_backprojection(alpha, target, lf)
+    tol = 2e-6  # the weights are float32 in both dtypes: row sums differ in the last float32 bit
+    assert np.abs(a.backprojection - b.backprojection).max() <= tol * np.abs(b.backprojection).max()
+    assert a.weighted_residual == pytest.approx(b.weighted_residual, rel=tol)
+    assert a.squared_error == pytest.approx(b.squared_error, rel=tol)

@@ -11,7 +11,7 @@ import pytest
 
 from layered3d.cli import main
 from optimize.problem import prepare_problem
-from optimize.projector import make_projector
+from optimize.projector import log_target, make_projector
 from optimize.solvers.base import StopRules
 from optimize.solvers.compare import compare_solvers, time_to_target
 from optimize.solvers.lsq import ProblemTooLargeError, lsq
@@ -88,7 +88,9 @@ def test_subset_projectors_are_the_rows_of_p():
     back = np.zeros_like(alpha)
     for p in parts:
         np.testing.assert_allclose(p.projector.forward(alpha), full[p.lines], rtol=1e-5, atol=1e-5)
-        np.testing.assert_array_equal(p.target, problem.target[p.lines])
+        assert p.target is None  # each subset derives its rays' targets from its light field
+        derived = log_target(p.linear, p.projector.row_sums(), problem.max_absorbance)
+        np.testing.assert_array_equal(derived, problem.target[p.lines])
         back += p.projector.adjoint(np.ascontiguousarray(rays[p.lines]))
     np.testing.assert_allclose(back, proj.adjoint(rays), rtol=1e-4, atol=1e-4)
     _p, one_row = _rendered(views=(1, 4), chans=1)

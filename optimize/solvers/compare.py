@@ -17,7 +17,7 @@ def warm_up(problem: Problem) -> None:
     """Run each projector operation once, so compilation does not count against a solver."""
     proj = problem.projector
     alpha = np.zeros(problem.layer_array_shape, dtype=proj.dtype)
-    proj.residual_backprojection(alpha, problem.target, problem.linear)
+    problem.residual_backprojection(alpha)
     proj.adjoint(proj.forward(alpha))
 
 

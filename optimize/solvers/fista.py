@@ -84,7 +84,7 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
     seconds = 0.0
     change: float | None = None
     while True:
-        pr = proj.residual_backprojection(y, problem.target, problem.linear)
+        pr = problem.residual_backprojection(y)
         weighted.append(pr.weighted_residual)
         rmse, psnr_db = problem.error(pr.squared_error)
         if rec.record(iteration, seconds, rmse, psnr_db, y, change):

@@ -98,7 +98,7 @@ def lsq(problem: Problem, *, rules: StopRules | None = None, relaxation: float |
     alpha = np.zeros(problem.layer_array_shape, dtype=proj.dtype)
     unreached = (problem.inverse_column_sums[..., 0] == 0)
     rec = Recorder(replace(rules, iterations=problem.channels), callback)
-    pr = proj.residual_backprojection(alpha, problem.target, problem.linear)
+    pr = problem.residual_backprojection(alpha)
     statuses: list[int] = []
     iterations: list[int] = []
     stop = rec.record(0, 0.0, *problem.error(pr.squared_error), alpha)
@@ -114,7 +114,7 @@ def lsq(problem: Problem, *, rules: StopRules | None = None, relaxation: float |
         problem.clamp(alpha)
         statuses.append(int(res.status))
         iterations.append(int(res.nit))
-        pr = proj.residual_backprojection(alpha, problem.target, problem.linear)
+        pr = problem.residual_backprojection(alpha)
         stop = rec.record(c + 1, rec.elapsed(), *problem.error(pr.squared_error), alpha)
     if len(statuses) == problem.channels and rec.stopped_by == "iterations" and \
             all(s > 0 for s in statuses):

@@ -65,7 +65,7 @@ def sart(problem: Problem, *, rules: StopRules | None = None, relaxation: float 
     change: float | None = None
     previous = np.empty_like(alpha)
     while True:
-        pr = proj.residual_backprojection(alpha, problem.target, problem.linear)
+        pr = problem.residual_backprojection(alpha)
         weighted.append(pr.weighted_residual)
         rmse, psnr_db = problem.error(pr.squared_error)
         if rec.record(iteration, seconds, rmse, psnr_db, alpha, change):

@@ -17,13 +17,12 @@ into consecutive blocks.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from optimize.problem import Problem
 from optimize.projector import Projector
-from optimize.rays import AxisTables
 from optimize.validation import require_int_at_least
 
 ORDERINGS = ("ordered", "random", "angular-distance")
@@ -63,36 +62,19 @@ def view_line_blocks(lines: int, subsets: int, ordering: str,
             for m in range(subsets)]
 
 
-def _slice_tables(tables: AxisTables, index: np.ndarray) -> AxisTables:
-    return AxisTables(*(np.ascontiguousarray(a[index]) for a in (tables.i0, tables.i1,
-                                                                  tables.w0, tables.w1)))
-
-
 def subset_projector(projector: Projector, view_rows: np.ndarray | None,
                      view_cols: np.ndarray | None) -> Projector:
-    """The rows of ``P`` that belong to the views ``view_rows × view_cols`` (``None``: all).
-
-    Built with ``projector``'s own class from its sliced ray layout.
-    """
-    layout = projector.layout
-    rows, cols = layout.rows, layout.cols
-    views = list(layout.views)
-    if view_rows is not None:
-        rows = _slice_tables(rows, view_rows)
-        views[0] = len(view_rows)
-    if view_cols is not None:
-        cols = _slice_tables(cols, view_cols)
-        views[1] = len(view_cols)
-    sub_layout = replace(layout, views=tuple(views), rows=rows, cols=cols)
-    return type(projector)(sub_layout, projector.dtype)
+    """The rows of ``P`` that belong to the views ``view_rows × view_cols`` (``None``: all)."""
+    return projector.restrict_views(view_rows, view_cols)
 
 
 @dataclass
 class SubProblem:
-    """One subset: its projector, targets, light field and SART step ``λ / column sums``."""
+    """One subset: its projector, targets (``None``: derived from the light field on the fly),
+    light field and SART step ``λ / column sums``."""
 
     projector: Projector
-    target: np.ndarray
+    target: np.ndarray | None
     linear: np.ndarray
     inverse_column_sums: np.ndarray
     lines: np.ndarray
@@ -106,14 +88,15 @@ def split_problem(problem: Problem, subsets: int, ordering: str,
     lines = (u_count, v_count)[axis]
     blocks = view_line_blocks(lines, subsets, ordering, rng)
     out: list[SubProblem] = []
+    stored = problem.stored_target  # None: each subset derives its rays' targets on the fly
     for block in blocks:
         if axis == 0:
             sub = subset_projector(problem.projector, block, None)
-            target = np.ascontiguousarray(problem.target[block])
+            target = None if stored is None else np.ascontiguousarray(stored[block])
             linear = np.ascontiguousarray(problem.linear[block])
         else:
             sub = subset_projector(problem.projector, None, block)
-            target = np.ascontiguousarray(problem.target[:, block])
+            target = None if stored is None else np.ascontiguousarray(stored[:, block])
             linear = np.ascontiguousarray(problem.linear[:, block])
         cs = sub.column_sums()
         inv = np.zeros(cs.shape, dtype=sub.dtype)
