@@ -5,8 +5,10 @@
 * seconds per SART iteration, matrix-free projector (median over iterations);
 * the same with the explicit ``scipy.sparse`` projector in the same process (build time,
   iteration time, ratio);
-* the whole ``layered3d optimize`` run on the light field saved as ``.npy`` (a subprocess):
-  wall time and peak resident memory against 3× the light field's float32 size.
+* the whole ``layered3d optimize`` run on the light field saved as ``.npy`` (a subprocess,
+  run first so the parent is still small): wall time and peak resident memory (the child's
+  ``VmHWM``, interpreter and compiled code included) against 3× the light field's float32
+  size.
 
 Run: ``python bench/bench_core.py [--views 9] [--size 512] [--no-explicit] [--record]``.
 ``--record`` appends the results to ``bench/RESULTS.md``.
@@ -75,6 +77,37 @@ def main() -> int:
           f"display {display.layers} layers {display.rows}×{display.cols}")
     rows = []
 
+    # the whole optimize run, as a user runs it
+    with tempfile.TemporaryDirectory() as tmp:
+        npy = Path(tmp) / "lf.npy"
+        np.save(npy, lf.data)
+        g = display.to_dict()
+        # the child reports its own peak RSS, VmHWM (ru_maxrss would keep counting the
+        # parent's pages that a fork copies before exec)
+        wrapper = ("import re, sys; from layered3d.cli import main; rc = main(sys.argv[1:]); "
+                   "hwm = re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read()).group(1); "
+                   "print('PEAK_RSS_KB', hwm, file=sys.stderr); sys.exit(rc)")
+        cmd = [sys.executable, "-c", wrapper, "optimize", str(npy), "--out", str(Path(tmp) / "out"),
+               "--projection", "perspective", "--baseline", "50", "--camera-distance", "300",
+               "--layer-size", str(g["layer_size_mm"][0]), str(g["layer_size_mm"][1]),
+               "--layers", str(g["layers"]), "--thickness", str(g["thickness_mm"]),
+               "--iterations", str(args.iterations)]
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            print(proc.stdout, proc.stderr)
+            return 1
+        peak_kb = [line.split()[1] for line in proc.stderr.splitlines() if line.startswith("PEAK_RSS_KB")]
+        peak_mb = int(peak_kb[-1]) / 1024
+        m = json.loads((Path(tmp) / "out" / "metrics.json").read_text())
+    rows.append(("`layered3d optimize` wall time (s)", f"{wall:.1f}"))
+    rows.append(("  of which solve (s)", f"{m['seconds']:.2f}"))
+    rows.append(("peak RSS of the run (MB)", f"{peak_mb:.0f}"))
+    rows.append(("peak RSS / light field size", f"{peak_mb / lf_mb:.2f}×"))
+    print(f"optimize run: {wall:.1f} s wall ({m['seconds']:.2f} s solve), peak RSS {peak_mb:.0f} MB "
+          f"= {peak_mb / lf_mb:.2f}× the light field")
+
     # matrix-free, in process
     proj = make_projector(lf.geometry, display, lf.views, lf.resolution, "bilinear")
     problem = prepare_problem(proj, lf.data)
@@ -101,38 +134,6 @@ def main() -> int:
         print(f"explicit: build {build:.1f} s ({nnz:,} nnz), {ex_it:.3f} s/iteration → "
               f"matrix-free is {ex_it / mf_it:.1f}× faster per iteration")
         del problem, ex
-
-    # the whole optimize run, as a user runs it
-    with tempfile.TemporaryDirectory() as tmp:
-        npy = Path(tmp) / "lf.npy"
-        np.save(npy, lf.data)
-        del lf, scene
-        g = display.to_dict()
-        # the child reports its own peak RSS (RUSAGE_CHILDREN would count the parent's pages
-        # that a fork copies before exec)
-        wrapper = ("import resource, sys; from layered3d.cli import main; rc = main(sys.argv[1:]); "
-                   "print('PEAK_RSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, "
-                   "file=sys.stderr); sys.exit(rc)")
-        cmd = [sys.executable, "-c", wrapper, "optimize", str(npy), "--out", str(Path(tmp) / "out"),
-               "--projection", "perspective", "--baseline", "50", "--camera-distance", "300",
-               "--layer-size", str(g["layer_size_mm"][0]), str(g["layer_size_mm"][1]),
-               "--layers", str(g["layers"]), "--thickness", str(g["thickness_mm"]),
-               "--iterations", str(args.iterations)]
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-        wall = time.perf_counter() - t0
-        if proc.returncode != 0:
-            print(proc.stdout, proc.stderr)
-            return 1
-        peak_kb = [line.split()[1] for line in proc.stderr.splitlines() if line.startswith("PEAK_RSS_KB")]
-        peak_mb = int(peak_kb[-1]) / 1024
-        m = json.loads((Path(tmp) / "out" / "metrics.json").read_text())
-    rows.append(("`layered3d optimize` wall time (s)", f"{wall:.1f}"))
-    rows.append(("  of which solve (s)", f"{m['seconds']:.2f}"))
-    rows.append(("peak RSS of the run (MB)", f"{peak_mb:.0f}"))
-    rows.append(("peak RSS / light field size", f"{peak_mb / lf_mb:.2f}×"))
-    print(f"optimize run: {wall:.1f} s wall ({m['seconds']:.2f} s solve), peak RSS {peak_mb:.0f} MB "
-          f"= {peak_mb / lf_mb:.2f}× the light field")
 
     table = "\n".join(f"| {k} | {val} |" for k, val in rows)
     print("\n| measure | value |\n|---|---|\n" + table)
