@@ -134,8 +134,10 @@ def bench_oned(iterations: int = 20, size: int = 256) -> dict:
     t = rng.uniform(0.3, 1, (5, size, size, 3)).astype(np.float32)
     lf = np.clip(np.exp(-proj.forward(-np.log(t))) * rng.uniform(0.85, 1, (1, 9, size, size, 3)), 0, 1)
     lf = lf.astype(np.float32)
-    plan = make_plan(geo, d, (1, 9), (size, size), 3, ArrayWindow(lf))
+    # a budget below the one-piece solve's need forces the exact 1-D row bands
+    plan = make_plan(geo, d, (1, 9), (size, size), 3, ArrayWindow(lf), memory_budget=2 * lf.nbytes)
     assert plan.one_d == "rows"
+    assert plan.grid is not None, "the budget should force row bands"
     prob = prepare_problem(proj, lf)
     sart(prob, rules=StopRules(1))
     t2 = _time(lambda: sart(prob, rules=StopRules(iterations)))
