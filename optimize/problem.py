@@ -9,6 +9,7 @@ import numpy as np
 
 from optimize.metrics import psnr_from_mse
 from optimize.projector import PassResult, Projector, log_target
+from optimize.solvers.base import Recorder, SolveResult
 from optimize.validation import require_finite_array
 
 
@@ -87,6 +88,16 @@ class Problem:
     def clamp(self, alpha: np.ndarray) -> np.ndarray:
         """Project ``alpha`` onto the bounds ``[0, −log t_min]`` in place; returns it."""
         return np.clip(alpha, 0.0, self.max_absorbance, out=alpha)
+
+    def result(self, alpha: np.ndarray, recorder: Recorder, solver: dict, **info) -> SolveResult:
+        """The :class:`SolveResult` of a solve that ended at ``alpha``: transmittance, history and
+        stop rule from ``recorder``, ``solver`` (name and parameters), and ``info`` with what was
+        left out (``unreached_pixels``, ``missed_rays``) plus the solver's own ``info``."""
+        return SolveResult(
+            transmittance=self.transmittance(alpha), absorbance=alpha, history=recorder.history,
+            stopped_by=recorder.stopped_by, solver=solver,
+            info={"unreached_pixels": self.unreached_pixels, "missed_rays": self.missed_rays, **info},
+        )
 
     def transmittance(self, alpha: np.ndarray) -> np.ndarray:
         """Layer transmittance ``exp(−alpha)`` in ``[t_min, 1]`` as float32."""

@@ -110,16 +110,5 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
         iteration += 1
         seconds = rec.elapsed()
         change = relative_change(y, previous_y, scratch=previous_y)
-    return SolveResult(
-        transmittance=problem.transmittance(y),
-        absorbance=y,
-        history=rec.history,
-        stopped_by=rec.stopped_by,
-        solver={"name": "fista", "step": s, "restart": restart},
-        info={
-            "unreached_pixels": problem.unreached_pixels,
-            "missed_rays": problem.missed_rays,
-            "weighted_residual": weighted,
-            "restarts": restarts,
-        },
-    )
+    return problem.result(y, rec, {"name": "fista", "step": s, "restart": restart},
+                          weighted_residual=weighted, restarts=restarts)

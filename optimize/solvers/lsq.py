@@ -119,18 +119,6 @@ def lsq(problem: Problem, *, rules: StopRules | None = None, relaxation: float |
     if len(statuses) == problem.channels and rec.stopped_by == "iterations" and \
             all(s > 0 for s in statuses):
         rec.stopped_by = "converged"
-    return SolveResult(
-        transmittance=problem.transmittance(alpha),
-        absorbance=alpha,
-        history=rec.history,
-        stopped_by=rec.stopped_by,
-        solver={"name": "lsq", "method": "trf", "tol": tol},
-        info={
-            "unreached_pixels": problem.unreached_pixels,
-            "missed_rays": problem.missed_rays,
-            "objective": pr.weighted_residual,
-            "status": statuses,
-            "trf_iterations": iterations,
-            "rays": n_rays,
-        },
-    )
+    return problem.result(alpha, rec, {"name": "lsq", "method": "trf", "tol": tol},
+                          objective=pr.weighted_residual, status=statuses,
+                          trf_iterations=iterations, rays=n_rays)

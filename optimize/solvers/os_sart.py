@@ -105,17 +105,7 @@ def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: flo
         iteration += 1
         seconds = rec.elapsed()
         change = relative_change(alpha, previous, scratch=previous)
-    return SolveResult(
-        transmittance=problem.transmittance(alpha),
-        absorbance=alpha,
-        history=rec.history,
-        stopped_by=rec.stopped_by,
-        solver={"name": "os-sart", "relaxation": lam, "subsets": len(parts),
-                "ordering": ordering, "seed": seed, "decay": decay},
-        info={
-            "unreached_pixels": problem.unreached_pixels,
-            "missed_rays": problem.missed_rays,
-            "subsets": {"axis": "view rows" if axis == 0 else "view columns",
-                        "lines": [p.lines.tolist() for p in parts]},
-        },
-    )
+    return problem.result(alpha, rec, {"name": "os-sart", "relaxation": lam, "subsets": len(parts),
+                                       "ordering": ordering, "seed": seed, "decay": decay},
+                          subsets={"axis": "view rows" if axis == 0 else "view columns",
+                                   "lines": [p.lines.tolist() for p in parts]})

@@ -77,15 +77,4 @@ def sart(problem: Problem, *, rules: StopRules | None = None, relaxation: float 
         seconds = rec.elapsed()
         norm = float(np.linalg.norm(alpha))
         change = float(np.linalg.norm(alpha - previous)) / norm if norm > 0 else 0.0
-    return SolveResult(
-        transmittance=problem.transmittance(alpha),
-        absorbance=alpha,
-        history=rec.history,
-        stopped_by=rec.stopped_by,
-        solver={"name": "sart", "relaxation": lam},
-        info={
-            "unreached_pixels": problem.unreached_pixels,
-            "missed_rays": problem.missed_rays,
-            "weighted_residual": weighted,
-        },
-    )
+    return problem.result(alpha, rec, {"name": "sart", "relaxation": lam}, weighted_residual=weighted)

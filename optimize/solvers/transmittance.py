@@ -105,7 +105,7 @@ def transmittance_solver(problem: Problem, *, rules: StopRules | None = None,
     rec = Recorder(rules, callback)
     solver_desc = {"name": "transmittance", "warm_start": warm_start, "relaxation": lam,
                    "memory": memory}
-    info = {"unreached_pixels": problem.unreached_pixels, "missed_rays": problem.missed_rays}
+    info: dict = {}
 
     # 1. the SART warm start, recorded as this solver's first iterations
     stopped_early = False
@@ -122,8 +122,7 @@ def transmittance_solver(problem: Problem, *, rules: StopRules | None = None,
     alpha = warm.absorbance
     done = warm.final.iteration
     if stopped_early:
-        return SolveResult(problem.transmittance(alpha), alpha, rec.history, rec.stopped_by,
-                           solver_desc, {**info, "evaluations": 0, "warm_start": done})
+        return problem.result(alpha, rec, solver_desc, evaluations=0, warm_start=done)
 
     # 2. L-BFGS-B on the scaled variables
     inv = problem.inverse_column_sums.astype(np.float64)
@@ -156,6 +155,5 @@ def transmittance_solver(problem: Problem, *, rules: StopRules | None = None,
         rec.stopped_by = "converged"
         info["message"] = str(result.message)
     alpha = state["alpha"]
-    return SolveResult(problem.transmittance(alpha), alpha, rec.history, rec.stopped_by,
-                       solver_desc, {**info, "evaluations": objective.evaluations,
-                                     "warm_start": done})
+    return problem.result(alpha, rec, solver_desc, **info, evaluations=objective.evaluations,
+                          warm_start=done)
