@@ -74,7 +74,8 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
     y = x.copy()
     x_new = np.empty_like(x)
     diff = np.empty_like(x)
-    previous_y = np.empty_like(x)
+    track = rules.tolerance is not None  # the relative change costs three passes: only if asked
+    previous_y = np.empty_like(x) if track else None
     step = (s * problem.inverse_column_sums).astype(proj.dtype)
     rec = Recorder(rules, callback)
     weighted: list[float] = []
@@ -102,13 +103,15 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
         t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
         beta = (t - 1.0) / t_next
         t = t_next
-        np.copyto(previous_y, y)
+        if track:
+            np.copyto(previous_y, y)
         np.multiply(diff, proj.dtype.type(beta), out=y)
         y += x_new
         problem.clamp(y)
         x, x_new = x_new, x
         iteration += 1
         seconds = rec.elapsed()
-        change = relative_change(y, previous_y, scratch=previous_y)
+        if track:
+            change = relative_change(y, previous_y, scratch=previous_y)
     return problem.result(y, rec, {"name": "fista", "step": s, "restart": restart},
                           weighted_residual=weighted, restarts=restarts)

@@ -75,7 +75,8 @@ def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: flo
     parts, axis = split_problem(problem, subsets, ordering, rng)
     steps = [(lam * p.inverse_column_sums).astype(problem.projector.dtype) for p in parts]
     alpha = initial_absorbance(problem, initial)
-    previous = np.empty_like(alpha)
+    track = rules.tolerance is not None  # the relative change costs three passes: only if asked
+    previous = np.empty_like(alpha) if track else None
     order = list(range(len(parts)))
     rec = Recorder(rules, callback)
     iteration = 0
@@ -93,7 +94,8 @@ def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: flo
         rmse, psnr_db = problem.error(squared)
         if rec.record(iteration, seconds, rmse, psnr_db, alpha, change):
             break
-        np.copyto(previous, alpha)
+        if track:
+            np.copyto(previous, alpha)
         factor = alpha.dtype.type(decay ** iteration)
         alpha += factor * steps[order[0]] * pr.backprojection
         problem.clamp(alpha)
@@ -104,7 +106,8 @@ def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: flo
             problem.clamp(alpha)
         iteration += 1
         seconds = rec.elapsed()
-        change = relative_change(alpha, previous, scratch=previous)
+        if track:
+            change = relative_change(alpha, previous, scratch=previous)
     return problem.result(alpha, rec, {"name": "os-sart", "relaxation": lam, "subsets": len(parts),
                                        "ordering": ordering, "seed": seed, "decay": decay},
                           subsets={"axis": "view rows" if axis == 0 else "view columns",

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from optimize.problem import Problem
-from optimize.solvers.base import Callback, Recorder, SolveResult, StopRules
+from optimize.solvers.base import Callback, Recorder, SolveResult, StopRules, relative_change
 
 
 def validate_relaxation(relaxation: float) -> float:
@@ -63,18 +63,21 @@ def sart(problem: Problem, *, rules: StopRules | None = None, relaxation: float 
     iteration = 0
     seconds = 0.0
     change: float | None = None
-    previous = np.empty_like(alpha)
+    track = rules.tolerance is not None  # the relative change costs three passes: only if asked
+    previous = np.empty_like(alpha) if track else None
+    update = np.empty_like(alpha)
     while True:
         pr = problem.residual_backprojection(alpha)
         weighted.append(pr.weighted_residual)
         rmse, psnr_db = problem.error(pr.squared_error)
         if rec.record(iteration, seconds, rmse, psnr_db, alpha, change):
             break
-        np.copyto(previous, alpha)
-        alpha += step * pr.backprojection
+        if track:
+            np.copyto(previous, alpha)
+        alpha += np.multiply(step, pr.backprojection, out=update)
         problem.clamp(alpha)
         iteration += 1
         seconds = rec.elapsed()
-        norm = float(np.linalg.norm(alpha))
-        change = float(np.linalg.norm(alpha - previous)) / norm if norm > 0 else 0.0
+        if track:
+            change = relative_change(alpha, previous, scratch=previous)
     return problem.result(alpha, rec, {"name": "sart", "relaxation": lam}, weighted_residual=weighted)
