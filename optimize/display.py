@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from optimize.stack import Stack
 from optimize.validation import require_finite, require_int_at_least, require_positive
 
 
@@ -38,6 +39,14 @@ class Display:
         it always holds the depths.
     image_plane_mm
         ``z`` of the light field's image plane; default 0, the display's mid-plane.
+    stack
+        Optional :class:`optimize.stack.Stack`: the cover, gaps and back slab with their
+        refractive indices. ``None`` (default) is air everywhere and changes nothing. With a
+        stack, ``layers`` must equal ``stack.layers``, ``thickness_mm`` the sum of the gaps
+        (:attr:`Stack.thickness_mm`), and the layer depths follow from the gaps (physical
+        ``z``, centred on 0) unless ``depths_mm`` gives the same ones. The ray tables then use
+        the paraxial optical depths (:attr:`optical_layer_z`); the exact trace is
+        :mod:`optimize.refraction`.
     """
 
     layers: int
@@ -49,6 +58,7 @@ class Display:
     min_transmission: float = 0.01
     depths_mm: tuple[float, ...] | None = None
     image_plane_mm: float = 0.0
+    stack: Stack | None = None
 
     def __post_init__(self) -> None:
         require_int_at_least("layers", self.layers, 1)
@@ -61,7 +71,11 @@ class Display:
         t = self.min_transmission
         if not (isinstance(t, int | float) and math.isfinite(t) and 0.0 < t < 1.0):
             raise ValueError(f"min_transmission must lie in (0, 1), got {t!r}")
-        if self.depths_mm is None:
+        if self.stack is not None:
+            self._check_stack()
+        if self.depths_mm is None and self.stack is not None:
+            z = self.stack.layer_depths()
+        elif self.depths_mm is None:
             if self.layers == 1:
                 z = (0.0,)
             else:
@@ -77,7 +91,47 @@ class Display:
                 raise ValueError(f"depths_mm must be finite, got {z}")
             if any(b <= a for a, b in itertools.pairwise(z)):
                 raise ValueError(f"depths_mm must increase strictly (back to front), got {z}")
+            if self.stack is not None:
+                gaps = np.diff(np.asarray(z))
+                want = np.asarray([g.thickness_mm for g in self.stack.gaps])
+                if not np.allclose(gaps, want, rtol=0.0, atol=1e-9):
+                    raise ValueError(f"depths_mm {z} do not match the stack's gaps {tuple(want)}")
         object.__setattr__(self, "depths_mm", z)
+
+    def _check_stack(self) -> None:
+        st = self.stack
+        if not isinstance(st, Stack):
+            raise ValueError(f"stack must be an optimize.stack.Stack, got {st!r}")
+        if st.layers != self.layers:
+            raise ValueError(f"stack holds {st.layers} layers ({len(st.gaps)} gaps) but the "
+                             f"display has {self.layers}")
+        if self.layers > 1 and abs(st.thickness_mm - self.thickness_mm) > 1e-9:
+            raise ValueError(f"thickness_mm {self.thickness_mm} must equal the sum of the "
+                             f"stack's gaps, {st.thickness_mm} mm")
+
+    @property
+    def refracting(self) -> bool:
+        """``True`` if a stack with some index other than 1 is set."""
+        return self.stack is not None and not self.stack.is_air
+
+    def optical_z(self, z: np.ndarray | float) -> np.ndarray:
+        """Paraxial optical depth of physical depths ``z`` (identity without a stack)."""
+        if self.stack is None:
+            return np.asarray(z, dtype=np.float64)
+        return self.stack.optical_z(z, self.depths_mm)
+
+    @property
+    def optical_layer_z(self) -> np.ndarray:
+        """Paraxial optical ``z`` of every layer (each gap counts ``d / n``); see
+        :meth:`optimize.stack.Stack.optical_z`. Equal to :attr:`layer_z` without a stack."""
+        return self.optical_z(self.layer_z)
+
+    @property
+    def front_surface_mm(self) -> float:
+        """``z`` of the stack's front surface (front layer plus cover; the front layer
+        without a stack)."""
+        cover = self.stack.cover.thickness_mm if self.stack is not None else 0.0
+        return float(self.depths_mm[-1]) + cover
 
     @property
     def layer_z(self) -> np.ndarray:
@@ -109,6 +163,7 @@ class Display:
             "layer_z_mm": list(self.depths_mm),
             "min_transmission": self.min_transmission,
             "image_plane_mm": self.image_plane_mm,
+            **({"stack": self.stack.to_dict()} if self.stack is not None else {}),
         }
 
     @classmethod
@@ -126,4 +181,5 @@ class Display:
             min_transmission=float(d["min_transmission"]),
             depths_mm=tuple(float(z) for z in d["layer_z_mm"]),
             image_plane_mm=float(d.get("image_plane_mm", 0.0)),
+            stack=Stack.from_dict(d["stack"]) if d.get("stack") else None,
         )

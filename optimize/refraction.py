@@ -1,0 +1,275 @@
+"""Exact ray trace through a refracting stack (Snell's law, flat parallel slabs).
+
+Light-field rays are defined in air on the viewer side: a perspective ray leaves its camera at
+``(u_y, u_x, Z_u)``, an oblique ray has the air direction ``(tan θ_y, tan θ_x, 1)``. Inside a
+slab of index ``n`` the ray keeps its azimuth and bends toward the normal:
+``sin θ' = sin θ / n``. With the air tangent ``t = tan θ`` (of the full, not per-axis, angle)
+the tangent inside is
+
+    ``tan θ' = t / sqrt(n² + (n² − 1) t²)``,
+
+always finite for ``n ≥ 1``: a ray entering from air never meets total internal reflection
+(``sin θ' = sin θ / n < 1``). Every ray passes through its image-plane point ``(s_y, s_x)`` at
+``z = Z_s`` on its refracted path, so the coordinates of the light field keep their meaning.
+
+Because ``tan θ'`` depends on the full angle, the exact crossings do not separate per axis:
+they are computed per ray, shape ``(U, V, S, T, N)``. The projectors use the paraxial model
+(``tan θ' ≈ tan θ / n``, each slab an air gap of ``d / n``), whose error
+:func:`paraxial_error` reports; :func:`exact_matrix` builds the exact bilinear ``P`` as a
+``scipy.sparse`` matrix (small problems, verification).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from optimize.display import Display
+from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry, image_plane_size
+from optimize.rays import axis_tables, crossings, pixel_centres
+
+
+def refracted_tangent(tangent: np.ndarray | float, index: np.ndarray | float) -> np.ndarray:
+    """``tan θ'`` inside a medium of ``index`` (≥ 1) for a ray of ``tan θ`` in air (Snell).
+
+    ``tan θ' = t / sqrt(n² + (n² − 1) t²)``; equals ``tan(asin(sin θ / n))``.
+    """
+    t = np.asarray(tangent, dtype=np.float64)
+    n = np.asarray(index, dtype=np.float64)
+    return t / np.sqrt(n * n + (n * n - 1.0) * t * t)
+
+
+def _slab_lengths(display: Display, z_a: np.ndarray, z_b: float) -> tuple[np.ndarray, np.ndarray]:
+    """Length of the path between depths ``z_a`` (array, ≤ ``z_b``) and ``z_b`` in every medium.
+
+    Returns ``(lengths of shape (*z_a.shape, M), index of shape (M,))``: the stack's slabs
+    (cover, gaps front to back) and, last, air (index 1) for the rest.
+    """
+    za = np.asarray(z_a, dtype=np.float64)[..., None]
+    if display.stack is None:
+        lo = hi = n = np.zeros(0)
+    else:
+        lo, hi, n = display.stack.slabs_z(display.depths_mm)
+    inside = np.clip(np.minimum(hi, z_b) - np.maximum(lo, za), 0.0, None)
+    air = (z_b - za[..., 0]) - inside.sum(axis=-1)
+    return np.concatenate([inside, air[..., None]], axis=-1), np.concatenate([n, [1.0]])
+
+
+def _signed_lengths(display: Display, z: np.ndarray, z_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Signed path lengths per medium from ``z_s`` to every ``z`` (negative behind ``z_s``)."""
+    z = np.asarray(z, dtype=np.float64)
+    lo = np.minimum(z, z_s)
+    hi = np.maximum(z, z_s)
+    ln_lo, n = _slab_lengths(display, lo, float(np.max(np.append(hi, z_s))))
+    ln_hi, _ = _slab_lengths(display, hi, float(np.max(np.append(hi, z_s))))
+    return (ln_lo - ln_hi) * np.where(z >= z_s, 1.0, -1.0)[..., None], n
+
+
+def trace_oblique(tan_y: np.ndarray, tan_x: np.ndarray, ys: np.ndarray, xs: np.ndarray,
+                  display: Display, z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact crossings of oblique rays with the planes ``z`` (default: the layers).
+
+    Parameters
+    ----------
+    tan_y, tan_x
+        Air tangents per view row ``(U,)`` and view column ``(V,)``.
+    ys, xs
+        Image-plane coordinates (mm) of the image rows ``(S,)`` and columns ``(T,)``.
+    display
+        Display with its stack (``None``: air).
+    z
+        Physical depths of the planes (default: the layers), shape ``(N,)``.
+
+    Returns
+    -------
+    y, x
+        Crossings in mm, each of shape ``(U, V, S, T, N)`` (float64).
+    """
+    z = display.layer_z if z is None else np.asarray(z, dtype=np.float64)
+    z_s = float(display.image_plane_mm)
+    lengths, n = _signed_lengths(display, z, z_s)  # (N, M), (M,)
+    a = np.asarray(tan_y, dtype=np.float64)[:, None]
+    b = np.asarray(tan_x, dtype=np.float64)[None, :]
+    t = np.hypot(a, b)  # (U, V)
+    inv = 1.0 / np.sqrt(n * n + (n * n - 1.0) * (t * t)[..., None])  # (U, V, M)
+    h = inv @ lengths.T  # (U, V, N): lateral travel per unit air tangent
+    y = ys[None, None, :, None, None] + (a[..., None] * h)[:, :, None, None, :]
+    x = xs[None, None, None, :, None] + (b[..., None] * h)[:, :, None, None, :]
+    y, x = np.broadcast_arrays(y, x)
+    return np.ascontiguousarray(y), np.ascontiguousarray(x)
+
+
+def _solve_tangent(c: np.ndarray, lengths: np.ndarray, n: np.ndarray,
+                   iterations: int = 60) -> np.ndarray:
+    """Air tangent ``t ≥ 0`` with ``Σ_k L_k tan θ_k(t) = c`` (Newton, monotone from below).
+
+    ``φ(t) = Σ L_k t / sqrt(n_k² + (n_k² − 1) t²)`` is increasing and concave, and the paraxial
+    start ``t₀ = c / Σ L_k / n_k`` lies below the root, so Newton's iterates increase
+    monotonically to it (quadratically near it).
+    """
+    n2 = n * n
+    t = c / np.sum(lengths / n)
+    for _ in range(iterations):
+        q = n2 + (n2 - 1.0) * (t * t)[..., None]
+        phi = np.sum(lengths * (t[..., None] / np.sqrt(q)), axis=-1) - c
+        dphi = np.sum(lengths * n2 / (q * np.sqrt(q)), axis=-1)
+        step = phi / dphi
+        t = t - step
+        if np.all(np.abs(step) <= 1e-15 * np.maximum(1.0, t)):
+            break
+    return t
+
+
+def trace_perspective(cam_y: np.ndarray, cam_x: np.ndarray, ys: np.ndarray, xs: np.ndarray,
+                      display: Display, camera_distance_mm: float,
+                      z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact crossings of perspective rays (camera in air through the image-plane point).
+
+    The ray from camera ``(cam_y[i], cam_x[j])`` on the plane ``Z_u = Z_s + camera_distance``
+    that passes, refracted, through ``(ys[k], xs[l])`` at ``Z_s``: its air tangent is found by
+    Newton's method (:func:`_solve_tangent`) to machine precision. Returns ``(y, x)`` of shape
+    ``(U, V, S, T, N)`` for the planes ``z`` (default: the layers).
+    """
+    z = display.layer_z if z is None else np.asarray(z, dtype=np.float64)
+    z_s = float(display.image_plane_mm)
+    z_u = z_s + float(camera_distance_mm)
+    if display.front_surface_mm >= z_u or np.any(z >= z_u):
+        raise ValueError(f"camera plane (z = {z_u} mm) must lie in air in front of the stack "
+                         f"(front surface at z = {display.front_surface_mm} mm)")
+    l_s, n = _slab_lengths(display, np.asarray(z_s), z_u)  # (M,)
+    l_z, _ = _slab_lengths(display, z, z_u)  # (N, M)
+    dy = ys[None, None, :, None] - np.asarray(cam_y, dtype=np.float64)[:, None, None, None]
+    dx = xs[None, None, None, :] - np.asarray(cam_x, dtype=np.float64)[None, :, None, None]
+    dy, dx = np.broadcast_arrays(dy, dx)  # (U, V, S, T)
+    t = _solve_tangent(np.hypot(dy, dx), l_s, n)
+    inv = 1.0 / np.sqrt(n * n + (n * n - 1.0) * (t * t)[..., None])  # (U, V, S, T, M)
+    ratio = (inv @ l_z.T) / (inv @ l_s)[..., None]  # travel to z over travel to Z_s
+    y = np.asarray(cam_y, dtype=np.float64)[:, None, None, None, None] + dy[..., None] * ratio
+    x = np.asarray(cam_x, dtype=np.float64)[None, :, None, None, None] + dx[..., None] * ratio
+    return y, x
+
+
+def exact_crossings(geometry: Geometry, display: Display, views: tuple[int, int],
+                    resolution: tuple[int, int], z: np.ndarray | None = None,
+                    view_rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact crossings ``(y, x)``, each ``(U, V, S, T, N)`` mm, of a light field's rays.
+
+    ``view_rows`` restricts the result to those view rows (to bound memory); ``z`` gives
+    other planes than the layers (physical depths), e.g. the image plane.
+    """
+    u_count, v_count = views
+    s_count, t_count = resolution
+    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
+    ys = pixel_centres(s_count, img_h)
+    xs = pixel_centres(t_count, img_w)
+    if isinstance(geometry, PerspectiveGeometry):
+        cy, cx = geometry.positions(u_count, v_count)
+        if view_rows is not None:
+            cy = cy[np.asarray(view_rows)]
+        return trace_perspective(cy, cx, ys, xs, display, geometry.camera_distance_mm, z)
+    if isinstance(geometry, ObliqueGeometry):
+        ty, tx = geometry.tangents(u_count, v_count)
+        if view_rows is not None:
+            ty = ty[np.asarray(view_rows)]
+        return trace_oblique(ty, tx, ys, xs, display, z)
+    raise ValueError(f"unsupported geometry {geometry!r}")
+
+
+def exact_matrix(geometry: Geometry, display: Display, views: tuple[int, int],
+                 resolution: tuple[int, int], dtype: type = np.float64) -> sp.csr_matrix:
+    """``P`` with bilinear weights at the exact (Snell) crossings, as CSR (rays × layer pixels).
+
+    Same row and column order as :class:`optimize.projector.ExplicitProjector` (row
+    ``((i·V + j)·S + k)·T + l``, column ``(n·H + y)·W + x``) and the same edge rules as
+    :func:`optimize.rays.axis_tables`. Memory grows with rays × layers × 4: small problems.
+    """
+    y, x = exact_crossings(geometry, display, views, resolution)
+    ty = axis_tables(y, display.height_mm, display.rows, "bilinear")
+    tx = axis_tables(x, display.width_mm, display.cols, "bilinear")
+    n_layers = display.layers
+    n_rays = y[..., 0].size
+    layer = np.arange(n_layers)[None, :] * (display.rows * display.cols)
+    rows_idx = np.repeat(np.arange(n_rays), n_layers).reshape(n_rays, n_layers)
+    idx, val, rws = [], [], []
+    for iy, wy in ((ty.i0, ty.w0), (ty.i1, ty.w1)):
+        for ix, wx in ((tx.i0, tx.w0), (tx.i1, tx.w1)):
+            w = (wy.astype(np.float64) * wx).reshape(n_rays, n_layers)
+            c = layer + (iy.astype(np.int64) * display.cols + ix).reshape(n_rays, n_layers)
+            keep = w > 0
+            idx.append(c[keep])
+            val.append(w[keep])
+            rws.append(rows_idx[keep])
+    m = sp.coo_matrix((np.concatenate(val), (np.concatenate(rws), np.concatenate(idx))),
+                      shape=(n_rays, display.unknowns))
+    return m.tocsr().astype(dtype)
+
+
+@dataclass(frozen=True)
+class ParaxialError:
+    """Largest lateral error of the paraxial crossings against the exact trace.
+
+    Attributes
+    ----------
+    max_mm
+        Largest distance (mm) between the paraxial and the exact crossing, over all rays and
+        layers inside the layer area.
+    max_px
+        The same in layer pixels (per axis, the larger of the two pitches' ratios).
+    per_layer_mm
+        Largest error per layer (mm), back to front.
+    max_angle_deg
+        Largest ray angle in air over the light field's rays.
+    """
+
+    max_mm: float
+    max_px: float
+    per_layer_mm: tuple[float, ...]
+    max_angle_deg: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready form."""
+        return {"max_mm": self.max_mm, "max_px": self.max_px,
+                "per_layer_mm": list(self.per_layer_mm), "max_angle_deg": self.max_angle_deg}
+
+
+def paraxial_error(geometry: Geometry, display: Display, views: tuple[int, int],
+                   resolution: tuple[int, int]) -> ParaxialError:
+    """Paraxial (``d / n``) crossings against the exact trace, over every ray of the light field.
+
+    Computed one view row at a time (memory of one view row's rays × layers). Rays whose exact
+    crossing lies outside a layer are left out for that layer.
+    """
+    py, px = crossings(geometry, display, views, resolution)  # (U, N, S), (V, N, T)
+    pitch_y, pitch_x = display.pixel_pitch_mm
+    half_h, half_w = display.height_mm / 2.0, display.width_mm / 2.0
+    per_layer = np.zeros(display.layers)
+    worst_px = 0.0
+    max_tan = 0.0
+    for i in range(views[0]):
+        ey, ex = exact_crossings(geometry, display, views, resolution, view_rows=np.array([i]))
+        dy = ey[0] - np.transpose(py[i])[None, :, None, :]  # (V, S, T, N)
+        dx = ex[0] - np.transpose(px, (0, 2, 1))[:, None, :, :]
+        inside = (np.abs(ey[0]) <= half_h) & (np.abs(ex[0]) <= half_w)
+        dist = np.where(inside, np.hypot(dy, dx), 0.0)
+        per_layer = np.maximum(per_layer, dist.reshape(-1, display.layers).max(axis=0))
+        worst_px = max(worst_px, float(np.max(np.where(inside, np.maximum(
+            np.abs(dy) / pitch_y, np.abs(dx) / pitch_x), 0.0))))
+        max_tan = max(max_tan, _max_air_tangent(geometry, display, views, resolution, i))
+    return ParaxialError(float(per_layer.max()), worst_px, tuple(float(v) for v in per_layer),
+                         float(np.degrees(np.arctan(max_tan))))
+
+
+def _max_air_tangent(geometry: Geometry, display: Display, views: tuple[int, int],
+                     resolution: tuple[int, int], row: int) -> float:
+    """Largest air tangent of the rays of view row ``row``."""
+    if isinstance(geometry, ObliqueGeometry):
+        ty, tx = geometry.tangents(*views)
+        return float(np.max(np.hypot(ty[row], tx)))
+    cy, cx = geometry.positions(*views)
+    z = np.asarray([display.front_surface_mm])
+    ey, ex = exact_crossings(geometry, display, views, resolution, z=z, view_rows=np.array([row]))
+    z_u = display.image_plane_mm + geometry.camera_distance_mm
+    d = np.hypot(ey[0, ..., 0] - cy[row], ex[0, ..., 0] - cx[:, None, None])
+    return float(np.max(d) / (z_u - display.front_surface_mm))
