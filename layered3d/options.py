@@ -21,6 +21,7 @@ from optimize.lightfield import Geometry, LightField, geometry_from_dict
 from optimize.scenes import SCENE_NAMES, SampleScene, sample_scene
 from optimize.solvers.registry import SOLVER_NAMES
 from optimize.solvers.subsets import ORDERINGS
+from optimize.stack import Stack, load_stack
 
 SAMPLE_PREFIX = "sample:"
 
@@ -152,6 +153,15 @@ def add_display_options(p: argparse.ArgumentParser) -> None:
                    help="printer profile (TOML or built-in name): sets the minimum transmission, "
                         "the layer resolution from its dpi (unless --resolution) and folds its "
                         "ink spread into the model, so the solve finds what to print")
+    g.add_argument("--spacer-mm", type=finite_float, metavar="MM",
+                   help="thickness of every spacer between consecutive layers (uniform stack); "
+                        "the display thickness becomes (layers - 1) × MM")
+    g.add_argument("--spacer-index", metavar="N|MATERIAL",
+                   help="refractive index of the spacers: air (default), glass (1.52), pmma "
+                        "(1.49) or a number >= 1; rays refract in them (paraxial d/n model)")
+    g.add_argument("--stack", metavar="FILE.toml",
+                   help="stack file: cover, every gap and the back slab with thickness and "
+                        "index (see README); sets the layer count and depths")
 
 
 def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -> None:
@@ -330,6 +340,45 @@ def load_printer(args: argparse.Namespace) -> PrinterProfile | None:
     return load_profile(args.printer)
 
 
+def stack_from_args(args: argparse.Namespace, layers: int, thickness: float) -> Stack | None:
+    """The display's :class:`Stack` from ``--stack`` or ``--spacer-mm``/``--spacer-index``.
+
+    ``None`` when none of them is given (air, as before). ``--spacer-index`` alone keeps the
+    gaps of ``--thickness``; ``--spacer-mm`` sets them (and conflicts with a different
+    ``--thickness``). ``--stack`` excludes both and must agree with ``--layers`` if given.
+    """
+    spacer_mm = getattr(args, "spacer_mm", None)
+    spacer_index = getattr(args, "spacer_index", None)
+    path = getattr(args, "stack", None)
+    try:
+        if path is not None:
+            if spacer_mm is not None or spacer_index is not None:
+                raise UserError("--stack describes every slab; do not combine it with "
+                                "--spacer-mm/--spacer-index")
+            stack = load_stack(path)
+            if getattr(args, "layers", None) is not None and args.layers != stack.layers:
+                raise UserError(f"--layers {args.layers} but the stack file {path} holds "
+                                f"{stack.layers} layers ({len(stack.gaps)} gaps)")
+            if getattr(args, "thickness", None) is not None and stack.layers > 1 and abs(
+                    args.thickness - stack.thickness_mm) > 1e-9:
+                raise UserError(f"--thickness {args.thickness:g} but the stack file's gaps "
+                                f"add up to {stack.thickness_mm:g} mm")
+            return stack
+        if spacer_mm is None and spacer_index is None:
+            return None
+        if layers < 2:
+            raise UserError("--spacer-mm/--spacer-index need at least 2 layers")
+        if spacer_mm is None:
+            spacer_mm = thickness / (layers - 1)
+        elif getattr(args, "thickness", None) is not None and abs(
+                args.thickness - spacer_mm * (layers - 1)) > 1e-9:
+            raise UserError(f"--thickness {args.thickness:g} conflicts with --spacer-mm "
+                            f"{spacer_mm:g} × {layers - 1} gaps = {spacer_mm * (layers - 1):g} mm")
+        return Stack.uniform(layers, spacer_mm, spacer_index if spacer_index is not None else "air")
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
 def open_input(args: argparse.Namespace, printer: PrinterProfile | None = None) -> LoadedInput:
     """Load INPUT (with selection), resolve its geometry and build the display.
 
@@ -371,14 +420,20 @@ def open_input(args: argparse.Namespace, printer: PrinterProfile | None = None) 
         rows, cols = s, t
     default_t_min = printer.layer_min_transmission if printer is not None else (
         base.min_transmission if base else 0.01)
+    layers = args.layers if args.layers is not None else (base.layers if base else 5)
+    thickness = args.thickness if args.thickness is not None else (
+        base.thickness_mm if base else 12.0)
+    stack = stack_from_args(args, layers, thickness)
+    if stack is not None:
+        layers, thickness = stack.layers, stack.thickness_mm if stack.layers > 1 else thickness
     try:
         display = Display(
-            layers=args.layers if args.layers is not None else (base.layers if base else 5),
+            layers=layers,
             rows=rows, cols=cols, height_mm=size[0], width_mm=size[1],
-            thickness_mm=args.thickness if args.thickness is not None else (
-                base.thickness_mm if base else 12.0),
+            thickness_mm=thickness,
             min_transmission=args.min_transmission if args.min_transmission is not None
             else default_t_min,
+            stack=stack,
         )
     except ValueError as exc:
         raise UserError(str(exc)) from None

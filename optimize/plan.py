@@ -21,6 +21,7 @@ from optimize.display import Display
 from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry
 from optimize.projector import MatrixFreeProjector
 from optimize.rays import AxisTables, RayLayout, ray_layout
+from optimize.refraction import paraxial_error
 from optimize.tiling import TileGrid, tile_problem
 from optimize.windows import WindowReader
 
@@ -30,6 +31,8 @@ from optimize.windows import WindowReader
 SECONDS_PER_CROSSING = {1: 0.83e-9, 3: 1.9e-9}
 #: Light field bytes per 1-D band when a 1-D problem must be split for memory.
 BAND_BYTES = 4 * 2**20
+#: Image rows and columns sampled (edges included) for the paraxial refraction error.
+PARAXIAL_SAMPLE = 33
 
 
 def available_memory() -> int:
@@ -85,6 +88,9 @@ class Plan:
         ``"rows"`` when image rows decouple (1-D parallax, solved in row bands), else ``None``.
     grid
         Tiles, or ``None`` for an untiled solve.
+    refraction
+        With a refracting stack: the model, the optical layer depths and the paraxial error
+        against the exact trace (:func:`optimize.refraction.paraxial_error`); else ``None``.
     """
 
     views: tuple[int, int]
@@ -105,6 +111,7 @@ class Plan:
     baseline_scale: float
     decisions: list[Decision] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    refraction: dict | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready form (``plan.json``)."""
@@ -119,6 +126,7 @@ class Plan:
             "memory_budget_mb": round(self.memory_budget_bytes / 2**20, 1),
             "baseline_scale": self.baseline_scale, "geometry": self.geometry.to_dict(),
             "decisions": [d.to_dict() for d in self.decisions], "warnings": list(self.warnings),
+            **({"refraction": self.refraction} if self.refraction is not None else {}),
         }
 
 
@@ -247,6 +255,19 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     else:
         decisions.append(Decision("views", "all kept", "every view row and column reaches the display"))
     kept_views = (len(keep_rows), len(keep_cols))
+    refraction = None
+    if display.refracting:
+        err = paraxial_error(geometry, display, kept_views, resolution, sample=PARAXIAL_SAMPLE)
+        refraction = {"model": "paraxial (each slab an air gap of d/n)",
+                      "optical_layer_z_mm": [float(z) for z in display.optical_layer_z],
+                      "paraxial_error": err.to_dict()}
+        decisions.append(Decision(
+            "refraction", "paraxial d/n model",
+            f"the stack refracts: rays up to {err.max_angle_deg:.1f}° in air cross the layers "
+            f"within {err.max_mm:.3g} mm ({err.max_px:.3g} layer px) of the exact Snell trace"))
+        if err.max_px > 0.5:
+            warnings.append(f"paraxial refraction error up to {err.max_px:.2g} layer px at "
+                            f"{err.max_angle_deg:.0f}°: narrow the views or expect blur")
 
     grey = is_grey(reader, resolution, channels)
     solved_c = 1 if grey else channels
@@ -343,4 +364,4 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     seconds = iterations * crossings * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)
     return Plan(views, resolution, channels, keep_rows, keep_cols, geometry, solved_c, one_d, grid,
                 rays, display.unknowns * solved_c, unreached, int(peak), float(seconds), budget,
-                float(baseline_scale), decisions, warnings)
+                float(baseline_scale), decisions, warnings, refraction)

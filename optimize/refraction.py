@@ -153,17 +153,22 @@ def trace_perspective(cam_y: np.ndarray, cam_x: np.ndarray, ys: np.ndarray, xs: 
 
 def exact_crossings(geometry: Geometry, display: Display, views: tuple[int, int],
                     resolution: tuple[int, int], z: np.ndarray | None = None,
-                    view_rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                    view_rows: np.ndarray | None = None,
+                    pixels: tuple[np.ndarray, np.ndarray] | None = None,
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Exact crossings ``(y, x)``, each ``(U, V, S, T, N)`` mm, of a light field's rays.
 
-    ``view_rows`` restricts the result to those view rows (to bound memory); ``z`` gives
-    other planes than the layers (physical depths), e.g. the image plane.
+    ``view_rows`` restricts the result to those view rows and ``pixels`` (image row and
+    column indices) to those pixels (to bound memory); ``z`` gives other planes than the
+    layers (physical depths), e.g. the image plane.
     """
     u_count, v_count = views
     s_count, t_count = resolution
     img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
     ys = pixel_centres(s_count, img_h)
     xs = pixel_centres(t_count, img_w)
+    if pixels is not None:
+        ys, xs = ys[np.asarray(pixels[0])], xs[np.asarray(pixels[1])]
     if isinstance(geometry, PerspectiveGeometry):
         cy, cx = geometry.positions(u_count, v_count)
         if view_rows is not None:
@@ -234,21 +239,33 @@ class ParaxialError:
                 "per_layer_mm": list(self.per_layer_mm), "max_angle_deg": self.max_angle_deg}
 
 
+def _sample(count: int, limit: int | None) -> np.ndarray:
+    """Up to ``limit`` indices of ``range(count)``, evenly spread, first and last included."""
+    if limit is None or count <= limit:
+        return np.arange(count)
+    return np.unique(np.round(np.linspace(0, count - 1, max(2, limit))).astype(np.intp))
+
+
 def paraxial_error(geometry: Geometry, display: Display, views: tuple[int, int],
-                   resolution: tuple[int, int]) -> ParaxialError:
-    """Paraxial (``d / n``) crossings against the exact trace, over every ray of the light field.
+                   resolution: tuple[int, int], sample: int | None = None) -> ParaxialError:
+    """Paraxial (``d / n``) crossings against the exact trace, over the light field's rays.
 
     Computed one view row at a time (memory of one view row's rays × layers). Rays whose exact
-    crossing lies outside a layer are left out for that layer.
+    crossing lies outside a layer are left out for that layer. ``sample`` limits the image
+    rows and columns evaluated to that many, evenly spread with the edge pixels included (the
+    error varies smoothly over the image and is largest at its edges); ``None``: every ray.
     """
+    rows_i, cols_i = _sample(resolution[0], sample), _sample(resolution[1], sample)
     py, px = crossings(geometry, display, views, resolution)  # (U, N, S), (V, N, T)
+    py, px = py[:, :, rows_i], px[:, :, cols_i]
     pitch_y, pitch_x = display.pixel_pitch_mm
     half_h, half_w = display.height_mm / 2.0, display.width_mm / 2.0
     per_layer = np.zeros(display.layers)
     worst_px = 0.0
     max_tan = 0.0
     for i in range(views[0]):
-        ey, ex = exact_crossings(geometry, display, views, resolution, view_rows=np.array([i]))
+        ey, ex = exact_crossings(geometry, display, views, resolution, view_rows=np.array([i]),
+                                 pixels=(rows_i, cols_i))
         dy = ey[0] - np.transpose(py[i])[None, :, None, :]  # (V, S, T, N)
         dx = ex[0] - np.transpose(px, (0, 2, 1))[:, None, :, :]
         inside = (np.abs(ey[0]) <= half_h) & (np.abs(ex[0]) <= half_w)
@@ -256,20 +273,23 @@ def paraxial_error(geometry: Geometry, display: Display, views: tuple[int, int],
         per_layer = np.maximum(per_layer, dist.reshape(-1, display.layers).max(axis=0))
         worst_px = max(worst_px, float(np.max(np.where(inside, np.maximum(
             np.abs(dy) / pitch_y, np.abs(dx) / pitch_x), 0.0))))
-        max_tan = max(max_tan, _max_air_tangent(geometry, display, views, resolution, i))
+        max_tan = max(max_tan, _max_air_tangent(geometry, display, views, resolution, i,
+                                                (rows_i, cols_i)))
     return ParaxialError(float(per_layer.max()), worst_px, tuple(float(v) for v in per_layer),
                          float(np.degrees(np.arctan(max_tan))))
 
 
 def _max_air_tangent(geometry: Geometry, display: Display, views: tuple[int, int],
-                     resolution: tuple[int, int], row: int) -> float:
+                     resolution: tuple[int, int], row: int,
+                     pixels: tuple[np.ndarray, np.ndarray]) -> float:
     """Largest air tangent of the rays of view row ``row``."""
     if isinstance(geometry, ObliqueGeometry):
         ty, tx = geometry.tangents(*views)
         return float(np.max(np.hypot(ty[row], tx)))
     cy, cx = geometry.positions(*views)
     z = np.asarray([display.front_surface_mm])
-    ey, ex = exact_crossings(geometry, display, views, resolution, z=z, view_rows=np.array([row]))
+    ey, ex = exact_crossings(geometry, display, views, resolution, z=z, view_rows=np.array([row]),
+                             pixels=pixels)
     z_u = display.image_plane_mm + geometry.camera_distance_mm
     d = np.hypot(ey[0, ..., 0] - cy[row], ex[0, ..., 0] - cx[:, None, None])
     return float(np.max(d) / (z_u - display.front_surface_mm))
