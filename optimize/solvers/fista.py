@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit, prange
 
 from optimize.problem import Problem
 from optimize.solvers.base import (
@@ -31,6 +32,45 @@ from optimize.solvers.base import (
     initial_absorbance,
     relative_change,
 )
+
+
+@njit(cache=True, parallel=True, fastmath=True)
+def _gradient_step(y, step, g, x, amax, x_new, diff):
+    """``x_new = clamp(y + step·g, 0, amax)``, ``diff = x_new − x``; returns
+    ``⟨y − x_new, diff⟩`` (the restart test). Flat ``(P, C)`` views, ``step`` is ``(P, 1)``."""
+    zero = y.dtype.type(0)
+    test = 0.0
+    for p in prange(y.shape[0]):
+        s = step[p, 0]
+        for c in range(y.shape[1]):
+            v = min(max(y[p, c] + s * g[p, c], zero), amax)
+            d = v - x[p, c]
+            x_new[p, c] = v
+            diff[p, c] = d
+            test += (y[p, c] - v) * d
+    return test
+
+
+@njit(cache=True, parallel=True, fastmath=True)
+def _extrapolate(x_new, diff, beta, amax, y):
+    """``y = clamp(x_new + beta·diff, 0, amax)`` (flat ``(P, C)`` views)."""
+    zero = y.dtype.type(0)
+    for p in prange(y.shape[0]):
+        for c in range(y.shape[1]):
+            y[p, c] = min(max(x_new[p, c] + beta * diff[p, c], zero), amax)
+
+
+_WARMED: set[np.dtype] = set()
+
+
+def _warm_up(dtype: np.dtype) -> None:
+    """Compile the update kernels for ``dtype`` before the solve's clock starts."""
+    if dtype in _WARMED:
+        return
+    _WARMED.add(dtype)
+    a = np.zeros((2, 3), dtype=dtype)
+    _gradient_step(a, np.ones((2, 1), dtype=dtype), a, a, dtype.type(1), a.copy(), a.copy())
+    _extrapolate(a, a, dtype.type(0.5), dtype.type(1), a.copy())
 
 
 def validate_step(step: float) -> float:
@@ -77,6 +117,14 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
     track = rules.tolerance is not None  # the relative change costs three passes: only if asked
     previous_y = np.empty_like(x) if track else None
     step = (s * problem.inverse_column_sums).astype(proj.dtype)
+    chans = x.shape[3]
+    flat_step = step.reshape(-1, 1)
+    amax = proj.dtype.type(problem.max_absorbance)
+
+    def flat(a: np.ndarray) -> np.ndarray:
+        return a.reshape(-1, chans)
+
+    _warm_up(np.dtype(proj.dtype))
     rec = Recorder(rules, callback)
     weighted: list[float] = []
     restarts: list[int] = []
@@ -90,14 +138,11 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
         rmse, psnr_db = problem.error(pr.squared_error)
         if rec.record(iteration, seconds, rmse, psnr_db, y, change):
             break
-        # gradient step from the extrapolated point
-        np.multiply(step, pr.backprojection, out=x_new)
-        x_new += y
-        problem.clamp(x_new)
-        np.subtract(x_new, x, out=diff)
-        # ⟨y − x_new, x_new − x⟩ > 0: the step opposes the momentum (no temporary array)
-        if restart and iteration > 0 and \
-                float(np.vdot(y, diff)) - float(np.vdot(x_new, diff)) > 0.0:
+        # gradient step from the extrapolated point, fused with the restart test
+        # ⟨y − x_new, x_new − x⟩ > 0: the step opposes the momentum
+        test = _gradient_step(flat(y), flat_step, flat(pr.backprojection), flat(x), amax,
+                              flat(x_new), flat(diff))
+        if restart and iteration > 0 and test > 0.0:
             t = 1.0
             restarts.append(iteration)
         t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
@@ -105,9 +150,7 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
         t = t_next
         if track:
             np.copyto(previous_y, y)
-        np.multiply(diff, proj.dtype.type(beta), out=y)
-        y += x_new
-        problem.clamp(y)
+        _extrapolate(flat(x_new), flat(diff), proj.dtype.type(beta), amax, flat(y))
         x, x_new = x_new, x
         iteration += 1
         seconds = rec.elapsed()
