@@ -12,8 +12,10 @@ from hardware.driver import Backlight
 from hardware.emulator import Emulator, Faults, L3DDevice, ProcessDevice
 
 FIRMWARE = Path(__file__).resolve().parents[2] / "hardware" / "firmware"
-#: Short timeouts keep the suite fast; the emulator answers in well under a millisecond.
-FAST = {"timeout": 0.15, "boot_timeout": 1.0, "retries": 4}
+#: Short timeouts keep the suite fast; the emulator answers in well under a millisecond, but a
+#: loaded 2-core CI machine can stall the firmware-core process for a few hundred ms (0.15 s
+#: once failed a garbage test there), so the timeout leaves that margin.
+FAST = {"timeout": 0.4, "boot_timeout": 1.5, "retries": 4}
 
 
 def _make_host(build: Path) -> Path:
@@ -65,7 +67,7 @@ def l3d_backend(request: pytest.FixtureRequest) -> str:
 @pytest.fixture
 def l3d_emulator(l3d_backend: str, request: pytest.FixtureRequest):
     core = request.getfixturevalue("host_core") if l3d_backend == "firmware" else None
-    with Emulator(make_device(l3d_backend, core), faults=Faults(delay_s=0.3)) as emu:
+    with Emulator(make_device(l3d_backend, core), faults=Faults(delay_s=0.8)) as emu:
         yield emu
 
 

@@ -42,10 +42,14 @@ def test_corrupted_reply_is_skipped_and_counted(light, l3d_emulator):
 
 
 def test_garbage_is_never_taken_as_a_reply(light, l3d_emulator):
+    """Noise before a reply (with or without its own line end) is skipped, never parsed as the
+    reply. Three noisy replies, fewer than the driver's five attempts: noise that runs into the
+    reply's line spoils that attempt, so five in a row could exhaust the retries by chance."""
     _prepare(light)
-    l3d_emulator.inject("garbage", 5)
+    l3d_emulator.inject("garbage", 3)
     for _ in range(5):
         _assert_state(light)
+    assert light.stats.garbage + light.stats.bad_checksum >= 1
 
 
 def test_corrupted_request_gets_unattributed_error_and_retry(light, l3d_emulator):
@@ -70,7 +74,7 @@ def test_late_reply_is_not_attributed_to_the_next_request(light, l3d_emulator):
     """A GET's reply arriving during the next PWM exchange must be skipped (sequence numbers)."""
     light.set_brightness(20)
     light.protocol.retries = 0
-    l3d_emulator.faults.delay_s = 0.2  # > timeout 0.15: arrives while the next request waits
+    l3d_emulator.faults.delay_s = 0.6  # > timeout 0.4: arrives while the next request waits
     l3d_emulator.inject("delay", 2)
     with pytest.raises(BacklightTimeout, match="no valid reply"):
         light.status()  # GET delayed: times out
@@ -79,7 +83,7 @@ def test_late_reply_is_not_attributed_to_the_next_request(light, l3d_emulator):
     assert st.level == round(0.9 * 1023)
     assert light.stats.stale >= 1
     assert all(a == b for a, b in light.protocol.accepted)
-    time.sleep(0.25)
+    time.sleep(0.65)
     assert light.status().level == round(0.9 * 1023)
 
 
@@ -103,10 +107,10 @@ def test_reset_between_requests_resyncs_and_restores(light, l3d_emulator):
 
 def test_reset_with_lost_banner_is_found_by_uptime(light, l3d_emulator):
     _prepare(light)
-    time.sleep(0.1)
-    light.status()  # uptime >= 100 ms recorded
+    time.sleep(0.6)
+    light.status()  # uptime >= 600 ms recorded: a margin for a loaded machine
     l3d_emulator.reset_device(banner=False)
-    time.sleep(0.1)
+    time.sleep(0.02)
     _assert_state(light)
     assert light.stats.resyncs == 1 and light.stats.banners == 1
 
@@ -143,7 +147,7 @@ def test_1000_random_cycles_with_5_percent_faults(new_device, fast):
         rate=0.05,
         kinds=("delay", "drop", "corrupt", "garbage", "event", "corrupt_request", "reset",
                "hangup"),
-        delay_s=0.2,
+        delay_s=0.6,  # > the driver's timeout: a delayed reply arrives late (stale)
         hangup_s=0.02,
         seed=8,
     )
