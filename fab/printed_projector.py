@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from fab.psf import InkBlur
-from optimize.projector import PassResult, Projector
+from optimize.projector import PassResult, Projector, log_target
 
 
 class PrintedProjector(Projector):
@@ -22,12 +22,24 @@ class PrintedProjector(Projector):
     layer's edge) and column sums ``Kᵀ (Pᵀ 1)``; the fused pass runs the inner projector's
     kernel on ``K alpha`` and applies ``Kᵀ`` to its back projection. The inner pass weights
     residuals by ``P``'s row sums, which are ≥ those of ``P K``: SART's step bound still holds.
+    The target is clamped with ``P K``'s row sums, as :attr:`optimize.problem.Problem.target`
+    is, and kept per light field (the size of the light field).
     """
 
     def __init__(self, inner: Projector, blur: InkBlur) -> None:
         super().__init__(inner.layout, inner.dtype)
         self.inner = inner
         self.blur = blur
+        self._derived: tuple[np.ndarray, np.ndarray] | None = None  # (light field, its target)
+
+    def _target_for(self, linear: np.ndarray) -> np.ndarray:
+        """The target of ``linear`` clamped with ``P K``'s row sums (what :class:`Problem` uses),
+        built once per light field: the inner kernel's on-the-fly target would clamp with
+        ``P``'s row sums, which are larger where the blur reaches past a layer's edge."""
+        if self._derived is None or self._derived[0] is not linear:
+            self._derived = (linear, log_target(np.asarray(linear), self.row_sums(),
+                                                self.display.max_absorbance))
+        return self._derived[1]
 
     def restrict_views(self, view_rows: np.ndarray | None,
                        view_cols: np.ndarray | None) -> PrintedProjector:
@@ -55,6 +67,8 @@ class PrintedProjector(Projector):
     def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
                                 linear: np.ndarray) -> PassResult:
         a = self._check_layers(alpha)
+        if target is None:
+            target = self._target_for(linear)
         pr = self.inner.residual_backprojection(self.blur.apply(a), target, linear)
         back = self.blur.adjoint(pr.backprojection).astype(self.dtype, copy=False)
         return PassResult(back, pr.squared_error, pr.weighted_residual)

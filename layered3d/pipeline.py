@@ -8,7 +8,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -111,7 +111,7 @@ def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
                      baseline_scale=baseline_scale, baseline_reason=baseline_reason)
 
 
-def _solve_planned(lf_data: np.ndarray, display: Display, settings: SolveSettings, plan: Plan,
+def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,
                    proj, rules: StopRules, on_step, on_tile, executor, workers: int
                    ) -> tuple[np.ndarray, list[HistoryEntry], str, dict, list[dict]]:
     """Solve as planned; returns absorbance with the solved channels, history, stop rule, solver, tiles."""
@@ -194,12 +194,15 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     elif plan.geometry != lf.geometry:
         lf = LightField(lf.data, plan.geometry, name=lf.name)
     stage("setting up the projector")
-    proj = build_projector(lf, display, settings, printer)
+    # tiles build their own projectors, and the output stage only needs forward projections of
+    # view rows: the explicit matrix is built whole only for an untiled explicit solve
+    proj = build_projector(lf, display, settings if plan.grid is None else
+                           replace(settings, projector="matrix-free"), printer)
     setup_seconds = time.perf_counter() - t_start
     stage("solving" if plan.grid is None else f"solving {len(plan.grid.tiles())} tiles")
     rules = settings.rules()
     alpha, history, stopped_by, solver_info, tiles = _solve_planned(
-        lf.data, display, settings, plan, proj, rules, on_step, on_tile, executor, workers)
+        lf.data, settings, plan, proj, rules, on_step, on_tile, executor, workers)
     if alpha.shape[3] != lf.channels:
         alpha = np.repeat(alpha, lf.channels, axis=3)
     amax = display.max_absorbance
@@ -208,7 +211,9 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     write_layers(out / LAYERS_FILE, transmittance)
     images.write_many([(images.write_layer_png, out / f"layer_{n:02d}.png", transmittance[n])
                        for n in range(display.layers)])
-    view_rmse, view_psnr = write_views(proj, alpha[..., :plan.channels_solved], lf.data,
+    out_proj = proj if settings.projector == "matrix-free" or plan.grid is not None else \
+        build_projector(lf, display, replace(settings, projector="matrix-free"), printer)
+    view_rmse, view_psnr = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
                                        images.ensure_dir(out / "views"))
     mse_total = float(np.mean(view_rmse**2))
     if tiles:  # the tiled solve has no global iterations: record start and end

@@ -102,3 +102,13 @@ def test_float64_gives_the_same_psnr():
     r64 = sart(p64, rules=StopRules(iterations=30))
     assert r64.absorbance.dtype == np.float64
     assert abs(r32.final.psnr_db - r64.final.psnr_db) <= 0.05
+
+
+def test_initial_absorbance_is_validated():
+    _d, _p, problem = _rendered("oblique")
+    bad = np.zeros(problem.layer_array_shape, np.float32)
+    bad[0, 0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="initial absorbance holds NaN"):
+        sart(problem, initial=bad)
+    with pytest.raises(ValueError, match="initial absorbance must have shape"):
+        sart(problem, initial=np.zeros((1, 2, 3, 4), np.float32))

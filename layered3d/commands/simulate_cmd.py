@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fab.profile import load_profile
+from fab.psf import InkBlur
 from layered3d import images
 from layered3d.errors import UserError
 from layered3d.options import open_lazy
@@ -86,6 +88,26 @@ def _reload_input(meta: dict, geometry: Geometry):
     return None
 
 
+def _printed_layers(stored) -> tuple[np.ndarray, str | None]:
+    """The layers as printed: a ``--printer`` solve stored what to *print*; the display shows
+    it spread by the ink (``K``), as ``optimize`` simulated it. Returns the layers and a note
+    saying what was done (``None`` without a printer)."""
+    printer = stored.meta.get("printer")
+    if not printer:
+        return stored.transmittance, None
+    d = stored.display
+    for source in (printer.get("source"), printer.get("name")):
+        try:
+            profile = load_profile(source)
+        except (OSError, ValueError):
+            continue
+        blur = InkBlur.from_profile(profile, (d.height_mm, d.width_mm), (d.rows, d.cols))
+        printed = np.clip(blur.simulate_print(stored.transmittance), d.min_transmission, 1.0)
+        return printed, f"masks shown as printed with {profile.name}'s ink spread"
+    return stored.transmittance, (f"printer profile {printer.get('name')!r} not found: masks shown "
+                                  "without its ink spread")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``simulate``."""
     stored = read_result(args.result)
@@ -103,9 +125,13 @@ def run(args: argparse.Namespace) -> int:
                 raise UserError(f"view {i},{j} is outside the {u_count}×{v_count} grid")
     novel = _parse_pairs(args.camera, "--camera", float)
     summary: dict = {"views": {}, "cameras": {}}
+    layers, note = _printed_layers(stored)
+    summary["printed"] = note
+    if note:
+        print(f"note: {note}")
     jobs: list[tuple] = []
     if grid:
-        shown = simulate(stored.display, stored.transmittance, stored.geometry,
+        shown = simulate(stored.display, layers, stored.geometry,
                          (u_count, v_count), res, interp).data
         reference = _reload_input(meta, stored.geometry)
         if reference is not None and reference.data.shape != shown.shape:
@@ -127,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
             geometry = _novel_geometry(stored.geometry, y, x)
         except ValueError as exc:
             raise UserError(f"--camera {y},{x}: {exc}") from None
-        view = simulate(stored.display, stored.transmittance, geometry, (1, 1), res, interp).data
+        view = simulate(stored.display, layers, geometry, (1, 1), res, interp).data
         fname = f"camera_{n:02d}.png"
         jobs.append((images.write_srgb_png, out / fname, view[0, 0]))
         summary["cameras"][fname] = {"y": y, "x": x,

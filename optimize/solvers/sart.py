@@ -13,7 +13,14 @@ import math
 import numpy as np
 
 from optimize.problem import Problem
-from optimize.solvers.base import Callback, Recorder, SolveResult, StopRules, relative_change
+from optimize.solvers.base import (
+    Callback,
+    Recorder,
+    SolveResult,
+    StopRules,
+    initial_absorbance,
+    relative_change,
+)
 
 
 def validate_relaxation(relaxation: float) -> float:
@@ -50,13 +57,7 @@ def sart(problem: Problem, *, rules: StopRules | None = None, relaxation: float 
     lam = validate_relaxation(relaxation)
     rules = rules or StopRules()
     proj = problem.projector
-    shape = problem.layer_array_shape
-    if initial is None:
-        alpha = np.zeros(shape, dtype=proj.dtype)
-    else:
-        if initial.shape != shape:
-            raise ValueError(f"initial absorbance must have shape {shape}, got {initial.shape}")
-        alpha = problem.clamp(np.array(initial, dtype=proj.dtype))
+    alpha = initial_absorbance(problem, initial)
     step = (lam * problem.inverse_column_sums).astype(proj.dtype)
     rec = Recorder(rules, callback)
     weighted: list[float] = []

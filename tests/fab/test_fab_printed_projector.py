@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from scipy import ndimage
 
 from fab.printed_projector import PrintedProjector
@@ -83,3 +84,32 @@ def test_optimize_with_printer_profile(tmp_path):
     assert printer == prof
     assert (display.rows, display.cols) == (round(60.0 / prof.pixel_mm), round(60.0 / prof.pixel_mm))
     assert display.min_transmission == prof.layer_min_transmission
+
+
+def test_derived_target_uses_the_row_sums_of_p_k():
+    """``target=None`` and ``Problem.target`` (clamped with ``P K``'s row sums) give one pass,
+    also on a black light field, where the clamp decides the target everywhere."""
+    scene = sample_scene("oblique-grey", (3, 3), (24, 24))
+    lf, d = scene.light_field, scene.display
+    pk = PrintedProjector(make_projector(lf.geometry, d, lf.views, lf.resolution), _blur(2.0))
+    black = np.zeros_like(lf.data)
+    problem = prepare_problem(pk, black)
+    alpha = np.full(problem.layer_array_shape, 0.5, np.float32)
+    derived = pk.residual_backprojection(alpha, None, problem.linear)
+    stored = pk.residual_backprojection(alpha, problem.target, problem.linear)
+    assert derived.weighted_residual == pytest.approx(stored.weighted_residual, rel=1e-6)
+    np.testing.assert_allclose(derived.backprojection, stored.backprojection, rtol=1e-5, atol=1e-6)
+
+
+def test_simulate_shows_the_masks_as_printed(tmp_path):
+    out, sim = tmp_path / "r", tmp_path / "s"
+    assert main(["optimize", "sample:oblique-grey", "--grid", "3", "3", "--resolution", "24",
+                 "--layer-size", "1.5", "--printer", "generic-inkjet", "--iterations", "5",
+                 "--out", str(out)]) == 0
+    assert main(["simulate", str(out), "--out", str(sim)]) == 0
+    per_view = json.loads((out / "metrics.json").read_text())["per_view_psnr_db"]
+    summary = json.loads((sim / "simulate.json").read_text())
+    assert "ink spread" in summary["printed"]
+    for key, entry in summary["views"].items():
+        i, j = (int(v) for v in key.split(","))
+        assert entry["psnr_db"] == pytest.approx(per_view[i][j], abs=0.01)
