@@ -102,7 +102,9 @@ def _valid_line() -> st.SearchStrategy[bytes]:
         lambda seq, verb, a: (
             b"%d %s" % (seq, verb.encode()) + b"".join(b" %d" % x for x in a)
         ),
-        st.integers(0, 70000),
+        # 65534 and 65535 are the harness's own GET and VER sync requests: a generated copy of
+        # one would end ``ask`` early and desynchronise every later example
+        st.integers(0, 70000).filter(lambda s: s not in (65534, 65535)),
         verbs,
         args,
     ).map(lambda p: p + b"*%02X" % codec.crc8(p))
