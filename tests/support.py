@@ -1,6 +1,11 @@
-"""Helpers shared by the core tests: small displays and geometries."""
+"""Helpers shared by the tests: small displays and geometries, required tools."""
 
 from __future__ import annotations
+
+import os
+import shutil
+
+import pytest
 
 from optimize.display import Display
 from optimize.lightfield import ObliqueGeometry, PerspectiveGeometry
@@ -15,3 +20,15 @@ def small_display(layers: int = 3, rows: int = 20, cols: int = 24, thickness: fl
                   t_min: float = 0.05) -> Display:
     return Display(layers=layers, rows=rows, cols=cols, height_mm=30.0, width_mm=36.0,
                    thickness_mm=thickness, min_transmission=t_min)
+
+
+def require_tool(name: str, hint: str) -> str:
+    """Path of the executable ``name``; skip the test if it is missing, but fail under CI
+    (``.ci/run`` installs it, so a missing tool there is a broken CI set-up, not a skip)."""
+    exe = shutil.which(name)
+    if exe is None:
+        message = f"{name} is not installed ({hint})"
+        if os.environ.get("CI"):
+            pytest.fail(message)
+        pytest.skip(message)
+    return exe

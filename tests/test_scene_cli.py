@@ -48,7 +48,7 @@ def test_optimize_baseline_auto_scales_and_improves(tmp_path, capsys):
 
 
 def test_optimize_tiles_on_a_dask_cluster(tmp_path, capsys):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # a dependency of layered3d: missing means a broken install
     cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                        protocol="tcp", dashboard_address=None)
     try:
@@ -64,7 +64,6 @@ def test_optimize_tiles_on_a_dask_cluster(tmp_path, capsys):
 
 
 def test_bad_scheduler_is_one_clear_line(tmp_path, capsys):
-    pytest.importorskip("distributed")
     rc = main(["optimize", "sample:oblique-grey", "--grid", "3", "3", "--resolution", "32",
                "--tile", "20", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path)])
     assert rc == 2 and "dask scheduler" in capsys.readouterr().err

@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 from PIL import Image
 
 from fab.fiducials import dictionary
 from fab.result_dir import OptimizedLayers, load_result, write_result
+from tests.support import require_tool
 
 #: Low resolution keeps renders small; markers are still 8 printer pixels per cell.
 TEST_DPI = 150.0
@@ -33,9 +32,7 @@ def make_result(
 
 def render(pdf: Path, dpi: float, page: int = 0) -> np.ndarray:
     """Render one page with pdftocairo (grey, ``dpi``) and return it as uint8 (rows, cols)."""
-    exe = shutil.which("pdftocairo")
-    if exe is None:
-        pytest.skip("pdftocairo (poppler-utils) is not installed")
+    exe = require_tool("pdftocairo", "apt-get install poppler-utils")
     out = pdf.with_name(f"{pdf.stem}-render-{page}")
     subprocess.run(
         [exe, "-png", "-gray", "-singlefile", "-r", f"{dpi:g}", "-f", str(page + 1),

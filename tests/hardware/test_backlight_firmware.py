@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import re
 import select
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -15,15 +14,13 @@ from hypothesis import strategies as st
 
 from hardware import codec
 from hardware.emulator import L3DDevice
+from tests.support import require_tool
 
 FIRMWARE = Path(__file__).resolve().parents[2] / "hardware" / "firmware"
 
 
-@pytest.mark.skipif(
-    shutil.which("avr-gcc") is None,
-    reason="avr-gcc not installed (apt-get install gcc-avr avr-libc; .ci/run installs it)",
-)
 def test_avr_build_fits_the_atmega328p(tmp_path: Path):
+    require_tool("avr-gcc", "apt-get install gcc-avr avr-libc")
     proc = subprocess.run(
         ["make", "-C", str(FIRMWARE), f"BUILD={tmp_path}"], capture_output=True, text=True
     )
