@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from calibration.errors import CameraModelError
-from optimize.atomic import write_text
+from optimize.atomic import write_json
 
 CAMERA_FORMAT = "layered3d-camera"
 _KEYS = {"format", "version", "image_size_px", "camera_matrix", "distortion", "approximate",
@@ -119,7 +119,7 @@ class CameraModel:
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write ``camera.json`` atomically."""
-        write_text(path, json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n")
+        write_json(path, self.to_dict())
 
 
 def load_camera(path: str | os.PathLike[str]) -> CameraModel:

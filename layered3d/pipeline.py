@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import functools
-import json
 import math
 import time
 from collections.abc import Callable
@@ -18,7 +17,7 @@ from fab.profile import PrinterProfile
 from fab.psf import InkBlur
 from layered3d import images
 from layered3d.report import write_report
-from optimize.atomic import write_text
+from optimize.atomic import write_json, write_text
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
@@ -187,7 +186,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     t_start = time.perf_counter()
     out = images.ensure_dir(out_dir)
     plan = plan or plan_for(lf, display, settings, printer=printer)
-    write_text(out / "plan.json", json.dumps(plan.to_dict(), indent=2) + "\n")
+    write_json(out / "plan.json", plan.to_dict())
     if (len(plan.keep_view_rows), len(plan.keep_view_cols)) != lf.views:
         lf = LightField(lf.data[np.ix_(plan.keep_view_rows, plan.keep_view_cols)], plan.geometry,
                         name=lf.name)
@@ -250,7 +249,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "per_view_psnr_db": np.round(view_psnr, 3).tolist(),
         "per_view_rmse": np.round(view_rmse, 6).tolist(),
     }
-    write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    write_json(out / "metrics.json", metrics)
     meta = {
         "display": display.to_dict(),
         "geometry": lf.geometry.to_dict(),

@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 from collections.abc import Iterator
 from pathlib import Path
 
 from layered3d.errors import UserError
 from layered3d.pipeline import SolveSettings, plan_for
-from optimize.atomic import write_text
+from optimize.atomic import write_json
 from optimize.depth import DepthRange, estimate_depth_range, scale_baseline, suggest_baseline
 from optimize.display import Display
 from optimize.lightfield import LightField
@@ -94,7 +93,7 @@ def write_plan(out: str | os.PathLike, plan: Plan, extra: dict | None = None) ->
     """Write ``out/plan.json`` (the plan plus ``extra``); returns the path."""
     path = Path(out) / "plan.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_text(path, json.dumps({**plan.to_dict(), **(extra or {})}, indent=2) + "\n")
+    write_json(path, {**plan.to_dict(), **(extra or {})})
     return path
 
 

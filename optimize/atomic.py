@@ -7,6 +7,7 @@ half-written file, and no temporary file behind.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from collections.abc import Iterator
@@ -47,3 +48,9 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
 def write_text(path: str | os.PathLike, text: str) -> None:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     write_bytes(path, text.encode("utf-8"))
+
+
+def write_json(path: str | os.PathLike, data: object, indent: int = 2) -> None:
+    """Write ``data`` as JSON atomically; NaN or Inf raise ``ValueError`` instead of being
+    written as the non-standard ``NaN``/``Infinity``."""
+    write_text(path, json.dumps(data, indent=indent, allow_nan=False) + "\n")

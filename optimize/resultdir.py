@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optimize.atomic import write_bytes, write_text
+from optimize.atomic import write_bytes, write_json
 from optimize.display import Display
 from optimize.lightfield import Geometry, geometry_from_dict
 from optimize.validation import require_finite_array
@@ -57,7 +57,7 @@ def write_layers(path: str | os.PathLike, transmittance: np.ndarray) -> None:
 
 def write_result_json(path: str | os.PathLike, meta: dict) -> None:
     """Write ``result.json`` atomically (pretty-printed, no NaN/Inf allowed)."""
-    write_text(path, json.dumps(meta, indent=2, allow_nan=False) + "\n")
+    write_json(path, meta)
 
 
 def read_layers(directory: str | os.PathLike) -> StoredLayers:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
 from pathlib import Path
@@ -19,7 +18,7 @@ from calibration.photo import decode, read_photo, write_photo
 from calibration.stack_layout import StackLayout, find_sidecar, load_layout
 from layered3d.errors import UserError
 from layered3d.images import ensure_dir, error_colours, write_error_png, write_srgb_png
-from optimize.atomic import write_text
+from optimize.atomic import write_json
 from optimize.colour import to_uint8_srgb
 from optimize.resultdir import read_result
 
@@ -134,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
         write_photo(out / f"compare_{stem}.png", side_by_side)
         comparisons.append({"photo": name, **cmp_.summary()})
     data["comparison"] = comparisons
-    write_text(out / "alignment.json", json.dumps(data, indent=1, allow_nan=False) + "\n")
+    write_json(out / "alignment.json", data, indent=1)
     used = len(report.fit.photos)
     print(f"alignment of {len(layout.sheets)} sheets from {used} of {len(photos)} photo(s), "
           f"reference {layout.sheet(report.reference).name}, corner rms "

@@ -10,7 +10,6 @@ first listed solver (the reference) and every ``--targets`` value.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
@@ -28,7 +27,7 @@ from layered3d.options import (
 )
 from layered3d.pipeline import SolveSettings, setup_problem
 from layered3d.progress import solver_progress
-from optimize.atomic import write_text
+from optimize.atomic import write_json, write_text
 from optimize.solvers.base import StopRules
 from optimize.solvers.compare import compare_solvers, comparison_csv, target_table
 from optimize.solvers.registry import SOLVER_NAMES
@@ -116,8 +115,7 @@ def run(args: argparse.Namespace) -> int:
             "projector": args.projector, "time_budget": args.time_budget,
             "iterations": args.iterations, "relaxation": args.relaxation,
             "solvers": {n: r.solver for n, r in results.items()}}
-    write_text(out / "compare.json", json.dumps({"problem": desc, "targets": targets,
-                                                 "table": rows}, indent=2) + "\n")
+    write_json(out / "compare.json", {"problem": desc, "targets": targets, "table": rows})
     plot_comparison(out / "compare.png", results, targets)
     write_compare_report(out, problem_desc=desc, rows=rows, targets=targets)
     print(table_text(rows, targets))

@@ -9,7 +9,6 @@ compared with the input light field when it can be loaded again.
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from fab.psf import InkBlur
 from layered3d import images
 from layered3d.errors import UserError
 from layered3d.options import open_lazy
-from optimize.atomic import write_text
+from optimize.atomic import write_json
 from optimize.lightfield import Geometry, LightField, ObliqueGeometry, PerspectiveGeometry
 from optimize.metrics import error_map, per_view_metrics
 from optimize.resultdir import read_result
@@ -159,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
         summary["cameras"][fname] = {"y": y, "x": x,
                                      "unit": "mm" if stored.geometry.kind == "perspective" else "deg"}
     images.write_many(jobs)
-    write_text(out / "simulate.json", json.dumps(summary, indent=2) + "\n")
+    write_json(out / "simulate.json", summary)
     n_files = len(grid) + len(novel)
     msg = f"wrote {n_files} simulated view(s) to {out}"
     if grid and summary.get("compared_with_input"):

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optimize.atomic import atomic_path, write_text
+from optimize.atomic import atomic_path, write_json
 from optimize.formats.lazy import GeometryHint, LazyLightField
 from optimize.lightfield import LightField, geometry_from_dict
 
@@ -198,5 +198,5 @@ def write_npz(path: str | os.PathLike, lf: LightField, source: str | None = None
     if geometry_source:
         meta["geometry_source"] = geometry_source
     side = sidecar_path(p)
-    write_text(side, json.dumps(meta, indent=2) + "\n")
+    write_json(side, meta)
     return side
