@@ -10,6 +10,7 @@ Coordinates follow :class:`optimize.display.Display`: millimetres, ``x`` right, 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -246,6 +247,23 @@ class LightField:
     def nbytes(self) -> int:
         """Size of the float32 array in bytes."""
         return int(self.data.nbytes)
+
+
+def select_views(geometry: Geometry, rows: list[int], cols: list[int], views: tuple[int, int]) -> Geometry:
+    """``geometry`` restricted to the view rows ``rows`` and columns ``cols`` (explicit positions)."""
+    if len(rows) == views[0] and len(cols) == views[1]:
+        return geometry
+    if isinstance(geometry, PerspectiveGeometry):
+        cy, cx = geometry.positions(*views)
+        return PerspectiveGeometry(geometry.baseline_y_mm, geometry.baseline_x_mm,
+                                   geometry.camera_distance_mm, geometry.image_size_mm,
+                                   tuple(float(cy[i]) for i in rows), tuple(float(cx[j]) for j in cols))
+    ty, tx = geometry.tangents(*views)
+    if not isinstance(geometry, ObliqueGeometry):
+        raise ValueError(f"unsupported geometry {geometry!r}")
+    return ObliqueGeometry(geometry.fov_y_deg, geometry.fov_x_deg, geometry.image_size_mm,
+                           tuple(math.degrees(math.atan(ty[i])) for i in rows),
+                           tuple(math.degrees(math.atan(tx[j])) for j in cols))
 
 
 def image_plane_size(geometry: Geometry, display_height: float, display_width: float) -> tuple[float, float]:

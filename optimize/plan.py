@@ -11,14 +11,13 @@ application prints it and writes ``plan.json``.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from optimize.display import Display
-from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry
+from optimize.lightfield import Geometry, select_views
 from optimize.projector import MatrixFreeProjector
 from optimize.rays import AxisTables, RayLayout, ray_layout
 from optimize.refraction import paraxial_error
@@ -160,22 +159,6 @@ def _decoupled(tables: AxisTables, image_count: int) -> bool:
 def view_hits(layout: RayLayout) -> tuple[np.ndarray, np.ndarray]:
     """Per view row and per view column: does any of its rays reach any layer (per axis)."""
     return layout.rows.hit.any(axis=(1, 2)), layout.cols.hit.any(axis=(1, 2))
-
-
-def select_views(geometry: Geometry, rows: list[int], cols: list[int], views: tuple[int, int]) -> Geometry:
-    """``geometry`` restricted to the view rows ``rows`` and columns ``cols`` (explicit positions)."""
-    if len(rows) == views[0] and len(cols) == views[1]:
-        return geometry
-    if isinstance(geometry, PerspectiveGeometry):
-        cy, cx = geometry.positions(*views)
-        return PerspectiveGeometry(geometry.baseline_y_mm, geometry.baseline_x_mm,
-                                   geometry.camera_distance_mm, geometry.image_size_mm,
-                                   tuple(float(cy[i]) for i in rows), tuple(float(cx[j]) for j in cols))
-    ty, tx = geometry.tangents(*views)
-    assert isinstance(geometry, ObliqueGeometry)
-    return ObliqueGeometry(geometry.fov_y_deg, geometry.fov_x_deg, geometry.image_size_mm,
-                           tuple(math.degrees(math.atan(ty[i])) for i in rows),
-                           tuple(math.degrees(math.atan(tx[j])) for j in cols))
 
 
 def _tile_bytes(layout: RayLayout, grid: TileGrid, channels: int) -> int:

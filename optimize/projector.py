@@ -21,10 +21,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator
 
-from optimize import kernels
+from optimize import exact_kernels, kernels
 from optimize.display import Display
-from optimize.lightfield import Geometry
+from optimize.lightfield import Geometry, select_views
 from optimize.rays import Interpolation, RayLayout, ray_layout
+from optimize.refraction import ExactRays, exact_matrix, exact_rays
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,9 @@ class Projector(ABC):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype}")
         self._row_sums: np.ndarray | None = None
         self._column_sums: np.ndarray | None = None
+        #: Ray model: ``"air"`` (no refracting stack), ``"paraxial"`` (each slab an air gap of
+        #: ``d / n``: the per-axis tables) or ``"exact"`` (Snell's law per ray).
+        self.model = "paraxial" if layout.display.refracting else "air"
 
     # ------------------------------------------------------------------ shapes
     @property
@@ -322,10 +326,45 @@ class ExplicitProjector(Projector):
     Row index ``((i·V + j)·S + k)·T + l``; column index ``(n·H + y)·W + x``.
     """
 
-    def __init__(self, layout: RayLayout, dtype: type = np.float32):
+    def __init__(self, layout: RayLayout, dtype: type = np.float32,
+                 exact: tuple[Geometry, Interpolation] | None = None):
         super().__init__(layout, dtype)
-        self.matrix = build_sparse_matrix(layout, self.dtype)
+        self._exact = exact
+        if exact is None:
+            self.matrix = build_sparse_matrix(layout, self.dtype)
+        else:  # the exact (Snell) crossings; the layout's tables give the shapes only
+            self.model = "exact"
+            self.matrix = exact_matrix(exact[0], layout.display, layout.views, layout.resolution,
+                                       self.dtype, exact[1])
         self._matrix_t = self.matrix.T.tocsr()
+
+    def row_sums(self) -> np.ndarray:
+        if self._exact is None:
+            return super().row_sums()
+        if self._row_sums is None:
+            sums = np.asarray(self.matrix.sum(axis=1)).reshape(self.ray_shape)
+            self._row_sums = sums.astype(self.dtype)
+        return self._row_sums
+
+    def column_sums(self) -> np.ndarray:
+        if self._exact is None:
+            return super().column_sums()
+        if self._column_sums is None:
+            sums = np.asarray(self.matrix.sum(axis=0)).reshape(self.layer_shape)
+            self._column_sums = sums.astype(self.dtype)
+        return self._column_sums
+
+    def missed_rays(self) -> int:
+        if self._exact is None:
+            return super().missed_rays()
+        return int(np.count_nonzero(self.row_sums() == 0))
+
+    def restrict_views(self, view_rows: np.ndarray | None,
+                       view_cols: np.ndarray | None) -> Projector:
+        if self._exact is None:
+            return super().restrict_views(view_rows, view_cols)
+        geometry, _views, layout = _restricted(self._exact[0], self.layout, view_rows, view_cols)
+        return ExplicitProjector(layout, self.dtype, (geometry, self._exact[1]))
 
     def forward(self, alpha: np.ndarray) -> np.ndarray:
         a = self._check_layers(alpha)
@@ -378,21 +417,179 @@ def build_sparse_matrix(layout: RayLayout, dtype: np.dtype = np.float32) -> sp.c
     return matrix
 
 
+#: Ray models of a refracting stack (see :func:`resolve_refraction`).
+REFRACTION_MODELS = ("exact", "paraxial")
+
+#: The model a projector uses when none is asked for and the stack refracts: the paraxial
+#: tables, because the exact kernels cost about 3× an air iteration (bench/bench_refract.py),
+#: beyond the 1.5× the speed target allows. The plan (:mod:`optimize.plan`) switches to
+#: ``"exact"`` where the paraxial error is visible; the simulation always uses ``"exact"``.
+DEFAULT_REFRACTION = "paraxial"
+
+
+def resolve_refraction(display: Display, refraction: str | None = None) -> str:
+    """The ray model a projector for ``display`` uses: ``"air"``, ``"paraxial"`` or ``"exact"``.
+
+    Without a refracting stack every model is the same straight-line model (``"air"``).
+    With one, ``refraction`` picks ``"exact"`` (Snell's law per ray; non-separable kernels) or
+    ``"paraxial"`` (each slab an air gap of ``d / n``; the separable per-axis tables);
+    ``None`` means :data:`DEFAULT_REFRACTION`.
+    """
+    if refraction is not None and refraction not in REFRACTION_MODELS:
+        raise ValueError(f"refraction must be one of {', '.join(REFRACTION_MODELS)}, "
+                         f"got {refraction!r}")
+    if not display.refracting:
+        return "air"
+    return refraction or DEFAULT_REFRACTION
+
+
 def make_projector(geometry: Geometry, display: Display, views: tuple[int, int],
                    resolution: tuple[int, int], interpolation: Interpolation = "bilinear",
-                   kind: str = "matrix-free", dtype: type = np.float32) -> Projector:
+                   kind: str = "matrix-free", dtype: type = np.float32,
+                   refraction: str | None = None) -> Projector:
     """Build a projector for a light field of ``views × resolution`` on ``display``.
 
-    ``kind`` is ``"matrix-free"`` (default) or ``"explicit"``.
+    ``kind`` is ``"matrix-free"`` (default) or ``"explicit"``; ``refraction`` the ray model of
+    a refracting stack, ``"exact"`` or ``"paraxial"`` (:func:`resolve_refraction`; ignored in
+    air).
     """
-    return projector_for_layout(ray_layout(geometry, display, views, resolution, interpolation),
-                                kind, dtype)
+    layout = ray_layout(geometry, display, views, resolution, interpolation)
+    if resolve_refraction(display, refraction) != "exact":
+        return projector_for_layout(layout, kind, dtype)
+    if kind == "matrix-free":
+        return ExactProjector(layout, exact_rays(geometry, display, views, resolution,
+                                                 interpolation), geometry, dtype)
+    if kind == "explicit":
+        return ExplicitProjector(layout, dtype, (geometry, interpolation))
+    raise ValueError(f"projector kind must be 'matrix-free' or 'explicit', got {kind!r}")
+
+
+def _restricted(geometry: Geometry, layout: RayLayout, view_rows: np.ndarray | None,
+                view_cols: np.ndarray | None) -> tuple[Geometry, tuple[int, int], RayLayout]:
+    """``geometry`` and ``layout`` restricted to the views ``view_rows × view_cols``."""
+    u_count, v_count = layout.views
+    rows = list(range(u_count)) if view_rows is None else [int(i) for i in view_rows]
+    cols = list(range(v_count)) if view_cols is None else [int(j) for j in view_cols]
+    sub = select_views(geometry, rows, cols, layout.views)
+    views = (len(rows), len(cols))
+    return sub, views, ray_layout(sub, layout.display, views, layout.resolution,
+                                  layout.interpolation)
+
+
+class ExactProjector(Projector):
+    """Matrix-free ``P`` with the exact (Snell) crossings of every ray (refracting stacks).
+
+    The crossings are computed on the fly, ray row by ray row, and interpolated in 2-D directly
+    from ``alpha`` (:mod:`optimize.exact_kernels`): perspective rays through the tabulated
+    radial warp about each camera's foot point, oblique views through their exact per-view
+    offsets. Row and column sums come from the same kernels (``P 1`` and ``Pᵀ 1``), so they
+    are exactly ``P``'s.
+
+    Parameters
+    ----------
+    layout
+        Rays and display (its paraxial tables are not used: shapes and interpolation only).
+    rays
+        The exact ray description, :func:`optimize.refraction.exact_rays`.
+    geometry
+        The light field's geometry (to restrict views).
+    dtype
+        ``float32`` (default) or ``float64``.
+    chunks
+        Image-row chunks of the back projection (default: one per thread, at most 8).
+    """
+
+    def __init__(self, layout: RayLayout, rays: ExactRays, geometry: Geometry,
+                 dtype: type = np.float32, chunks: int | None = None):
+        super().__init__(layout, dtype)
+        self.model = "exact"
+        self.rays = rays
+        self.geometry = geometry
+        self.chunks = min(chunks or kernels.default_chunks(), layout.resolution[0])
+        self._args = rays.args()
+        u_count, v_count = layout.views
+        self._tasks = exact_kernels.default_tasks(u_count * v_count * layout.resolution[0])
+        self._chunk_rows = exact_kernels.chunk_rows(
+            rays.mode, layout.views, layout.resolution[0], *self._args[1:], layout.display.layers,
+            self.chunks)
+        self._exp = kernels.exp_constants(self.dtype)
+        self._log = kernels.log_constants(self.dtype)
+        self._scratch: dict[str, np.ndarray] = {}
+
+    def _buffer(self, name: str, shape: tuple[int, ...],
+                dtype: np.dtype | None = None) -> np.ndarray:
+        """Scratch array ``name``, reused while its shape stays the same."""
+        buf = self._scratch.get(name)
+        if buf is None or buf.shape != shape:
+            buf = self._scratch[name] = np.empty(shape, dtype=dtype or self.dtype)
+        return buf
+
+    def _spread(self, chans: int) -> np.ndarray:
+        """Scratch of the chunks' spread layer rows, ``(chunks, N, rows, W, C)``."""
+        base, stop = self._chunk_rows
+        rows = max(1, int((stop - base).max()))
+        n_layers, _height, width = self.layer_shape
+        return self._buffer("zt", (self.chunks, n_layers, rows, width, chans))
+
+    def forward(self, alpha: np.ndarray) -> np.ndarray:
+        a = self._check_layers(alpha)
+        out = np.empty((*self.ray_shape, a.shape[3]), dtype=self.dtype)
+        exact_kernels.forward_kernel(a, *self._args, self._tasks, out)
+        return out
+
+    def adjoint(self, rays: np.ndarray) -> np.ndarray:
+        r = self._check_rays(rays)
+        out = np.empty((*self.layer_shape, r.shape[4]), dtype=self.dtype)
+        exact_kernels.adjoint_kernel(r, *self._args, *self._chunk_rows, self._spread(r.shape[4]),
+                                     out)
+        return out
+
+    def row_sums(self) -> np.ndarray:
+        if self._row_sums is None:
+            out = np.empty(self.ray_shape, dtype=self.dtype)
+            exact_kernels.row_sums_kernel(*self._args, self.layer_shape[0], self._tasks, out)
+            self._row_sums = out
+        return self._row_sums
+
+    def column_sums(self) -> np.ndarray:
+        if self._column_sums is None:
+            ones = np.ones((*self.ray_shape, 1), dtype=self.dtype)
+            self._column_sums = np.maximum(self.adjoint(ones)[..., 0], 0)
+        return self._column_sums
+
+    def missed_rays(self) -> int:
+        return int(np.count_nonzero(self.row_sums() == 0))
+
+    def restrict_views(self, view_rows: np.ndarray | None,
+                       view_cols: np.ndarray | None) -> Projector:
+        geometry, views, layout = _restricted(self.geometry, self.layout, view_rows, view_cols)
+        return ExactProjector(layout, exact_rays(geometry, layout.display, views,
+                                                 layout.resolution, layout.interpolation),
+                              geometry, self.dtype, self.chunks)
+
+    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
+                                linear: np.ndarray) -> PassResult:
+        a = self._check_layers(alpha)
+        t = None if target is None else self._check_rays(target, "target")
+        lin = self._check_rays(linear, "light field")
+        chans = a.shape[3]
+        if (t is not None and t.shape[4] != chans) or lin.shape[4] != chans:
+            raise ValueError("alpha, target and light field must have the same channels")
+        bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
+                            np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
+        out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
+        stats = np.zeros((self.chunks, 2), dtype=np.float64)
+        exact_kernels.sart_pass_kernel(
+            a, t, lin, *self._args, *self._exp, *self._log,
+            self.dtype.type(self.display.max_absorbance), *self._chunk_rows,
+            self._spread(chans), bits, out, stats)
+        return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
 
 
 def projector_for_layout(layout: RayLayout, kind: str = "matrix-free",
                          dtype: type = np.float32) -> Projector:
     """A projector of ``kind`` (``"matrix-free"`` or ``"explicit"``) over ready ray tables
-    (e.g. a tile's, from :mod:`optimize.tiling`)."""
+    (e.g. a tile's, from :mod:`optimize.tiling`): the per-axis (air or paraxial) model."""
     if kind == "matrix-free":
         return MatrixFreeProjector(layout, dtype)
     if kind == "explicit":

@@ -28,7 +28,7 @@ import scipy.sparse as sp
 
 from optimize.display import Display
 from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry, image_plane_size
-from optimize.rays import axis_tables, crossings, pixel_centres
+from optimize.rays import Interpolation, axis_tables, crossings, pixel_centres
 
 
 def refracted_tangent(tangent: np.ndarray | float, index: np.ndarray | float) -> np.ndarray:
@@ -87,6 +87,24 @@ def trace_oblique(tan_y: np.ndarray, tan_x: np.ndarray, ys: np.ndarray, xs: np.n
     y, x
         Crossings in mm, each of shape ``(U, V, S, T, N)`` (float64).
     """
+    oy, ox = oblique_offsets(tan_y, tan_x, display, z)
+    y = ys[None, None, :, None, None] + oy[:, :, None, None, :]
+    x = xs[None, None, None, :, None] + ox[:, :, None, None, :]
+    y, x = np.broadcast_arrays(y, x)
+    return np.ascontiguousarray(y), np.ascontiguousarray(x)
+
+
+def oblique_offsets(tan_y: np.ndarray, tan_x: np.ndarray, display: Display,
+                    z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact lateral offsets ``(o_y, o_x)``, each ``(U, V, N)`` mm, of oblique views.
+
+    Every ray of view ``(i, j)`` has the same air direction, hence the same refracted direction
+    in every slab: it crosses plane ``z_n`` at ``(y_s + o_y[i, j, n], x_s + o_x[i, j, n])``, a
+    per-view shift. ``o_y = tan θ_y · h_n(t)`` and ``o_x = tan θ_x · h_n(t)`` with
+    ``h_n(t) = Σ_m ±L_m / sqrt(n_m² + (n_m² − 1) t²)`` (signed path lengths from ``Z_s``) and
+    ``t = hypot(tan θ_y, tan θ_x)``: both offsets depend on both view indices, so the exact
+    crossings are per-view affine but not separable per axis.
+    """
     z = display.layer_z if z is None else np.asarray(z, dtype=np.float64)
     z_s = float(display.image_plane_mm)
     lengths, n = _signed_lengths(display, z, z_s)  # (N, M), (M,)
@@ -95,10 +113,7 @@ def trace_oblique(tan_y: np.ndarray, tan_x: np.ndarray, ys: np.ndarray, xs: np.n
     t = np.hypot(a, b)  # (U, V)
     inv = 1.0 / np.sqrt(n * n + (n * n - 1.0) * (t * t)[..., None])  # (U, V, M)
     h = inv @ lengths.T  # (U, V, N): lateral travel per unit air tangent
-    y = ys[None, None, :, None, None] + (a[..., None] * h)[:, :, None, None, :]
-    x = xs[None, None, None, :, None] + (b[..., None] * h)[:, :, None, None, :]
-    y, x = np.broadcast_arrays(y, x)
-    return np.ascontiguousarray(y), np.ascontiguousarray(x)
+    return np.ascontiguousarray(a[..., None] * h), np.ascontiguousarray(b[..., None] * h)
 
 
 def _solve_tangent(c: np.ndarray, lengths: np.ndarray, n: np.ndarray,
@@ -145,7 +160,9 @@ def trace_perspective(cam_y: np.ndarray, cam_x: np.ndarray, ys: np.ndarray, xs: 
     dy, dx = np.broadcast_arrays(dy, dx)  # (U, V, S, T)
     t = _solve_tangent(np.hypot(dy, dx), l_s, n)
     inv = 1.0 / np.sqrt(n * n + (n * n - 1.0) * (t * t)[..., None])  # (U, V, S, T, M)
-    ratio = (inv @ l_z.T) / (inv @ l_s)[..., None]  # travel to z over travel to Z_s
+    # travel to z over travel to Z_s, as 1 + (difference) / (travel to Z_s): exactly 1 on the
+    # image plane (as in the matrix-free kernels, so both break nearest-neighbour ties alike)
+    ratio = 1.0 + (inv @ (l_z - l_s[None, :]).T) / (inv @ l_s)[..., None]
     y = np.asarray(cam_y, dtype=np.float64)[:, None, None, None, None] + dy[..., None] * ratio
     x = np.asarray(cam_x, dtype=np.float64)[None, :, None, None, None] + dx[..., None] * ratio
     return y, x
@@ -183,16 +200,19 @@ def exact_crossings(geometry: Geometry, display: Display, views: tuple[int, int]
 
 
 def exact_matrix(geometry: Geometry, display: Display, views: tuple[int, int],
-                 resolution: tuple[int, int], dtype: type = np.float64) -> sp.csr_matrix:
-    """``P`` with bilinear weights at the exact (Snell) crossings, as CSR (rays × layer pixels).
+                 resolution: tuple[int, int], dtype: type = np.float64,
+                 interpolation: Interpolation = "bilinear") -> sp.csr_matrix:
+    """``P`` with weights at the exact (Snell) crossings, as CSR (rays × layer pixels).
 
     Same row and column order as :class:`optimize.projector.ExplicitProjector` (row
     ``((i·V + j)·S + k)·T + l``, column ``(n·H + y)·W + x``) and the same edge rules as
-    :func:`optimize.rays.axis_tables`. Memory grows with rays × layers × 4: small problems.
+    :func:`optimize.rays.axis_tables` (a ray outside the layer on either axis misses it).
+    ``interpolation`` is ``"bilinear"`` (default) or ``"nearest"``. Memory grows with
+    rays × layers × 4: small problems.
     """
     y, x = exact_crossings(geometry, display, views, resolution)
-    ty = axis_tables(y, display.height_mm, display.rows, "bilinear")
-    tx = axis_tables(x, display.width_mm, display.cols, "bilinear")
+    ty = axis_tables(y, display.height_mm, display.rows, interpolation)
+    tx = axis_tables(x, display.width_mm, display.cols, interpolation)
     n_layers = display.layers
     n_rays = y[..., 0].size
     layer = np.arange(n_layers)[None, :] * (display.rows * display.cols)
@@ -293,3 +313,152 @@ def _max_air_tangent(geometry: Geometry, display: Display, views: tuple[int, int
     z_u = display.image_plane_mm + geometry.camera_distance_mm
     d = np.hypot(ey[0, ..., 0] - cy[row], ex[0, ..., 0] - cx[:, None, None])
     return float(np.max(d) / (z_u - display.front_surface_mm))
+
+
+# ---------------------------------------------------------------------------- matrix-free
+
+
+@dataclass(frozen=True)
+class ExactRays:
+    """What the exact matrix-free kernels (:mod:`optimize.exact_kernels`) need, float64.
+
+    Attributes
+    ----------
+    mode
+        :data:`optimize.exact_kernels.OBLIQUE` or ``PERSPECTIVE``.
+    ys, xs
+        Image-plane coordinates (mm) of the image rows ``(S,)`` and columns ``(T,)``.
+    oy, ox
+        Oblique: exact per-view offsets ``(U, V, N)`` mm (:func:`oblique_offsets`);
+        perspective: unused ``(1, 1, 1)``.
+    cy, cx
+        Perspective: camera positions per view row ``(U,)`` and column ``(V,)``.
+    lz, ls
+        Perspective: path length (mm) in each distinct medium (air last) from the camera plane
+        to every layer minus that to the image plane ``(N, M)``, and to the image plane
+        ``(M,)``: ``g_n = 1 + Σ_m f_m lz[n, m] / Σ_m f_m ls[m]``.
+    ftab, rinv
+        Perspective: ``f_m(r) = tan θ_m / tan θ_air`` of every medium ``(M, K + 2)`` at
+        ``r = q / rinv`` mm (``q = 0 … K + 1``); read with linear interpolation.
+    axes
+        ``(H/2, rows/H, rows, W/2, cols/W, cols)`` of the layers.
+    nearest
+        Nearest-neighbour instead of bilinear weights.
+    table_error_px
+        Largest crossing error (layer px) of the interpolated table, measured at the
+        midpoints of the grid (where linear interpolation errs most); 0 for oblique views.
+    """
+
+    mode: int
+    ys: np.ndarray
+    xs: np.ndarray
+    oy: np.ndarray
+    ox: np.ndarray
+    cy: np.ndarray
+    cx: np.ndarray
+    lz: np.ndarray
+    ls: np.ndarray
+    ftab: np.ndarray
+    rinv: float
+    axes: np.ndarray
+    nearest: bool
+    table_error_px: float
+
+    def args(self) -> tuple:
+        """The geometry arguments of the kernels, in their order."""
+        return (self.mode, self.ys, self.xs, self.oy, self.ox, self.cy, self.cx, self.lz,
+                self.ls, self.ftab, self.rinv, self.axes, self.nearest)
+
+
+#: Largest crossing error (layer px) allowed to the interpolated tables of ``f_m(r)``.
+TABLE_TOLERANCE_PX = 1e-7
+
+
+def _media(display: Display, z: np.ndarray, z_u: float) -> tuple[np.ndarray, np.ndarray]:
+    """Path lengths from ``z_u`` to every ``z`` grouped by distinct index: ``((..., M), (M,))``,
+    air (index 1) last."""
+    lengths, n = _slab_lengths(display, z, z_u)
+    distinct = [v for v in np.unique(n) if v != 1.0] + [1.0]
+    grouped = np.stack([lengths[..., n == v].sum(axis=-1) for v in distinct], axis=-1)
+    return grouped, np.asarray(distinct)
+
+
+def perspective_tables(display: Display, r_max: float, camera_distance_mm: float,
+                       tolerance_px: float = TABLE_TOLERANCE_PX
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """Tables of the exact perspective crossings: ``(lz, ls, ftab, rinv, error_px)``.
+
+    A perspective ray from camera ``u`` through image-plane point ``s`` (``r = |s − u|``)
+    crosses layer ``n`` at ``u + (s − u) · g_n(r)``,
+    ``g_n = 1 + Σ_m f_m (L[n, m] − L_s[m]) / Σ_m f_m L_s[m]``
+    with ``f_m = 1 / sqrt(n_m² + (n_m² − 1) t²)`` and the air tangent ``t(r)`` solved exactly
+    (:func:`_solve_tangent`). ``f_m`` is tabulated over ``[0, r_max]``; the grid is refined
+    (doubling, from 1024 intervals) until the crossing error at the grid midpoints is below
+    ``tolerance_px`` layer pixels, which the returned ``error_px`` reports.
+    """
+    z_s = float(display.image_plane_mm)
+    z_u = z_s + float(camera_distance_mm)
+    lz, n = _media(display, display.layer_z, z_u)  # (N, M)
+    ls, _ = _media(display, np.asarray(z_s), z_u)  # (M,)
+    lz = lz - ls[None, :]  # relative to the image plane: g_n = 1 + Σ f L / Σ f L_s
+    l_all, n_all = _slab_lengths(display, np.asarray(z_s), z_u)
+    scale = max(display.rows / display.height_mm, display.cols / display.width_mm)
+    n2 = (n * n)[:, None]
+
+    def factors(r: np.ndarray) -> np.ndarray:
+        t = _solve_tangent(r, l_all, n_all)
+        return 1.0 / np.sqrt(n2 + (n2 - 1.0) * (t * t)[None, :])  # (M, len(r))
+
+    def crossing(f: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return (1.0 + (lz @ f) / (ls @ f)[None, :]) * r[None, :]  # from the camera foot, mm
+
+    r_max = max(float(r_max), 1e-6)
+    intervals = 1024
+    while True:
+        h = r_max / intervals
+        grid = np.arange(intervals + 2, dtype=np.float64) * h
+        ftab = factors(grid)
+        mid = grid[:-1] + h / 2.0
+        exact = crossing(factors(mid), mid)
+        approx = crossing(0.5 * (ftab[:, :-1] + ftab[:, 1:]), mid)
+        error = float(np.max(np.abs(exact - approx))) * scale
+        if error <= tolerance_px or intervals >= 2**20:
+            return (np.ascontiguousarray(lz), np.ascontiguousarray(ls), np.ascontiguousarray(ftab),
+                    1.0 / h, error)
+        intervals *= 2
+
+
+def exact_rays(geometry: Geometry, display: Display, views: tuple[int, int],
+               resolution: tuple[int, int], interpolation: Interpolation = "bilinear") -> ExactRays:
+    """The :class:`ExactRays` of a light field of ``views × resolution`` on ``display``."""
+    from optimize.exact_kernels import OBLIQUE, PERSPECTIVE  # local: numba compiles on import
+
+    if interpolation not in ("nearest", "bilinear"):
+        raise ValueError(f"interpolation must be 'nearest' or 'bilinear', got {interpolation!r}")
+    u_count, v_count = views
+    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
+    ys = pixel_centres(resolution[0], img_h)
+    xs = pixel_centres(resolution[1], img_w)
+    axes = np.asarray([display.height_mm / 2.0, display.rows / display.height_mm, display.rows,
+                       display.width_mm / 2.0, display.cols / display.width_mm, display.cols],
+                      dtype=np.float64)
+    none3 = np.zeros((1, 1, 1))
+    none1 = np.zeros(1)
+    if isinstance(geometry, PerspectiveGeometry):
+        z_u = display.image_plane_mm + geometry.camera_distance_mm
+        if display.front_surface_mm >= z_u:
+            raise ValueError(f"camera plane (z = {z_u} mm) must lie in air in front of the stack "
+                             f"(front surface at z = {display.front_surface_mm} mm)")
+        cy, cx = geometry.positions(u_count, v_count)
+        dy = np.max(np.abs(ys[:, None] - cy[None, :]))
+        dx = np.max(np.abs(xs[:, None] - cx[None, :]))
+        lz, ls, ftab, rinv, err = perspective_tables(display, float(np.hypot(dy, dx)),
+                                                     geometry.camera_distance_mm)
+        return ExactRays(PERSPECTIVE, ys, xs, none3, none3, cy, cx, lz, ls, ftab, rinv, axes,
+                         interpolation == "nearest", err)
+    if isinstance(geometry, ObliqueGeometry):
+        ty, tx = geometry.tangents(u_count, v_count)
+        oy, ox = oblique_offsets(ty, tx, display)
+        return ExactRays(OBLIQUE, ys, xs, oy, ox, none1, none1, np.zeros((1, 1)), none1,
+                         np.ones((1, 2)), 1.0, axes, interpolation == "nearest", 0.0)
+    raise ValueError(f"unsupported geometry {geometry!r}")

@@ -13,7 +13,8 @@ from optimize.validation import require_finite_array
 
 def simulate(display: Display, transmittance: np.ndarray, geometry: Geometry,
              views: tuple[int, int], resolution: tuple[int, int],
-             interpolation: Interpolation = "bilinear", name: str = "simulation") -> LightField:
+             interpolation: Interpolation = "bilinear", name: str = "simulation",
+             refraction: str = "exact") -> LightField:
     """Render the light field the layers emit for ``views × resolution`` rays of ``geometry``.
 
     Parameters
@@ -29,6 +30,11 @@ def simulate(display: Display, transmittance: np.ndarray, geometry: Geometry,
         ``(U, V)`` and ``(S, T)`` of the rendered light field.
     interpolation
         As used by the solve (the printed pixels are what the projector models).
+    name
+        Name of the returned light field.
+    refraction
+        Ray model of a refracting stack: ``"exact"`` (default: Snell's law per ray, what the
+        printed stack shows) or ``"paraxial"`` (what a paraxial solve assumed); ignored in air.
     """
     t = np.asarray(transmittance)
     expected = (display.layers, display.rows, display.cols)
@@ -37,7 +43,8 @@ def simulate(display: Display, transmittance: np.ndarray, geometry: Geometry,
     require_finite_array("transmittance", t)
     if t.min() <= 0 or t.max() > 1 + 1e-6:
         raise ValueError(f"transmittance must lie in (0, 1], found [{t.min()}, {t.max()}]")
-    proj = make_projector(geometry, display, views, resolution, interpolation)
+    proj = make_projector(geometry, display, views, resolution, interpolation,
+                          refraction=refraction)
     alpha = -np.log(t.astype(np.float32))
     q = proj.forward(alpha)
     np.negative(q, out=q)

@@ -1,0 +1,172 @@
+"""The exact (Snell) ray model in both projectors: the matrix-free kernels against the explicit
+exact matrix, adjointness, the fused SART pass, sums, view restriction, and a perspective solve
+of a light field rendered through glass."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from optimize.display import Display
+from optimize.lightfield import ObliqueGeometry, PerspectiveGeometry
+from optimize.metrics import psnr
+from optimize.problem import prepare_problem
+from optimize.projector import ExactProjector, Projector, make_projector, resolve_refraction
+from optimize.rays import crossings, pixel_centres
+from optimize.refraction import exact_crossings, exact_matrix, oblique_offsets, paraxial_error
+from optimize.simulate import simulate
+from optimize.solvers.base import StopRules
+from optimize.solvers.sart import sart
+from optimize.stack import Slab, Stack
+
+GEOS = {"perspective": PerspectiveGeometry(30.0, 40.0, 120.0),
+        "oblique": ObliqueGeometry(fov_y_deg=30.0, fov_x_deg=36.0)}
+VIEWS, RES = (3, 4), (17, 23)
+
+
+def _glass(rows: int = 20, cols: int = 24) -> Display:
+    st = Stack.uniform(3, 4.0, "glass", cover=Slab(2.0, "pmma"))  # two distinct indices
+    return Display(layers=3, rows=rows, cols=cols, height_mm=30.0, width_mm=36.0,
+                   thickness_mm=8.0, min_transmission=0.05, stack=st)
+
+
+def _rand(shape, seed):
+    return np.random.default_rng(seed).random(shape).astype(np.float32)
+
+
+@pytest.mark.parametrize("geo_name", list(GEOS))
+@pytest.mark.parametrize("interp", ["nearest", "bilinear"])
+def test_exact_matrix_free_matches_exact_matrix(geo_name, interp):
+    geo, d = GEOS[geo_name], _glass()
+    mf = make_projector(geo, d, VIEWS, RES, interp, refraction="exact")
+    ex = make_projector(geo, d, VIEWS, RES, interp, kind="explicit", refraction="exact")
+    assert isinstance(mf, ExactProjector) and mf.model == ex.model == "exact"
+    ref = exact_matrix(geo, d, VIEWS, RES, np.float64, interp)
+    assert abs(ex.matrix - ref).max() < 1e-6
+    x, y = _rand((3, 20, 24, 3), 1), _rand((*VIEWS, *RES, 3), 2)
+    fe, fm = (ref @ x.reshape(-1, 3)).reshape(fe_shape := (*VIEWS, *RES, 3)), mf.forward(x)
+    assert fm.shape == fe_shape
+    assert np.abs(fe - fm).max() <= 1e-5 * np.abs(fe).max()
+    assert np.abs(ex.forward(x) - fm).max() <= 1e-5 * np.abs(fe).max()
+    ae, am = (ref.T @ y.reshape(-1, 3)).reshape(3, 20, 24, 3), mf.adjoint(y)
+    assert np.abs(ae - am).max() <= 1e-5 * np.abs(ae).max()
+    # the exact model is not the paraxial one, so the checks above can fail (nearest weights
+    # coincide for this small geometry's sub-pixel paraxial error)
+    par = make_projector(geo, d, VIEWS, RES, interp, kind="explicit", refraction="paraxial")
+    assert par.model == "paraxial"
+    if interp == "bilinear":
+        assert np.abs(par.forward(x) - fm).max() > 1e-2 * np.abs(fe).max()
+
+
+@pytest.mark.parametrize("geo_name", list(GEOS))
+@pytest.mark.parametrize("interp", ["nearest", "bilinear"])
+def test_exact_adjoint_identity(geo_name, interp):
+    proj = make_projector(GEOS[geo_name], _glass(), VIEWS, RES, interp, refraction="exact",
+                          dtype=np.float64)
+    x, y = _rand((3, 20, 24, 2), 3), _rand((*VIEWS, *RES, 2), 4)
+    lhs = np.vdot(proj.forward(x), y)
+    rhs = np.vdot(x, proj.adjoint(y))
+    assert abs(lhs - rhs) <= 1e-10 * abs(lhs)
+    p32 = make_projector(GEOS[geo_name], _glass(), VIEWS, RES, interp, refraction="exact")
+    lhs = np.vdot(p32.forward(x).astype(np.float64), y)
+    rhs = np.vdot(x.astype(np.float64), p32.adjoint(y))
+    assert abs(lhs - rhs) <= 1e-5 * abs(lhs)
+
+
+@pytest.mark.parametrize("geo_name", list(GEOS))
+@pytest.mark.parametrize("with_target", [False, True])
+def test_exact_fused_pass_and_sums(geo_name, with_target):
+    geo, d = GEOS[geo_name], _glass()
+    proj = make_projector(geo, d, VIEWS, RES, refraction="exact")
+    ref = exact_matrix(geo, d, VIEWS, RES)
+    assert np.abs(proj.row_sums() - np.asarray(ref.sum(axis=1)).reshape(*VIEWS, *RES)).max() < 1e-5
+    assert np.abs(proj.column_sums() - np.asarray(ref.sum(axis=0)).reshape(3, 20, 24)).max() < 1e-4
+    assert proj.missed_rays() == int(np.count_nonzero(np.asarray(ref.sum(axis=1)) == 0))
+    alpha = 0.5 * _rand((3, 20, 24, 3), 5)
+    lin = np.clip(_rand((*VIEWS, *RES, 3), 6), 0.05, 1.0)
+    target = -np.log(lin) if with_target else None
+    got = proj.residual_backprojection(alpha, target, lin)
+    want = Projector.residual_backprojection(proj, alpha, target, lin)  # forward, adjoint, numpy
+    scale = np.abs(want.backprojection).max()
+    assert np.abs(got.backprojection - want.backprojection).max() <= 1e-5 * scale
+    assert got.squared_error == pytest.approx(want.squared_error, rel=1e-5)
+    assert got.weighted_residual == pytest.approx(want.weighted_residual, rel=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["matrix-free", "explicit"])
+def test_exact_restrict_views_is_the_rows_of_p(kind):
+    geo, d = GEOS["perspective"], _glass()
+    proj = make_projector(geo, d, VIEWS, RES, kind=kind, refraction="exact")
+    sub = proj.restrict_views(np.array([2, 0]), np.array([1, 3]))
+    assert sub.model == "exact" and sub.ray_shape == (2, 2, *RES)
+    x = _rand((3, 20, 24, 1), 7)
+    full = proj.forward(x)
+    assert np.abs(sub.forward(x) - full[[2, 0]][:, [1, 3]]).max() < 1e-5
+
+
+def test_oblique_exact_offsets_depend_on_both_view_indices():
+    """Why the separable tables cannot be exact for oblique views through glass: the row offset
+    of a view changes with its column (the refracted angle depends on the full angle)."""
+    d = _glass()
+    ty, tx = GEOS["oblique"].tangents(3, 4)
+    oy, ox = oblique_offsets(ty, tx, d)
+    assert np.ptp(oy[0, :, 0]) > 1e-3  # view row 0, back layer, across view columns: mm
+    assert np.ptp(ox[:, 0, 0]) > 1e-3
+    ey, ex = exact_crossings(GEOS["oblique"], d, (3, 4), RES)
+    ys = pixel_centres(RES[0], d.height_mm)
+    xs = pixel_centres(RES[1], d.width_mm)
+    assert np.allclose(ey, ys[None, None, :, None, None] + oy[:, :, None, None, :], atol=1e-12)
+    assert np.allclose(ex, xs[None, None, None, :, None] + ox[:, :, None, None, :], atol=1e-12)
+    py, _px = crossings(GEOS["oblique"], d, (3, 4), RES)  # paraxial: (U, N, S), per view row
+    assert np.abs(np.transpose(py, (0, 2, 1))[:, None] - ey[:, :, :, 0, :]).max() > 1e-3
+
+
+def test_refraction_option_resolution():
+    d = _glass()
+    air = Display(layers=3, rows=20, cols=24, height_mm=30.0, width_mm=36.0, thickness_mm=8.0)
+    assert resolve_refraction(air, "exact") == "air"
+    assert resolve_refraction(d, "exact") == "exact"
+    assert resolve_refraction(d, None) == "paraxial"
+    assert make_projector(GEOS["oblique"], air, VIEWS, RES, refraction="exact").model == "air"
+    with pytest.raises(ValueError, match="refraction"):
+        resolve_refraction(d, "snell")
+
+
+def perspective_solve_psnrs(iterations: int = 150) -> dict[str, float]:
+    """PSNR of solves of a perspective light field rendered exactly through 4 mm glass gaps
+    (cameras up to ±15°): with the exact model, the paraxial model and the air model, each
+    shown through the real stack (exact trace)."""
+    geo = PerspectiveGeometry(54.0, 54.0, 100.0)  # cameras at ±27 mm, 100 mm away: ±15°
+    views, res = (5, 5), (24, 24)
+    st = Stack.uniform(3, 4.0, "glass", cover=Slab(2.0, "glass"))
+    glass = Display(layers=3, rows=24, cols=24, height_mm=24.0, width_mm=24.0, thickness_mm=8.0,
+                    min_transmission=0.05, stack=st)
+    air = Display(layers=3, rows=24, cols=24, height_mm=24.0, width_mm=24.0, thickness_mm=8.0,
+                  min_transmission=0.05)
+    rng = np.random.default_rng(4)
+    t = rng.uniform(0.3, 1.0, (3, 24, 24, 1))
+    t = 0.5 * t + 0.25 * np.roll(t, 1, axis=1) + 0.25 * np.roll(t, 1, axis=2)
+    exact = exact_matrix(geo, glass, views, res)  # the renderer: explicit, independent of the kernels
+    lf = np.exp(-(exact @ -np.log(t).reshape(-1, 1))).reshape(*views, *res, 1).astype(np.float32)
+    out = {"paraxial_error_px": paraxial_error(geo, glass, views, res).max_px}
+    for name, disp, model in (("exact", glass, "exact"), ("paraxial", glass, "paraxial"),
+                              ("air", air, None)):
+        proj = make_projector(geo, disp, views, res, refraction=model)
+        result = sart(prepare_problem(proj, lf), rules=StopRules(iterations=iterations))
+        shown = simulate(glass, result.transmittance, geo, views, res).data  # exact by default
+        alpha = -np.log(result.transmittance.astype(np.float64)).reshape(-1, 1)
+        direct = np.exp(-(exact @ alpha)).reshape(lf.shape).astype(np.float32)
+        assert np.abs(shown - direct).max() < 1e-4  # the simulation is the exact model
+        out[name] = float(psnr(shown, lf))
+    return out
+
+
+def test_perspective_solve_through_glass_exact_beats_air(capsys):
+    r = perspective_solve_psnrs()
+    with capsys.disabled():
+        print(f"\n[perspective solve through glass, shown through the exact stack] exact "
+              f"{r['exact']:.2f} dB, paraxial {r['paraxial']:.2f} dB, air {r['air']:.2f} dB, "
+              f"paraxial error {r['paraxial_error_px']:.3f} px")
+    assert r["exact"] >= 35.0
+    assert r["exact"] > r["air"] + 3.0
+    assert r["exact"] >= r["paraxial"] - 0.5
