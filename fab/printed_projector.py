@@ -29,6 +29,7 @@ class PrintedProjector(Projector):
     def __init__(self, inner: Projector, blur: InkBlur) -> None:
         super().__init__(inner.layout, inner.dtype)
         self.inner = inner
+        self.model = inner.model
         self.blur = blur
         self._derived: tuple[np.ndarray, np.ndarray] | None = None  # (light field, its target)
 
@@ -48,6 +49,9 @@ class PrintedProjector(Projector):
     def forward(self, alpha: np.ndarray) -> np.ndarray:
         a = self._check_layers(alpha)
         return self.inner.forward(self.blur.apply(a))
+
+    def missed_rays(self) -> int:
+        return self.inner.missed_rays()
 
     def adjoint(self, rays: np.ndarray) -> np.ndarray:
         return self.blur.adjoint(self.inner.adjoint(rays)).astype(self.dtype, copy=False)

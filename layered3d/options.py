@@ -158,7 +158,7 @@ def add_display_options(p: argparse.ArgumentParser) -> None:
                         "the display thickness becomes (layers - 1) × MM")
     g.add_argument("--spacer-index", metavar="N|MATERIAL",
                    help="refractive index of the spacers: air (default), glass (1.52), pmma "
-                        "(1.49) or a number >= 1; rays refract in them (paraxial d/n model)")
+                        "(1.49) or a number >= 1; rays refract in them (see --refraction)")
     g.add_argument("--stack", metavar="FILE.toml",
                    help="stack file: cover, every gap and the back slab with thickness and "
                         "index (see README); sets the layer count and depths")
@@ -187,6 +187,11 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
                    help="ray–layer interpolation (default bilinear)")
     g.add_argument("--projector", choices=("matrix-free", "explicit"), default="matrix-free",
                    help="projector implementation (default matrix-free)")
+    g.add_argument("--refraction", choices=("auto", "exact", "paraxial"), default="auto",
+                   help="ray model of a refracting stack: exact (Snell's law per ray; about 3× "
+                        "an air iteration for perspective light fields), paraxial (each slab an "
+                        "air gap of d/n; as fast as air), or auto (default: exact where the "
+                        "plan finds the paraxial error above 0.25 layer px)")
     g.add_argument("--time-budget", type=finite_float, metavar="S", help="stop after S seconds")
     g.add_argument("--target-psnr", type=finite_float, metavar="DB", help="stop at this PSNR")
 

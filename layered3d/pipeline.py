@@ -23,7 +23,7 @@ from optimize.lightfield import LightField
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
 from optimize.plan import Plan, make_plan
 from optimize.problem import Problem, prepare_problem
-from optimize.projector import Projector, make_projector
+from optimize.projector import REFRACTION_MODELS, Projector, make_projector
 from optimize.rays import Interpolation
 from optimize.resultdir import LAYERS_FILE, RESULT_FILE, write_layers, write_result_json
 from optimize.solvers.base import HistoryEntry, SolveResult, Step, StopRules
@@ -39,7 +39,9 @@ class SolveSettings:
     """How to solve: solver, stopping rules, interpolation and projector implementation.
 
     ``relaxation`` ``None`` means the solver's default; ``options`` are solver-specific
-    keyword options (see :data:`optimize.solvers.registry.SOLVERS`).
+    keyword options (see :data:`optimize.solvers.registry.SOLVERS`). ``refraction`` is the ray
+    model asked for with a refracting stack: ``"exact"``, ``"paraxial"``, or ``None``/``"auto"``
+    (the plan chooses, :func:`optimize.plan.choose_refraction`).
     """
 
     solver: str = "sart"
@@ -51,8 +53,12 @@ class SolveSettings:
     target_psnr: float | None = None
     tolerance: float | None = None
     options: dict = field(default_factory=dict)
+    refraction: str | None = None
 
     def __post_init__(self) -> None:
+        if self.refraction not in (None, "auto", *REFRACTION_MODELS):
+            raise ValueError(f"refraction must be auto, {' or '.join(REFRACTION_MODELS)}, "
+                             f"got {self.refraction!r}")
         get_solver(self.solver).check_relaxation(self.relaxation)
         check_options(self.solver, self.options)
         self.rules()
@@ -68,11 +74,15 @@ class SolveSettings:
 
 
 def build_projector(lf: LightField, display: Display, settings: SolveSettings,
-                    printer: PrinterProfile | None = None) -> Projector:
+                    printer: PrinterProfile | None = None,
+                    refraction: str | None = None) -> Projector:
     """The projector of ``lf`` on ``display``; with a ``printer`` profile ``P K``, the ink
-    spread folded in."""
+    spread folded in. ``refraction`` (the plan's model) overrides ``settings.refraction``;
+    ``None`` and ``"auto"`` give :func:`optimize.projector.make_projector`'s default."""
+    model = refraction or settings.refraction
     proj: Projector = make_projector(lf.geometry, display, lf.views, lf.resolution,
-                                     settings.interpolation, settings.projector)
+                                     settings.interpolation, settings.projector,
+                                     refraction=None if model == "auto" else model)
     if printer is not None:
         blur = InkBlur.from_profile(printer, (display.height_mm, display.width_mm),
                                     (display.rows, display.cols))
@@ -107,7 +117,8 @@ def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
                      interpolation=settings.interpolation, iterations=settings.iterations,
                      memory_budget=memory_budget, resident_bytes=lf.nbytes, workers=workers,
                      overlap=overlap, tile_px=tile_px, allow_tiling=printer is None,
-                     baseline_scale=baseline_scale, baseline_reason=baseline_reason)
+                     baseline_scale=baseline_scale, baseline_reason=baseline_reason,
+                     refraction_model=settings.refraction)
 
 
 def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,
@@ -196,7 +207,8 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     # tiles build their own projectors, and the output stage only needs forward projections of
     # view rows: the explicit matrix is built whole only for an untiled explicit solve
     proj = build_projector(lf, display, settings if plan.grid is None else
-                           replace(settings, projector="matrix-free"), printer)
+                           replace(settings, projector="matrix-free"), printer,
+                           plan.refraction_model)
     setup_seconds = time.perf_counter() - t_start
     stage("solving" if plan.grid is None else f"solving {len(plan.grid.tiles())} tiles")
     rules = settings.rules()
@@ -210,8 +222,11 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     write_layers(out / LAYERS_FILE, transmittance)
     images.write_many([(images.write_layer_png, out / f"layer_{n:02d}.png", transmittance[n])
                        for n in range(display.layers)])
-    out_proj = proj if settings.projector == "matrix-free" or plan.grid is not None else \
-        build_projector(lf, display, replace(settings, projector="matrix-free"), printer)
+    # the simulated views show what the stack shows: the exact trace through a refracting stack
+    exact_views = display.refracting and proj.model != "exact"
+    out_proj = proj if (settings.projector == "matrix-free" or plan.grid is not None) and \
+        not exact_views else build_projector(lf, display, replace(settings, projector="matrix-free"),
+                                             printer, "exact" if display.refracting else None)
     view_rmse, view_psnr = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
                                        images.ensure_dir(out / "views"))
     mse_total = float(np.mean(view_rmse**2))

@@ -18,9 +18,9 @@ import numpy as np
 
 from optimize.display import Display
 from optimize.lightfield import Geometry, select_views
-from optimize.projector import MatrixFreeProjector
+from optimize.projector import REFRACTION_MODELS, MatrixFreeProjector
 from optimize.rays import AxisTables, RayLayout, ray_layout
-from optimize.refraction import paraxial_error
+from optimize.refraction import ParaxialError, paraxial_error
 from optimize.tiling import TileGrid, tile_problem
 from optimize.windows import WindowReader
 
@@ -58,6 +58,30 @@ def solve_bytes(views: tuple[int, int], resolution: tuple[int, int], channels: i
     return 2 * rays * channels * 4 + rays * 4 + (7 + chunks) * layer
 
 
+#: Paraxial error (layer px) above which the auto refraction model is the exact one.
+EXACT_ABOVE_PX = 0.25
+
+#: Cost of an exact-model iteration relative to an air (or paraxial) one, measured on the core
+#: benchmark (``bench/bench_refract.py``; perspective ≈ 3×, oblique ≈ 1.3×): the time estimate.
+EXACT_COST = 3.0
+
+
+def choose_refraction(requested: str | None, err: ParaxialError) -> tuple[str, str]:
+    """The ray model of a refracting stack and why: ``requested`` if given, else ``"exact"``
+    where the paraxial error exceeds :data:`EXACT_ABOVE_PX` layer pixels (visible) and
+    ``"paraxial"`` (as fast as air) below."""
+    where = (f"rays up to {err.max_angle_deg:.1f}° in air cross the layers within "
+             f"{err.max_mm:.3g} mm ({err.max_px:.3g} layer px) of the exact Snell trace "
+             "with the paraxial d/n model")
+    if requested is not None:
+        return requested, f"asked for (--refraction {requested}); {where}"
+    if err.max_px > EXACT_ABOVE_PX:
+        return "exact", (f"{where}: above {EXACT_ABOVE_PX} px, so the exact model (about "
+                         f"{EXACT_COST:.0f}× the iteration time of air)")
+    return "paraxial", (f"{where}: at most {EXACT_ABOVE_PX} px, so the paraxial model "
+                        "(as fast as air)")
+
+
 @dataclass(frozen=True)
 class Decision:
     """One decision of the plan: what (``name``), the choice, and why."""
@@ -88,8 +112,9 @@ class Plan:
     grid
         Tiles, or ``None`` for an untiled solve.
     refraction
-        With a refracting stack: the model, the optical layer depths and the paraxial error
-        against the exact trace (:func:`optimize.refraction.paraxial_error`); else ``None``.
+        With a refracting stack: the model used (``"exact"`` or ``"paraxial"``), what was asked
+        for, why, the optical layer depths and the paraxial error against the exact trace
+        (:func:`optimize.refraction.paraxial_error`); else ``None``.
     """
 
     views: tuple[int, int]
@@ -127,6 +152,11 @@ class Plan:
             "decisions": [d.to_dict() for d in self.decisions], "warnings": list(self.warnings),
             **({"refraction": self.refraction} if self.refraction is not None else {}),
         }
+
+    @property
+    def refraction_model(self) -> str | None:
+        """The ray model the solve uses with a refracting stack, ``None`` in air."""
+        return None if self.refraction is None else self.refraction["model"]
 
 
 def is_grey(reader: WindowReader, resolution: tuple[int, int], channels: int,
@@ -183,7 +213,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
               interpolation: str = "bilinear", iterations: int = 50,
               memory_budget: int | None = None, resident_bytes: int = 0, workers: int = 1,
               overlap: float = 0.5, tile_px: int | None = None, allow_tiling: bool = True,
-              baseline_scale: float = 1.0, baseline_reason: str = "baseline as given") -> Plan:
+              baseline_scale: float = 1.0, baseline_reason: str = "baseline as given",
+              refraction_model: str | None = None) -> Plan:
     """Decide how to solve; see the module docstring.
 
     Parameters
@@ -209,7 +240,15 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         ``False`` where the model cannot be tiled (the plan says why when it would be needed).
     baseline_scale, baseline_reason
         The baseline decision, made by the caller (:func:`optimize.depth.suggest_baseline`).
+    refraction_model
+        Ray model of a refracting stack asked for: ``"exact"``, ``"paraxial"``, or ``None``
+        (auto: :func:`choose_refraction`). Tiled solves use the paraxial tables.
     """
+    if refraction_model not in (None, "auto", *REFRACTION_MODELS):
+        raise ValueError(f"refraction must be auto, {' or '.join(REFRACTION_MODELS)}, "
+                         f"got {refraction_model!r}")
+    if refraction_model == "auto":
+        refraction_model = None
     if not 0 <= overlap < 1:
         raise ValueError(f"tile overlap must lie in [0, 1), got {overlap!r}")
     budget = int(memory_budget if memory_budget is not None else available_memory() // 2)
@@ -241,16 +280,16 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     refraction = None
     if display.refracting:
         err = paraxial_error(geometry, display, kept_views, resolution, sample=PARAXIAL_SAMPLE)
-        refraction = {"model": "paraxial (each slab an air gap of d/n)",
+        model, why = choose_refraction(refraction_model, err)
+        refraction = {"model": model, "requested": refraction_model or "auto", "reason": why,
                       "optical_layer_z_mm": [float(z) for z in display.optical_layer_z],
                       "paraxial_error": err.to_dict()}
-        decisions.append(Decision(
-            "refraction", "paraxial d/n model",
-            f"the stack refracts: rays up to {err.max_angle_deg:.1f}° in air cross the layers "
-            f"within {err.max_mm:.3g} mm ({err.max_px:.3g} layer px) of the exact Snell trace"))
-        if err.max_px > 0.5:
+        label = ("exact Snell trace per ray" if model == "exact"
+                 else "paraxial d/n model (separable tables)")
+        decisions.append(Decision("refraction", label, why))
+        if model == "paraxial" and err.max_px > 0.5:
             warnings.append(f"paraxial refraction error up to {err.max_px:.2g} layer px at "
-                            f"{err.max_angle_deg:.0f}°: narrow the views or expect blur")
+                            f"{err.max_angle_deg:.0f}°: use --refraction exact, or expect blur")
 
     grey = is_grey(reader, resolution, channels)
     solved_c = 1 if grey else channels
@@ -342,6 +381,16 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         peak = resident_bytes + untiled
         decisions.append(Decision("tiling", "none", f"fits the memory budget: ~{untiled / 2**20:.0f} MB "
                                   f"of {free / 2**20:.0f} MB free"))
+    if refraction is not None and refraction["model"] == "exact" and grid is not None:
+        refraction["model"] = "paraxial"
+        refraction["reason"] += "; but the solve is tiled and tiles use the separable tables"
+        decisions.append(Decision("refraction", "paraxial d/n model in the tiles",
+                                  "the exact kernels are not tiled: the tiles solve with the "
+                                  "paraxial tables (the simulated views use the exact trace)"))
+        warnings.append("tiled solve: refraction modelled paraxially "
+                        f"(error up to {refraction['paraxial_error']['max_px']:.2g} layer px)")
+    if refraction is not None and refraction["model"] == "exact":
+        crossings = int(crossings * EXACT_COST)
     decisions.append(Decision("baseline", "scaled by " + f"{baseline_scale:.3g}"
                               if baseline_scale != 1.0 else "not scaled", baseline_reason))
     seconds = iterations * crossings * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)

@@ -170,3 +170,33 @@ def test_perspective_solve_through_glass_exact_beats_air(capsys):
     assert r["exact"] >= 35.0
     assert r["exact"] > r["air"] + 3.0
     assert r["exact"] >= r["paraxial"] - 0.5
+
+
+def test_cli_refraction_option_reaches_plan_solve_and_simulation(tmp_path, capsys):
+    import json
+
+    from layered3d.cli import main
+
+    out = tmp_path / "res"
+    code = main(["optimize", "sample:perspective-grey", "--grid", "3", "3", "--resolution", "16",
+                 "--spacer-mm", "3", "--spacer-index", "glass", "--iterations", "3",
+                 "--refraction", "exact", "--out", str(out)])
+    text = capsys.readouterr()
+    assert code == 0, text.err
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["refraction"]["model"] == "exact" and plan["refraction"]["requested"] == "exact"
+    assert "exact Snell trace" in text.out
+    for model in ("exact", "paraxial"):
+        dest = tmp_path / f"sim_{model}"
+        assert main(["simulate", str(out), "--views", "0,0", "--refraction", model,
+                     "--out", str(dest)]) == 0
+        summary = json.loads(next(dest.glob("*.json")).read_text())
+        assert summary["refraction"] == model
+    auto = tmp_path / "plan"
+    assert main(["plan", "sample:perspective-grey", "--grid", "3", "3", "--resolution", "16",
+                 "--spacer-mm", "3", "--spacer-index", "glass", "--out", str(auto)]) == 0
+    plan = json.loads((auto / "plan.json").read_text())
+    err = plan["refraction"]["paraxial_error"]["max_px"]
+    assert plan["refraction"]["requested"] == "auto"
+    assert plan["refraction"]["model"] == ("exact" if err > 0.25 else "paraxial")
+    assert "layer px" in plan["refraction"]["reason"]

@@ -41,7 +41,7 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
                              relaxation=args.relaxation, interpolation=args.interp,
                              projector=args.projector, time_budget=args.time_budget,
                              target_psnr=args.target_psnr, tolerance=args.tolerance,
-                             options=options)
+                             options=options, refraction=getattr(args, "refraction", None))
     except ValueError as exc:
         raise UserError(str(exc)) from None
 

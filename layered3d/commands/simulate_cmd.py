@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", nargs="+", default=[], metavar="Y,X",
                    help="extra viewpoints: camera position in mm (perspective) or view angles "
                         "in degrees (oblique), vertical first")
+    p.add_argument("--refraction", choices=("exact", "paraxial"), default="exact",
+                   help="ray model of a refracting stack: exact (default: Snell's law per ray, "
+                        "what the stack shows) or paraxial (what a paraxial solve assumed)")
     p.add_argument("--out", required=True, metavar="DIR2", help="output directory")
     p.set_defaults(func=run)
 
@@ -123,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
             if not (0 <= i < u_count and 0 <= j < v_count):
                 raise UserError(f"view {i},{j} is outside the {u_count}×{v_count} grid")
     novel = _parse_pairs(args.camera, "--camera", float)
-    summary: dict = {"views": {}, "cameras": {}}
+    summary: dict = {"views": {}, "cameras": {},
+                     "refraction": args.refraction if stored.display.refracting else "air"}
     layers, note = _printed_layers(stored)
     summary["printed"] = note
     if note:
@@ -131,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     jobs: list[tuple] = []
     if grid:
         shown = simulate(stored.display, layers, stored.geometry,
-                         (u_count, v_count), res, interp).data
+                         (u_count, v_count), res, interp, refraction=args.refraction).data
         reference = _reload_input(meta, stored.geometry)
         if reference is not None and reference.data.shape != shown.shape:
             reference = None
@@ -152,7 +156,8 @@ def run(args: argparse.Namespace) -> int:
             geometry = _novel_geometry(stored.geometry, y, x)
         except ValueError as exc:
             raise UserError(f"--camera {y},{x}: {exc}") from None
-        view = simulate(stored.display, layers, geometry, (1, 1), res, interp).data
+        view = simulate(stored.display, layers, geometry, (1, 1), res, interp,
+                        refraction=args.refraction).data
         fname = f"camera_{n:02d}.png"
         jobs.append((images.write_srgb_png, out / fname, view[0, 0]))
         summary["cameras"][fname] = {"y": y, "x": x,
