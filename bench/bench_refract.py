@@ -84,8 +84,9 @@ def main() -> int:
     load1 = os.getloadavg()[0]
 
     rows = [
-        ("oblique solve (±15°), paraxial model (dB, through the real stack)",
-         f"{oblique['paraxial']:.2f}"),
+        ("oblique solve (±15°), exact model (dB, through the real stack)",
+         f"{oblique['exact']:.2f}"),
+        ("oblique solve, paraxial model (dB)", f"{oblique['paraxial']:.2f}"),
         ("oblique solve, air model (dB)", f"{oblique['air']:.2f}"),
         ("perspective solve (cameras ±15°), exact model (dB, through the real stack)",
          f"{persp['exact']:.2f}"),

@@ -90,7 +90,8 @@ def _render_exact(geo, disp, views, res, seed=4):
 
 def refraction_solve_psnrs(iterations: int = 150) -> dict[str, float]:
     """PSNR of solves of a light field rendered exactly through 4 mm glass gaps (±15° views):
-    with the paraxial refraction model and with the air model (same physical depths)."""
+    with the exact and the paraxial refraction model and with the air model (same physical
+    depths)."""
     geo = ObliqueGeometry(fov_y_deg=30.0, fov_x_deg=30.0)
     views, res = (5, 5), (24, 24)
     st = Stack.uniform(3, 4.0, "glass", cover=Slab(2.0, "glass"))
@@ -100,12 +101,13 @@ def refraction_solve_psnrs(iterations: int = 150) -> dict[str, float]:
                   min_transmission=0.05)
     lf, exact = _render_exact(geo, glass, views, res)
     out = {"paraxial_error_px": paraxial_error(geo, glass, views, res).max_px}
-    for name, disp in (("paraxial", glass), ("air", air)):
-        proj = make_projector(geo, disp, views, res)
+    for name, disp in (("exact", glass), ("paraxial", glass), ("air", air)):
+        proj = make_projector(geo, disp, views, res, refraction=name if disp.refracting else None)
         result = sart(prepare_problem(proj, lf), rules=StopRules(iterations=iterations))
         # what the model predicts (its own simulation) and what the printed stack shows
         # (the solved layers seen through the real glass: exact trace)
-        model = simulate(disp, result.transmittance, geo, views, res).data
+        model = simulate(disp, result.transmittance, geo, views, res,
+                         refraction="exact" if name == "air" else name).data
         alpha = -np.log(result.transmittance.astype(np.float64)).reshape(-1, 1)
         shown = np.exp(-(exact @ alpha)).reshape(lf.shape)
         out[name + "_model"] = float(psnr(model, lf))
@@ -116,9 +118,12 @@ def refraction_solve_psnrs(iterations: int = 150) -> dict[str, float]:
 def test_solve_through_glass_paraxial_beats_air(capsys):
     r = refraction_solve_psnrs()
     with capsys.disabled():
-        print(f"\n[refraction solve, shown through the exact stack] paraxial {r['paraxial']:.2f} dB, "
+        print(f"\n[refraction solve, shown through the exact stack] exact {r['exact']:.2f} dB, "
+              f"paraxial {r['paraxial']:.2f} dB, "
               f"air {r['air']:.2f} dB (air model's own prediction {r['air_model']:.2f} dB), "
               f"paraxial error {r['paraxial_error_px']:.3f} px")
     assert r["paraxial_model"] == pytest.approx(r["paraxial"], abs=2.0)  # model ≈ reality
-    assert r["paraxial"] >= 35.0
+    assert r["exact_model"] == pytest.approx(r["exact"], abs=1e-3)  # the model is reality
+    assert r["paraxial"] >= 35.0 and r["exact"] >= 35.0
     assert r["paraxial"] > r["air"] + 3.0
+    assert r["exact"] >= r["paraxial"] - 0.5
