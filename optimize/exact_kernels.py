@@ -178,6 +178,8 @@ def _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs):
                 wb = w01[n, l]
                 wc = w10[n, l]
                 wd = w11[n, l]
+                if (wa + wb) + (wc + wd) == 0:
+                    continue  # a miss (also keeps the loop scalar: faster than AVX2 gathers)
                 o = off[n, l]
                 ox = o + sx[n, l]
                 oy = o + sy[n, l]
