@@ -111,16 +111,16 @@ def _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, 
     if mode == OBLIQUE:
         for n in range(n_layers):
             y = (ys[k] + oy[i, j, n] + half_h) * scale_y - 0.5
-            o = ox[i, j, n] + half_w
-            for l in range(t_count):
+            o = ox[i, j, n]
+            for l in range(t_count):  # (x + W/2) · scale − 1/2, x = x_s + o: as axis_tables
                 py[l] = y
-                px[l] = (xs[l] + o) * scale_x - 0.5
+                px[l] = ((xs[l] + o) + half_w) * scale_x - 0.5
             _weights(n, py, px, rows, cols, chans, nearest, off, sx, sy, w00, w01, w10, w11)
         return
     k_max = ftab.shape[1] - 2
     dy = ys[k] - cy[i]
-    cyi = cy[i] + half_h
-    cxj = cx[j] + half_w
+    cyi = cy[i]
+    cxj = cx[j]
     inv = fbuf[media]
     # per ray: the table factors f_m (rows 0 … M−2 of fbuf; air has f = 1) and
     # 1 / Σ f_m L_s[m] (row M)
@@ -142,16 +142,16 @@ def _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, 
             f0 = fbuf[0]
             for l in range(t_count):
                 g = 1.0 + (air + f0[l] * glass) * inv[l]
-                py[l] = (cyi + dy * g) * scale_y - 0.5
-                px[l] = (cxj + (xs[l] - cx[j]) * g) * scale_x - 0.5
+                py[l] = ((cyi + dy * g) + half_h) * scale_y - 0.5
+                px[l] = ((cxj + (xs[l] - cxj) * g) + half_w) * scale_x - 0.5
         else:
             for l in range(t_count):
                 num = air
                 for m in range(media - 1):
                     num += fbuf[m, l] * lz[n, m]
                 g = 1.0 + num * inv[l]
-                py[l] = (cyi + dy * g) * scale_y - 0.5
-                px[l] = (cxj + (xs[l] - cx[j]) * g) * scale_x - 0.5
+                py[l] = ((cyi + dy * g) + half_h) * scale_y - 0.5
+                px[l] = ((cxj + (xs[l] - cxj) * g) + half_w) * scale_x - 0.5
         _weights(n, py, px, rows, cols, chans, nearest, off, sx, sy, w00, w01, w10, w11)
 
 
