@@ -476,6 +476,35 @@ def _restricted(geometry: Geometry, layout: RayLayout, view_rows: np.ndarray | N
                                   layout.interpolation)
 
 
+_WARMED_EXACT: set[np.dtype] = set()
+
+
+def warm_up_exact_kernels(dtype: type = np.float32) -> None:
+    """Compile (or load from numba's cache) the exact kernels for ``dtype``, 1 and 3 channels,
+    once per process, so compilation never lands inside a solver's timed iterations."""
+    key = np.dtype(dtype)
+    if key in _WARMED_EXACT:
+        return
+    _WARMED_EXACT.add(key)
+    from optimize.lightfield import PerspectiveGeometry  # local: avoids a cycle at import time
+    from optimize.stack import Stack
+
+    display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0,
+                      stack=Stack.uniform(2, 1.0, "glass"))
+    geometry = PerspectiveGeometry(1.0, 1.0, 20.0)
+    layout = ray_layout(geometry, display, (2, 2), (4, 4))
+    proj = ExactProjector(layout, exact_rays(geometry, display, (2, 2), (4, 4)), geometry, key,
+                          warm=False)
+    for chans in (1, 3):
+        alpha = np.full((2, 4, 4, chans), 0.1, dtype=key)
+        rays = np.full((2, 2, 4, 4, chans), 0.5, dtype=key)
+        proj.forward(alpha)
+        proj.adjoint(rays)
+        proj.residual_backprojection(alpha, rays, rays)
+        proj.residual_backprojection(alpha, None, rays)
+    proj.row_sums()
+
+
 class ExactProjector(Projector):
     """Matrix-free ``P`` with the exact (Snell) crossings of every ray (refracting stacks).
 
@@ -497,11 +526,15 @@ class ExactProjector(Projector):
         ``float32`` (default) or ``float64``.
     chunks
         Image-row chunks of the back projection (default: one per thread, at most 8).
+    warm
+        Compile the kernels first (:func:`warm_up_exact_kernels`; once per process).
     """
 
     def __init__(self, layout: RayLayout, rays: ExactRays, geometry: Geometry,
-                 dtype: type = np.float32, chunks: int | None = None):
+                 dtype: type = np.float32, chunks: int | None = None, warm: bool = True):
         super().__init__(layout, dtype)
+        if warm:
+            warm_up_exact_kernels(self.dtype)
         self.model = "exact"
         self.rays = rays
         self.geometry = geometry
