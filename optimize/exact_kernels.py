@@ -32,7 +32,17 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from optimize.kernels import _squared_error, _weighted_residual, exp_neg, log_target
+from optimize.kernels import (
+    _combine_rows,
+    _inverse_row_sums,
+    _resample_view,
+    _scatter_view,
+    _spread_rows,
+    _squared_error,
+    _weighted_residual,
+    exp_neg,
+    log_target,
+)
 
 OBLIQUE = 0
 PERSPECTIVE = 1
@@ -462,3 +472,109 @@ def sart_pass_kernel(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls
     _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
                  nearest, reduction, taylor, log_bits, series, amax, base, zt, bits, stats)
     _reduce_chunks(zt, base, stop, g)
+
+
+# ---------------------------------------------------------------------------- oblique, per view
+#
+# An oblique view through a stack is a per-(view, layer) shift: separable per view, with row
+# and column tables that depend on the full view ``v = i·V + j`` (shape ``(U·V, N, pixels)``).
+# The kernels of :mod:`optimize.kernels` then run view by view: the columns of ``alpha`` are
+# resampled once per view (not once per view column, as in air), then every ray row of the view
+# combines two rows per layer. The extra cost is the column step, U times more often.
+
+
+@njit(cache=True, parallel=True)
+def _forward_view_rows(z, v, i, j, r_i0, r_i1, r_w0, r_w1, out):
+    """``out[i, j, k]`` = row tables of ``(v, k)`` applied to ``z`` (view ``v``), all ``k``."""
+    s_count = out.shape[2]
+    for k in prange(s_count):
+        row = out[i, j, k]
+        _combine_rows(z, v, k, r_i0, r_i1, r_w0, r_w1, row.reshape(row.size))
+
+
+@njit(cache=True, parallel=True)
+def _adjoint_view_rows(res, v, i, j, r_i0, r_i1, r_w0, r_w1, base, zt):
+    """Spread every ray row ``res[i, j, k]`` of view ``v`` onto ``zt`` (chunk ``ch`` onto
+    ``zt[ch]``)."""
+    chunks = zt.shape[0]
+    s_count = res.shape[2]
+    for ch in prange(chunks):
+        for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
+            row = res[i, j, k]
+            _spread_rows(row.reshape(row.size), v, k, r_i0, r_i1, r_w0, r_w1, zt[ch], base[ch])
+
+
+@njit(cache=True)
+def forward_views_kernel(alpha, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1, base, stop, z,
+                         out):
+    """``out = P alpha`` with per-view tables (see the section comment)."""
+    u_count, v_count = out.shape[0], out.shape[1]
+    for i in range(u_count):
+        for j in range(v_count):
+            v = i * v_count + j
+            _resample_view(alpha, v, c_i0, c_i1, c_w0, c_w1, base, stop, z)
+            _forward_view_rows(z, v, i, j, r_i0, r_i1, r_w0, r_w1, out)
+
+
+@njit(cache=True)
+def adjoint_views_kernel(res, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1, base, stop, zt, g):
+    """``g = Pᵀ res`` with per-view tables; ``zt`` as in :func:`optimize.kernels.adjoint_kernel`."""
+    g[:] = 0
+    zt[:] = 0
+    u_count, v_count = res.shape[0], res.shape[1]
+    for i in range(u_count):
+        for j in range(v_count):
+            v = i * v_count + j
+            _adjoint_view_rows(res, v, i, j, r_i0, r_i1, r_w0, r_w1, base, zt)
+            _scatter_view(zt, v, c_i0, c_i1, c_w0, c_w1, base, stop, g)
+
+
+@njit(cache=True, parallel=True)
+def _pass_view_rows(z, target, linear, v, i, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reduction,
+                    taylor, log_bits, series, amax, base, zt, bits, stats):
+    """The fused SART work of view ``v = (i, j)``, per ray row (see
+    :func:`optimize.kernels._pass_rows`)."""
+    chunks = zt.shape[0]
+    s_count, t_count, chans = linear.shape[2], linear.shape[3], linear.shape[4]
+    size = t_count * chans
+    for ch in prange(chunks):
+        q = np.empty(size, dtype=z.dtype)
+        e = np.empty(size, dtype=z.dtype)
+        inv = np.empty(size, dtype=z.dtype)
+        rsum = np.empty(t_count, dtype=z.dtype)
+        ay = np.full(z.shape[0], -1.0, dtype=z.dtype)
+        tg = np.empty(size, dtype=z.dtype)
+        sse = 0.0
+        wres = 0.0
+        for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
+            _combine_rows(z, v, k, r_i0, r_i1, r_w0, r_w1, q)
+            exp_neg(q, reduction, taylor, e, bits[ch])
+            sse += _squared_error(e, linear[i, j, k].reshape(size))
+            _inverse_row_sums(v, k, v, r_w0, r_w1, c_w0, c_w1, ay, rsum, inv)
+            if target is None:
+                log_target(linear[i, j, k].reshape(size), inv, amax, log_bits, series, tg,
+                           bits[ch])
+                wres += _weighted_residual(q, tg, inv)
+            else:
+                wres += _weighted_residual(q, target[i, j, k].reshape(size), inv)
+            _spread_rows(q, v, k, r_i0, r_i1, r_w0, r_w1, zt[ch], base[ch])
+        stats[ch, 0] += sse
+        stats[ch, 1] += wres
+
+
+@njit(cache=True)
+def sart_pass_views_kernel(alpha, target, linear, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1,
+                           base, stop, reduction, taylor, log_bits, series, amax, z, zt, bits, g,
+                           stats):
+    """One fused SART pass with per-view tables (as :func:`optimize.kernels.sart_pass_kernel`)."""
+    g[:] = 0
+    zt[:] = 0
+    stats[:] = 0
+    u_count, v_count = linear.shape[0], linear.shape[1]
+    for i in range(u_count):
+        for j in range(v_count):
+            v = i * v_count + j
+            _resample_view(alpha, v, c_i0, c_i1, c_w0, c_w1, base, stop, z)
+            _pass_view_rows(z, target, linear, v, i, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1,
+                            reduction, taylor, log_bits, series, amax, base, zt, bits, stats)
+            _scatter_view(zt, v, c_i0, c_i1, c_w0, c_w1, base, stop, g)

@@ -24,7 +24,7 @@ from scipy.sparse.linalg import LinearOperator
 from optimize import exact_kernels, kernels
 from optimize.display import Display
 from optimize.lightfield import Geometry, select_views
-from optimize.rays import Interpolation, RayLayout, ray_layout
+from optimize.rays import AxisTables, Interpolation, RayLayout, axis_tables, ray_layout
 from optimize.refraction import ExactRays, exact_matrix, exact_rays
 
 
@@ -476,6 +476,18 @@ def _restricted(geometry: Geometry, layout: RayLayout, view_rows: np.ndarray | N
                                   layout.interpolation)
 
 
+def oblique_view_tables(rays: ExactRays, layout: RayLayout) -> tuple[AxisTables, AxisTables]:
+    """Per-view tables ``(rows, cols)``, each ``(U·V, N, pixels)``, of oblique views through a
+    stack: view ``v = i·V + j`` crosses layer ``n`` at ``(y_s + o_y[i, j, n], x_s +
+    o_x[i, j, n])`` (:func:`optimize.refraction.oblique_offsets`), exact and separable per view."""
+    display = layout.display
+    n_views = rays.oy.shape[0] * rays.oy.shape[1]
+    y = rays.ys[None, None, :] + rays.oy.reshape(n_views, -1)[:, :, None]
+    x = rays.xs[None, None, :] + rays.ox.reshape(n_views, -1)[:, :, None]
+    return (axis_tables(y, display.height_mm, display.rows, layout.interpolation),
+            axis_tables(x, display.width_mm, display.cols, layout.interpolation))
+
+
 _WARMED_EXACT: set[np.dtype] = set()
 
 
@@ -486,23 +498,23 @@ def warm_up_exact_kernels(dtype: type = np.float32) -> None:
     if key in _WARMED_EXACT:
         return
     _WARMED_EXACT.add(key)
-    from optimize.lightfield import PerspectiveGeometry  # local: avoids a cycle at import time
+    from optimize.lightfield import ObliqueGeometry, PerspectiveGeometry  # local: no cycle
     from optimize.stack import Stack
 
     display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0,
                       stack=Stack.uniform(2, 1.0, "glass"))
-    geometry = PerspectiveGeometry(1.0, 1.0, 20.0)
-    layout = ray_layout(geometry, display, (2, 2), (4, 4))
-    proj = ExactProjector(layout, exact_rays(geometry, display, (2, 2), (4, 4)), geometry, key,
-                          warm=False)
-    for chans in (1, 3):
-        alpha = np.full((2, 4, 4, chans), 0.1, dtype=key)
-        rays = np.full((2, 2, 4, 4, chans), 0.5, dtype=key)
-        proj.forward(alpha)
-        proj.adjoint(rays)
-        proj.residual_backprojection(alpha, rays, rays)
-        proj.residual_backprojection(alpha, None, rays)
-    proj.row_sums()
+    for geometry in (PerspectiveGeometry(1.0, 1.0, 20.0), ObliqueGeometry(2.0, 2.0)):
+        layout = ray_layout(geometry, display, (2, 2), (4, 4))
+        proj = ExactProjector(layout, exact_rays(geometry, display, (2, 2), (4, 4)), geometry,
+                              key, warm=False)
+        for chans in (1, 3):
+            alpha = np.full((2, 4, 4, chans), 0.1, dtype=key)
+            rays = np.full((2, 2, 4, 4, chans), 0.5, dtype=key)
+            proj.forward(alpha)
+            proj.adjoint(rays)
+            proj.residual_backprojection(alpha, rays, rays)
+            proj.residual_backprojection(alpha, None, rays)
+        proj.row_sums()
 
 
 class ExactProjector(Projector):
@@ -548,6 +560,13 @@ class ExactProjector(Projector):
         self._exp = kernels.exp_constants(self.dtype)
         self._log = kernels.log_constants(self.dtype)
         self._scratch: dict[str, np.ndarray] = {}
+        self._view_tables: tuple | None = None
+        if rays.mode == exact_kernels.OBLIQUE:  # separable per view: per-view tables
+            rows, cols = oblique_view_tables(rays, layout)
+            cast = self.dtype.type
+            self._view_tables = ((rows.i0, rows.i1, rows.w0.astype(cast), rows.w1.astype(cast)),
+                                 (cols.i0, cols.i1, cols.w0.astype(cast), cols.w1.astype(cast)))
+            self._view_chunk_rows = kernels.chunk_rows(*self._view_tables[0], self.chunks)
 
     def _buffer(self, name: str, shape: tuple[int, ...],
                 dtype: np.dtype | None = None) -> np.ndarray:
@@ -564,17 +583,37 @@ class ExactProjector(Projector):
         n_layers, _height, width = self.layer_shape
         return self._buffer("zt", (self.chunks, n_layers, rows, width, chans))
 
+    def _view_scratch(self, chans: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per-view tables' scratch: one view's resampled layers ``(N, H, T, C)`` and the
+        chunks' spread rows ``(chunks, N, rows, T, C)``."""
+        base, stop = self._view_chunk_rows
+        rows = max(1, int((stop - base).max()))
+        n_layers, height, _width = self.layer_shape
+        t_count = self.layout.resolution[1]
+        return (self._buffer("vz", (n_layers, height, t_count, chans)),
+                self._buffer("vzt", (self.chunks, n_layers, rows, t_count, chans)))
+
     def forward(self, alpha: np.ndarray) -> np.ndarray:
         a = self._check_layers(alpha)
         out = np.empty((*self.ray_shape, a.shape[3]), dtype=self.dtype)
-        exact_kernels.forward_kernel(a, *self._args, self._tasks, out)
+        if self._view_tables is not None:
+            exact_kernels.forward_views_kernel(a, *self._view_tables[0], *self._view_tables[1],
+                                               *self._view_chunk_rows,
+                                               self._view_scratch(a.shape[3])[0], out)
+        else:
+            exact_kernels.forward_kernel(a, *self._args, self._tasks, out)
         return out
 
     def adjoint(self, rays: np.ndarray) -> np.ndarray:
         r = self._check_rays(rays)
         out = np.empty((*self.layer_shape, r.shape[4]), dtype=self.dtype)
-        exact_kernels.adjoint_kernel(r, *self._args, *self._chunk_rows, self._spread(r.shape[4]),
-                                     out)
+        if self._view_tables is not None:
+            exact_kernels.adjoint_views_kernel(r, *self._view_tables[0], *self._view_tables[1],
+                                               *self._view_chunk_rows,
+                                               self._view_scratch(r.shape[4])[1], out)
+        else:
+            exact_kernels.adjoint_kernel(r, *self._args, *self._chunk_rows,
+                                         self._spread(r.shape[4]), out)
         return out
 
     def row_sums(self) -> np.ndarray:
@@ -612,6 +651,13 @@ class ExactProjector(Projector):
                             np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
         out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
         stats = np.zeros((self.chunks, 2), dtype=np.float64)
+        if self._view_tables is not None:
+            z, zt = self._view_scratch(chans)
+            exact_kernels.sart_pass_views_kernel(
+                a, t, lin, *self._view_tables[0], *self._view_tables[1], *self._view_chunk_rows,
+                *self._exp, *self._log, self.dtype.type(self.display.max_absorbance), z, zt,
+                bits, out, stats)
+            return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
         exact_kernels.sart_pass_kernel(
             a, t, lin, *self._args, *self._exp, *self._log,
             self.dtype.type(self.display.max_absorbance), *self._chunk_rows,
