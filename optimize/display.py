@@ -44,9 +44,9 @@ class Display:
         refractive indices. ``None`` (default) is air everywhere and changes nothing. With a
         stack, ``layers`` must equal ``stack.layers``, ``thickness_mm`` the sum of the gaps
         (:attr:`Stack.thickness_mm`), and the layer depths follow from the gaps (physical
-        ``z``, centred on 0) unless ``depths_mm`` gives the same ones. The ray tables then use
-        the paraxial optical depths (:attr:`optical_layer_z`); the exact trace is
-        :mod:`optimize.refraction`.
+        ``z``, centred on 0) unless ``depths_mm`` gives the same ones. The per-axis ray tables
+        then use the paraxial optical depths (:attr:`optical_layer_z`); the exact trace
+        (:mod:`optimize.refraction`) serves the exact model of the projectors.
     """
 
     layers: int

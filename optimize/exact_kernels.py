@@ -1,28 +1,32 @@
 """Compiled (numba) kernels of the exact (Snell) matrix-free projector.
 
 With a refracting stack the exact crossing of a ray with a layer is not separable per axis
-(:mod:`optimize.refraction`): a perspective ray's refracted tangent depends on its full angle,
-i.e. on its distance ``r`` from the camera's foot point, and the crossing is the radial warp
-``x_n = u + (s − u) · g_n(r)``; an oblique view is a per-(view, layer) shift ``(o_y, o_x)``
-that depends on both view indices. These kernels compute every ray's crossing with every layer
-on the fly, one ray row ``(i, j, k)`` at a time, and interpolate (bilinear or nearest, the
-edge rules of :func:`optimize.rays.axis_tables`) directly from ``alpha``:
+(:mod:`optimize.refraction`): a ray's refracted tangent depends on its full angle.
 
-* perspective: ``r = |s − u|``; per distinct slab index ``m`` the factor
-  ``f_m(r) = tan θ_m / tan θ_air = 1 / sqrt(n_m² + (n_m² − 1) t(r)²)`` is read from a table
-  (linear interpolation on a grid fine enough that the crossing error stays below 1e-6 layer
-  px, see :func:`optimize.refraction.perspective_tables`); then per layer
+* **Perspective** rays: the crossing is the radial warp ``x_n = u + (s − u) · g_n(r)`` about
+  the camera's foot point ``u`` (``r = |s − u|``), not a per-view affine map. The kernels
+  compute every ray's crossing with every layer on the fly, one ray row ``(i, j, k)`` at a
+  time, and interpolate (bilinear or nearest, the edge rules of
+  :func:`optimize.rays.axis_tables`) in 2-D directly from ``alpha``: per distinct slab index
+  ``m`` the factor ``f_m(r) = tan θ_m / tan θ_air = 1 / sqrt(n_m² + (n_m² − 1) t(r)²)`` is read
+  from a table (linear interpolation on a grid fine enough that the crossing error stays below
+  1e-7 layer px, :func:`optimize.refraction.perspective_tables`); then per layer
   ``g_n = 1 + Σ_m f_m (L[n, m] − L_s[m]) / Σ_m f_m L_s[m]`` (``L``: path length in medium
   ``m`` from the camera plane to layer ``n``, ``L_s`` to the image plane; exactly 1 on the
-  image plane): one table read per ray and a multiply-add per medium and layer;
-* oblique: ``y = y_s + o_y[i, j, n]``, ``x = x_s + o_x[i, j, n]`` (exact per-view offsets,
-  :func:`optimize.rays.oblique_offsets`).
+  image plane): one table read per ray and a multiply-add per medium and layer.
+* **Oblique** views: every ray of view ``(i, j)`` keeps one direction in every slab, so the
+  crossing is a per-(view, layer) shift ``(o_y, o_x)`` (:func:`optimize.refraction.
+  oblique_offsets`) that depends on both view indices: separable per view but not per axis.
+  The per-axis kernels of :mod:`optimize.kernels` run view by view on per-view tables
+  (``(U·V, N, pixels)``, section "oblique, per view" below); the column step then runs once
+  per view instead of once per view column. (The 2-D kernels handle oblique views too: row
+  sums use them.)
 
 Positions are computed in float64 (as the explicit exact matrix is), weights stored in the
-solve's dtype. The forward projection runs in parallel over ray rows; the back projection over
-``chunks`` contiguous ranges of image rows ``k``, chunk ``ch`` spreading into its own slice
-``zt[ch]`` (layer rows ``base[ch, n] …``), which :func:`_reduce_chunks` adds into the result,
-so no two threads write the same memory.
+solve's dtype. The forward projection runs in parallel over ranges of ray rows; the back
+projection over ``chunks`` contiguous ranges of image rows ``k``, chunk ``ch`` spreading into
+its own slice ``zt[ch]`` (layer rows ``base[ch, n] …``), which :func:`_reduce_chunks` adds into
+the result, so no two threads write the same memory.
 """
 
 from __future__ import annotations

@@ -127,7 +127,9 @@ def crossings(geometry: Geometry, display: Display, views: tuple[int, int],
 
     With a refracting stack (``display.stack``) the crossings are paraxial: every slab acts as
     an air gap of thickness ``d / n`` (:attr:`Display.optical_layer_z`), which keeps them
-    separable per axis; :mod:`optimize.refraction` traces them exactly.
+    separable per axis. The exact ones are not (the refracted angle depends on the full
+    angle, so a view row's offset changes with the view column): :mod:`optimize.refraction`
+    traces them and the exact projectors use that (``make_projector(refraction="exact")``).
     """
     u_count, v_count = views
     s_count, t_count = resolution

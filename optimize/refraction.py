@@ -13,10 +13,15 @@ always finite for ``n ≥ 1``: a ray entering from air never meets total interna
 ``z = Z_s`` on its refracted path, so the coordinates of the light field keep their meaning.
 
 Because ``tan θ'`` depends on the full angle, the exact crossings do not separate per axis:
-they are computed per ray, shape ``(U, V, S, T, N)``. The projectors use the paraxial model
-(``tan θ' ≈ tan θ / n``, each slab an air gap of ``d / n``), whose error
-:func:`paraxial_error` reports; :func:`exact_matrix` builds the exact bilinear ``P`` as a
-``scipy.sparse`` matrix (small problems, verification).
+they are computed per ray, shape ``(U, V, S, T, N)``. Two ray models serve the projectors
+(:func:`optimize.projector.make_projector`, option ``refraction``): the *paraxial* one
+(``tan θ' ≈ tan θ / n``, each slab an air gap of ``d / n``: the separable per-axis tables,
+as fast as air), whose error :func:`paraxial_error` reports, and the *exact* one:
+:func:`exact_matrix` builds the exact ``P`` as a ``scipy.sparse`` matrix (explicit projector),
+:func:`exact_rays` describes the rays for the matrix-free kernels
+(:mod:`optimize.exact_kernels`): per-view offsets for oblique views
+(:func:`oblique_offsets`), the tabulated radial warp for perspective ones
+(:func:`perspective_tables`).
 """
 
 from __future__ import annotations
