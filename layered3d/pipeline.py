@@ -250,6 +250,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "iterations": final.iteration,
         "stopped_by": stopped_by,
         "layers": display.layers,
+        "ray_model": proj.model,
         "resolution": [display.rows, display.cols],
         "views": list(lf.views),
         "light_field_resolution": list(lf.resolution),

@@ -68,6 +68,8 @@ def _weights(n, py, px, rows, cols, chans, nearest, off, sx, sy, w00, w01, w10, 
     one = w00.dtype.type(1)
     width = np.int32(cols)
     ch = np.int32(chans)
+    row = width * ch
+    zero_i = np.int32(0)
     if nearest:
         for l in range(py.size):
             y = py[l]
@@ -75,7 +77,7 @@ def _weights(n, py, px, rows, cols, chans, nearest, off, sx, sy, w00, w01, w10, 
             hit = (y >= lo) & (y <= hi_y) & (x >= lo) & (x <= hi_x)
             iy = np.int32(min(max(np.floor(y + 0.5), 0.0), top_y))
             ix = np.int32(min(max(np.floor(x + 0.5), 0.0), top_x))
-            off[n, l] = (iy * width + ix) * ch
+            off[n, l] = iy * row + ix * ch
             sx[n, l] = 0
             sy[n, l] = 0
             w00[n, l] = one if hit else zero
@@ -93,11 +95,9 @@ def _weights(n, py, px, rows, cols, chans, nearest, off, sx, sy, w00, w01, w10, 
         rx = x - fx
         y0 = min(max(fy, 0.0), top_y)
         x0 = min(max(fx, 0.0), top_x)
-        iy = np.int32(y0)
-        ix = np.int32(x0)
-        off[n, l] = (iy * width + ix) * ch
-        sy[n, l] = np.int32(min(max(fy + 1.0, 0.0), top_y) - y0) * width * ch
-        sx[n, l] = np.int32(min(max(fx + 1.0, 0.0), top_x) - x0) * ch
+        off[n, l] = np.int32(y0) * row + np.int32(x0) * ch
+        sy[n, l] = row if min(max(fy + 1.0, 0.0), top_y) > y0 else zero_i
+        sx[n, l] = ch if min(max(fx + 1.0, 0.0), top_x) > x0 else zero_i
         h = 1.0 if hit else 0.0
         a = h * (1.0 - ry)
         b = h * ry

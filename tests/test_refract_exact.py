@@ -200,3 +200,16 @@ def test_cli_refraction_option_reaches_plan_solve_and_simulation(tmp_path, capsy
     assert plan["refraction"]["requested"] == "auto"
     assert plan["refraction"]["model"] == ("exact" if err > 0.25 else "paraxial")
     assert "layer px" in plan["refraction"]["reason"]
+
+
+def test_auto_refraction_picks_exact_only_where_the_paraxial_error_shows():
+    from optimize.plan import EXACT_ABOVE_PX, choose_refraction
+    from optimize.refraction import ParaxialError
+
+    small = ParaxialError(0.01, EXACT_ABOVE_PX / 2, (0.01,), 10.0)
+    large = ParaxialError(0.2, EXACT_ABOVE_PX * 2, (0.2,), 30.0)
+    assert choose_refraction(None, small)[0] == "paraxial"
+    model, why = choose_refraction(None, large)
+    assert model == "exact" and "above" in why
+    assert choose_refraction("paraxial", large)[0] == "paraxial"
+    assert choose_refraction("exact", small)[0] == "exact"
