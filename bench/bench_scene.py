@@ -3,7 +3,8 @@
 * ``memory``: peak resident memory of an untiled solve vs 4×4 tiles (50 % overlap), each in a
   fresh subprocess; the tiled run reads windows from a ``.npy`` file (``NpyWindow``).
 * ``grey``: a grey scene stored as RGB solved as three channels vs one (the plan's choice).
-* ``oned``: a horizontal-only light field solved as one 2-D problem vs the plan's 1-D bands.
+* ``oned``: a horizontal-only light field solved by the 2-D kernels vs the 1-D row kernels (the
+  plan's choice) vs 1-D row bands (its choice over the memory budget).
 * ``baseline``: PSNR with the baseline as given vs ``--baseline auto`` (plan's scale).
 * ``fig57``: contrast-sensitivity error maps, 2 and 5 layers, two layer resolutions.
 * ``fig56``: PSNR against layer count (1–12) on two built-in scenes, 10 SART iterations.
@@ -127,28 +128,39 @@ def bench_grey(iterations: int = 20) -> dict:
 
 
 def bench_oned(iterations: int = 20, size: int = 256) -> dict:
+    """Horizontal-only light field: the 2-D kernels vs the 1-D row kernels (the plan's choice
+    when it fits) vs 1-D row bands (the plan's choice over the memory budget), same rays."""
     rng = np.random.default_rng(1)
     geo = ObliqueGeometry(0.0, 12.0)
     d = Display(5, size, size, 60.0, 60.0, 12.0)
-    proj = make_projector(geo, d, (1, 9), (size, size))
+    general = make_projector(geo, d, (1, 9), (size, size), kind="matrix-free-2d")
+    rows = make_projector(geo, d, (1, 9), (size, size))
     t = rng.uniform(0.3, 1, (5, size, size, 3)).astype(np.float32)
-    lf = np.clip(np.exp(-proj.forward(-np.log(t))) * rng.uniform(0.85, 1, (1, 9, size, size, 3)), 0, 1)
+    lf = np.clip(np.exp(-general.forward(-np.log(t))) * rng.uniform(0.85, 1, (1, 9, size, size, 3)), 0, 1)
     lf = lf.astype(np.float32)
+    plan = make_plan(geo, d, (1, 9), (size, size), 3, ArrayWindow(lf))
+    assert plan.one_d == "rows" and plan.grid is None
     # a budget below the one-piece solve's need forces the exact 1-D row bands
-    plan = make_plan(geo, d, (1, 9), (size, size), 3, ArrayWindow(lf), memory_budget=2 * lf.nbytes)
-    assert plan.one_d == "rows"
-    assert plan.grid is not None, "the budget should force row bands"
-    prob = prepare_problem(proj, lf)
-    sart(prob, rules=StopRules(1))
-    t2 = _time(lambda: sart(prob, rules=StopRules(iterations)))
-    t1 = _time(lambda: solve_tiled(proj.layout, ArrayWindow(lf), 3, plan.grid, sart,
+    banded = make_plan(geo, d, (1, 9), (size, size), 3, ArrayWindow(lf), memory_budget=2 * lf.nbytes)
+    assert banded.one_d == "rows" and banded.grid is not None, "the budget should force row bands"
+    p2, p1 = prepare_problem(general, lf), prepare_problem(rows, lf)
+    sart(p2, rules=StopRules(1))
+    sart(p1, rules=StopRules(1))
+    t2 = [_time(lambda: sart(p2, rules=StopRules(iterations)))]  # best of three each
+    t1 = [_time(lambda: sart(p1, rules=StopRules(iterations)))]
+    tb = _time(lambda: solve_tiled(rows.layout, ArrayWindow(lf), 3, banded.grid, sart,
                                    rules=StopRules(iterations)))
-    a2 = sart(prob, rules=StopRules(iterations)).absorbance
-    a1 = solve_tiled(proj.layout, ArrayWindow(lf), 3, plan.grid, sart, rules=StopRules(iterations)).absorbance
-    return {"bands": plan.grid.counts[0], "band_rows": plan.grid.tile[0], "two_d_s": round(t2, 3),
-            "one_d_bands_s": round(t1, 3), "ratio": round(t1 / t2, 3),
-            "psnr_2d": round(psnr(np.exp(-proj.forward(a2)), lf), 3),
-            "psnr_1d": round(psnr(np.exp(-proj.forward(a1)), lf), 3)}
+    a2 = sart(p2, rules=StopRules(iterations)).absorbance
+    a1 = sart(p1, rules=StopRules(iterations)).absorbance
+    ab = solve_tiled(rows.layout, ArrayWindow(lf), 3, banded.grid, sart, rules=StopRules(iterations)).absorbance
+    return {"iterations": iterations, "two_d_kernels_s": round(min(t2), 3),
+            "one_d_kernels_s": round(min(t1), 3), "ratio_1d_to_2d": round(min(t1) / min(t2), 3),
+            "bands": banded.grid.counts[0], "band_rows": banded.grid.tile[0],
+            "one_d_bands_s": round(tb, 3), "ratio_bands_to_2d": round(tb / min(t2), 3),
+            "psnr_2d": round(psnr(np.exp(-general.forward(a2)), lf), 3),
+            "psnr_1d": round(psnr(np.exp(-general.forward(a1)), lf), 3),
+            "psnr_bands": round(psnr(np.exp(-general.forward(ab)), lf), 3),
+            "max_layer_difference_1d": float(np.abs(a1 - a2).max())}
 
 
 def bench_baseline(iterations: int = 50) -> dict:

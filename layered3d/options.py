@@ -18,6 +18,7 @@ from optimize.formats import FORMATS, AxisRange, GeometryHint, LazyLightField, o
 from optimize.formats.arrays import ArraySource
 from optimize.formats.selection import scale_geometry
 from optimize.lightfield import Geometry, LightField, geometry_from_dict
+from optimize.projector import PROJECTOR_KINDS
 from optimize.scenes import SCENE_NAMES, SampleScene, sample_scene
 from optimize.solvers.registry import SOLVER_NAMES
 from optimize.solvers.subsets import ORDERINGS
@@ -185,8 +186,10 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
                    help="transmittance: SART iterations before L-BFGS-B (default 5)")
     g.add_argument("--interp", choices=("nearest", "bilinear"), default="bilinear",
                    help="ray–layer interpolation (default bilinear)")
-    g.add_argument("--projector", choices=("matrix-free", "explicit"), default="matrix-free",
-                   help="projector implementation (default matrix-free)")
+    g.add_argument("--projector", choices=PROJECTOR_KINDS, default="matrix-free",
+                   help="projector implementation: matrix-free (default; 1-D row kernels when the "
+                        "rows of a horizontal-only light field do not couple), matrix-free-2d "
+                        "(always the 2-D kernels), explicit (sparse matrix, small problems)")
     g.add_argument("--time-budget", type=finite_float, metavar="S", help="stop after S seconds")
     g.add_argument("--target-psnr", type=finite_float, metavar="DB", help="stop at this PSNR")
 

@@ -210,7 +210,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     write_layers(out / LAYERS_FILE, transmittance)
     images.write_many([(images.write_layer_png, out / f"layer_{n:02d}.png", transmittance[n])
                        for n in range(display.layers)])
-    out_proj = proj if settings.projector == "matrix-free" or plan.grid is not None else \
+    out_proj = proj if settings.projector != "explicit" or plan.grid is not None else \
         build_projector(lf, display, replace(settings, projector="matrix-free"), printer)
     view_rmse, view_psnr = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
                                        images.ensure_dir(out / "views"))

@@ -20,7 +20,8 @@ import numpy as np
 from optimize.display import Display
 from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry
 from optimize.projector import MatrixFreeProjector
-from optimize.rays import AxisTables, RayLayout, ray_layout
+from optimize.projector_1d import decoupled_rows, transposed_layout
+from optimize.rays import RayLayout, ray_layout
 from optimize.refraction import paraxial_error
 from optimize.tiling import TileGrid, tile_problem
 from optimize.windows import WindowReader
@@ -29,6 +30,9 @@ from optimize.windows import WindowReader
 #: project's 2-core reference machine (NOTES.md: 9×9×512² RGB, 5 layers, 0.20 s/iteration);
 #: one channel costs 1/2.3 of three.
 SECONDS_PER_CROSSING = {1: 0.83e-9, 3: 1.9e-9}
+#: Time of a 1-D row-kernel SART iteration relative to the 2-D kernels on the same rays
+#: (``python bench/bench_scene.py oned``, bench/RESULTS.md).
+ONE_D_TIME_FACTOR = 0.3
 #: Light field bytes per 1-D band when a 1-D problem must be split for memory.
 BAND_BYTES = 4 * 2**20
 #: Image rows and columns sampled (edges included) for the paraxial refraction error.
@@ -85,7 +89,8 @@ class Plan:
     channels_solved
         1 for a grey scene, else the input's channels.
     one_d
-        ``"rows"`` when image rows decouple (1-D parallax, solved in row bands), else ``None``.
+        ``"rows"`` when image rows decouple (1-D parallax, solved by the 1-D row kernels of
+        :mod:`optimize.projector_1d`, in row bands only when memory forces it), else ``None``.
     grid
         Tiles, or ``None`` for an untiled solve.
     refraction
@@ -141,20 +146,6 @@ def is_grey(reader: WindowReader, resolution: tuple[int, int], channels: int,
         if np.max(np.abs(w - w[..., :1])) > tolerance:
             return False
     return True
-
-
-def _decoupled(tables: AxisTables, image_count: int) -> bool:
-    """One view on this axis, and every image pixel reads one layer pixel, the same on every layer."""
-    if tables.w0.shape[0] != 1:
-        return False
-    w0, w1 = tables.w0[0], tables.w1[0]  # (N, pixels)
-    major = np.where(w1 > w0, tables.i1[0], tables.i0[0])
-    strong = np.maximum(w0, w1)
-    if not np.all(strong >= 1 - 1e-5) or not np.all(np.minimum(w0, w1) <= 1e-5):
-        return False
-    if not np.all(major == major[:1]):
-        return False
-    return np.unique(major[0]).size == image_count
 
 
 def view_hits(layout: RayLayout) -> tuple[np.ndarray, np.ndarray]:
@@ -279,11 +270,17 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
                                   "single-channel input" if channels == 1 else "channels differ"))
 
     one_d = None
-    if kept_views[0] == 1 and _decoupled(layout.rows, resolution[0]):
+    if decoupled_rows(layout) is not None:
         one_d = "rows"
-        decisions.append(Decision("parallax", "1-D (rows solved independently in bands)",
+        decisions.append(Decision("parallax", "1-D (row kernels: every image row solved on its own "
+                                  "layer row)",
                                   "one view row and every image row reads one layer row on every "
                                   "layer: rows do not couple"))
+    elif kept_views[1] == 1 and kept_views[0] > 1 and decoupled_rows(transposed_layout(layout)) is not None:
+        decisions.append(Decision("parallax", "2-D (vertical-only parallax)",
+                                  "one view column and columns do not couple, but the 1-D kernels run "
+                                  "along rows: solved by the 2-D kernels (a transposed light field "
+                                  "would solve as 1-D)"))
     elif 1 in kept_views:
         decisions.append(Decision("parallax", "2-D",
                                   "one angular axis has size 1, but rays move between layer rows "
@@ -312,8 +309,7 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     elif one_d == "rows" and untiled <= free:
         peak = resident_bytes + untiled
         decisions.append(Decision("tiling", "none", f"1-D and fits the budget (~{untiled / 2**20:.0f} MB of "
-                                  f"{free / 2**20:.0f} MB free): solved whole; row bands are exact "
-                                  f"but measured no faster in one piece (bench/RESULTS.md)"))
+                                  f"{free / 2**20:.0f} MB free): solved whole by the 1-D row kernels"))
     elif one_d == "rows":
         band_bytes = kept_views[1] * resolution[1] * solved_c * 4
         band = min(display.rows, max(8, BAND_BYTES // max(1, band_bytes)))
@@ -362,6 +358,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     decisions.append(Decision("baseline", "scaled by " + f"{baseline_scale:.3g}"
                               if baseline_scale != 1.0 else "not scaled", baseline_reason))
     seconds = iterations * crossings * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)
+    if one_d == "rows":
+        seconds *= ONE_D_TIME_FACTOR
     return Plan(views, resolution, channels, keep_rows, keep_cols, geometry, solved_c, one_d, grid,
                 rays, display.unknowns * solved_c, unreached, int(peak), float(seconds), budget,
                 float(baseline_scale), decisions, warnings, refraction)

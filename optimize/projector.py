@@ -383,18 +383,33 @@ def make_projector(geometry: Geometry, display: Display, views: tuple[int, int],
                    kind: str = "matrix-free", dtype: type = np.float32) -> Projector:
     """Build a projector for a light field of ``views × resolution`` on ``display``.
 
-    ``kind`` is ``"matrix-free"`` (default) or ``"explicit"``.
+    ``kind`` is one of :data:`PROJECTOR_KINDS` (see :func:`projector_for_layout`).
     """
     return projector_for_layout(ray_layout(geometry, display, views, resolution, interpolation),
                                 kind, dtype)
 
 
+#: Projector kinds of :func:`projector_for_layout`.
+PROJECTOR_KINDS = ("matrix-free", "matrix-free-2d", "explicit")
+
+
 def projector_for_layout(layout: RayLayout, kind: str = "matrix-free",
                          dtype: type = np.float32) -> Projector:
-    """A projector of ``kind`` (``"matrix-free"`` or ``"explicit"``) over ready ray tables
-    (e.g. a tile's, from :mod:`optimize.tiling`)."""
+    """A projector of ``kind`` over ready ray tables (e.g. a tile's, from :mod:`optimize.tiling`).
+
+    ``"matrix-free"`` (default) picks the 1-D row kernels
+    (:class:`optimize.projector_1d.RowwiseProjector`) when the rows of ``layout`` do not couple
+    and the 2-D kernels otherwise; ``"matrix-free-2d"`` always takes the 2-D kernels;
+    ``"explicit"`` builds the CSR matrix.
+    """
+    from optimize.projector_1d import RowwiseProjector, decoupled_rows  # local: it imports this module
+
     if kind == "matrix-free":
+        if decoupled_rows(layout) is not None:
+            return RowwiseProjector(layout, dtype)
+        return MatrixFreeProjector(layout, dtype)
+    if kind == "matrix-free-2d":
         return MatrixFreeProjector(layout, dtype)
     if kind == "explicit":
         return ExplicitProjector(layout, dtype)
-    raise ValueError(f"projector kind must be 'matrix-free' or 'explicit', got {kind!r}")
+    raise ValueError(f"projector kind must be one of {', '.join(PROJECTOR_KINDS)}, got {kind!r}")

@@ -67,3 +67,16 @@ def test_bad_scheduler_is_one_clear_line(tmp_path, capsys):
     rc = main(["optimize", "sample:oblique-grey", "--grid", "3", "3", "--resolution", "32",
                "--tile", "20", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path)])
     assert rc == 2 and "dask scheduler" in capsys.readouterr().err
+
+
+def test_optimize_horizontal_only_solves_as_1d_with_the_2d_result(tmp_path, capsys):
+    common = ["optimize", "sample:oblique-rgb", "--grid", "1", "7", "--resolution", "48",
+              "--iterations", "12"]
+    assert main([*common, "--out", str(tmp_path / "rows")]) == 0
+    assert "parallax: 1-D (row kernels" in capsys.readouterr().out
+    assert main([*common, "--projector", "matrix-free-2d", "--out", str(tmp_path / "general")]) == 0
+    plan = json.loads((tmp_path / "rows" / "plan.json").read_text())
+    assert plan["one_d"] == "rows"
+    a = json.loads((tmp_path / "rows" / "metrics.json").read_text())["psnr_db"]
+    b = json.loads((tmp_path / "general" / "metrics.json").read_text())["psnr_db"]
+    assert a == pytest.approx(b, abs=1e-3)

@@ -11,7 +11,8 @@ from optimize.lightfield import LightField, ObliqueGeometry, PerspectiveGeometry
 from optimize.metrics import psnr
 from optimize.plan import make_plan
 from optimize.problem import prepare_problem
-from optimize.projector import make_projector
+from optimize.projector import MatrixFreeProjector, make_projector
+from optimize.projector_1d import RowwiseProjector
 from optimize.scenes import sample_scene
 from optimize.solvers.base import StopRules
 from optimize.solvers.sart import sart
@@ -58,13 +59,18 @@ def test_horizontal_only_light_field_solves_as_1d_and_matches_2d():
     assert plan_small.grid is not None and plan_small.grid.overlap == (0, 0)
     assert plan_small.grid.tile[1] == 32 and plan_small.grid.tile[0] < 24
     from optimize.tiling import TileGrid
+    assert isinstance(proj, RowwiseProjector)  # the default matrix-free kind solves it as 1-D
+    general = make_projector(geo, d, (1, 5), (24, 32), kind="matrix-free-2d")
+    assert isinstance(general, MatrixFreeProjector)
     bands = TileGrid((24, 32), (8, 32), (0, 0))  # three exact bands
-    two_d = sart(prepare_problem(proj, lf), rules=StopRules(30))
-    one_d = solve_tiled(proj.layout, ArrayWindow(lf), 1, bands, sart, rules=StopRules(30))
+    two_d = sart(prepare_problem(general, lf), rules=StopRules(30))
+    one_d = sart(prepare_problem(proj, lf), rules=StopRules(30))
+    banded = solve_tiled(proj.layout, ArrayWindow(lf), 1, bands, sart, rules=StopRules(30))
     np.testing.assert_allclose(one_d.absorbance, two_d.absorbance, atol=2e-4)
-    p1 = psnr(np.exp(-proj.forward(one_d.absorbance)), lf)
-    p2 = psnr(np.exp(-proj.forward(two_d.absorbance)), lf)
-    assert abs(p1 - p2) < 0.01
+    np.testing.assert_allclose(banded.absorbance, two_d.absorbance, atol=2e-4)
+    p2 = psnr(np.exp(-general.forward(two_d.absorbance)), lf)
+    for result in (one_d, banded):
+        assert abs(psnr(np.exp(-general.forward(result.absorbance)), lf) - p2) < 0.01
     assert plan_small.one_d == "rows"
 
 
@@ -120,3 +126,12 @@ def test_plan_dict_lists_every_decision_with_a_reason():
     assert names == ["views", "channels", "parallax", "unreached pixels", "tiling", "baseline"]
     assert all(x["reason"] for x in d["decisions"])
     assert d["rays"] == 9 * 32 * 32 and d["estimated_peak_mb"] > 0 and d["estimated_seconds"] > 0
+
+
+def test_vertical_only_light_field_is_named_as_such():
+    geo = ObliqueGeometry(14.0, 0.0)
+    d = Display(layers=3, rows=24, cols=32, height_mm=24.0, width_mm=32.0, thickness_mm=8.0)
+    lf = np.full((5, 1, 24, 32, 1), 0.5, np.float32)
+    plan = make_plan(geo, d, (5, 1), (24, 32), 1, ArrayWindow(lf))
+    assert plan.one_d is None
+    assert "vertical-only" in _decision(plan, "parallax").choice
