@@ -278,9 +278,10 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
                                   "layer: rows do not couple"))
     elif kept_views[1] == 1 and kept_views[0] > 1 and decoupled_rows(transposed_layout(layout)) is not None:
         decisions.append(Decision("parallax", "2-D (vertical-only parallax)",
-                                  "one view column and columns do not couple, but the 1-D kernels run "
-                                  "along rows: solved by the 2-D kernels (a transposed light field "
-                                  "would solve as 1-D)"))
+                                  "one view column whose columns do not couple: the 2-D kernels "
+                                  "resample the columns once per view column, here once, so they "
+                                  "already do the 1-D work (as fast as the 1-D row kernels on the "
+                                  "transposed light field)"))
     elif 1 in kept_views:
         decisions.append(Decision("parallax", "2-D",
                                   "one angular axis has size 1, but rays move between layer rows "
