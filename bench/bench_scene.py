@@ -150,6 +150,11 @@ def bench_oned(iterations: int = 20, size: int = 256) -> dict:
     t1 = [_time(lambda: sart(p1, rules=StopRules(iterations)))]
     tb = _time(lambda: solve_tiled(rows.layout, ArrayWindow(lf), 3, banded.grid, sart,
                                    rules=StopRules(iterations)))
+    # the same data seen vertically (views in one column): the 2-D kernels resample columns once
+    vertical = make_projector(ObliqueGeometry(12.0, 0.0), d, (9, 1), (size, size))
+    pv = prepare_problem(vertical, np.ascontiguousarray(lf.transpose(1, 0, 2, 3, 4)))
+    sart(pv, rules=StopRules(1))
+    tv = _time(lambda: sart(pv, rules=StopRules(iterations)))
     a2 = sart(p2, rules=StopRules(iterations)).absorbance
     a1 = sart(p1, rules=StopRules(iterations)).absorbance
     ab = solve_tiled(rows.layout, ArrayWindow(lf), 3, banded.grid, sart, rules=StopRules(iterations)).absorbance
@@ -157,6 +162,7 @@ def bench_oned(iterations: int = 20, size: int = 256) -> dict:
             "one_d_kernels_s": round(min(t1), 3), "ratio_1d_to_2d": round(min(t1) / min(t2), 3),
             "bands": banded.grid.counts[0], "band_rows": banded.grid.tile[0],
             "one_d_bands_s": round(tb, 3), "ratio_bands_to_2d": round(tb / min(t2), 3),
+            "vertical_only_2d_kernels_s": round(tv, 3), "ratio_vertical_to_1d": round(tv / min(t1), 3),
             "psnr_2d": round(psnr(np.exp(-general.forward(a2)), lf), 3),
             "psnr_1d": round(psnr(np.exp(-general.forward(a1)), lf), 3),
             "psnr_bands": round(psnr(np.exp(-general.forward(ab)), lf), 3),
