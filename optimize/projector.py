@@ -92,6 +92,17 @@ class Projector(ABC):
             raise ValueError(f"{name} must have shape {(*self.ray_shape, 'C')}, got {r.shape}")
         return np.ascontiguousarray(r, dtype=self.dtype)
 
+    def _check_pass(self, alpha: np.ndarray, target: np.ndarray | None,
+                    linear: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """Checked ``(alpha, target, linear)`` of a fused pass: shapes, one channel count."""
+        a = self._check_layers(alpha)
+        t = None if target is None else self._check_rays(target, "target")
+        lin = self._check_rays(linear, "light field")
+        chans = a.shape[3]
+        if (t is not None and t.shape[4] != chans) or lin.shape[4] != chans:
+            raise ValueError("alpha, target and light field must have the same channels")
+        return a, t, lin
+
     # ------------------------------------------------------------------ operator
     @abstractmethod
     def forward(self, alpha: np.ndarray) -> np.ndarray:
@@ -209,26 +220,38 @@ def _axis_column_sums(tables, count: int) -> np.ndarray:
     return out
 
 
-_WARMED: set[np.dtype] = set()
+_WARMED: set[tuple[type, np.dtype]] = set()
 
 
-def warm_up_kernels(dtype: type = np.float32) -> None:
-    """Compile (or load from numba's cache) every kernel for ``dtype``, 1 and 3 channels.
+def warm_up(projector_class: type, dtype: type, views: tuple[int, int],
+            angles_deg: tuple[float, float]) -> None:
+    """Compile (or load from numba's cache) the kernels of ``projector_class`` for ``dtype``,
+    1 and 3 channels, once per process, on a tiny oblique problem of ``views`` at ``angles_deg``.
 
-    Run once per process by :class:`MatrixFreeProjector`, so compilation happens while the
-    projector is set up and never inside a solver's timed iterations.
+    Run by the matrix-free projectors when they are set up, so compilation never falls inside
+    a solver's timed iterations.
     """
-    key = np.dtype(dtype)
+    key = (projector_class, np.dtype(dtype))
     if key in _WARMED:
         return
     _WARMED.add(key)
     from optimize.lightfield import ObliqueGeometry  # local: avoids a cycle at import time
 
     display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0)
-    proj = MatrixFreeProjector(ray_layout(ObliqueGeometry(2.0, 2.0), display, (2, 2), (4, 4)), key)
+    layout = ray_layout(ObliqueGeometry(*angles_deg), display, views, (4, 4))
+    exercise(projector_class(layout, key[1]))
+
+
+def warm_up_kernels(dtype: type = np.float32) -> None:
+    """Compile every kernel of :class:`MatrixFreeProjector` for ``dtype`` (see :func:`warm_up`)."""
+    warm_up(MatrixFreeProjector, dtype, (2, 2), (2.0, 2.0))
+
+
+def exercise(proj: Projector) -> None:
+    """Run every operation of ``proj`` once, for 1 and 3 channels (compiles its kernels)."""
     for chans in (1, 3):
-        alpha = np.full((2, 4, 4, chans), 0.1, dtype=key)
-        rays = np.full((2, 2, 4, 4, chans), 0.5, dtype=key)
+        alpha = np.full((*proj.layer_shape, chans), 0.1, dtype=proj.dtype)
+        rays = np.full((*proj.ray_shape, chans), 0.5, dtype=proj.dtype)
         proj.forward(alpha)
         proj.adjoint(rays)
         proj.residual_backprojection(alpha, rays, rays)
@@ -300,12 +323,8 @@ class MatrixFreeProjector(Projector):
 
     def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
                                 linear: np.ndarray) -> PassResult:
-        a = self._check_layers(alpha)
-        t = None if target is None else self._check_rays(target, "target")
-        lin = self._check_rays(linear, "light field")
+        a, t, lin = self._check_pass(alpha, target, linear)
         chans = a.shape[3]
-        if (t is not None and t.shape[4] != chans) or lin.shape[4] != chans:
-            raise ValueError("alpha, target and light field must have the same channels")
         bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
                             np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
         out = np.empty((*self.layer_shape, chans), dtype=self.dtype)

@@ -10,12 +10,12 @@ without the resampled view columns of the 2-D kernels: the same operator, less m
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
 from optimize import kernels, kernels_1d
-from optimize.projector import PassResult, Projector
+from optimize.projector import PassResult, Projector, warm_up
 from optimize.rays import AxisTables, RayLayout
 
 #: Weights at most this far from 0 or 1 count as 0 or 1 in :func:`decoupled_rows` (float32
@@ -23,16 +23,9 @@ from optimize.rays import AxisTables, RayLayout
 WEIGHT_TOLERANCE = 1e-5
 
 
-@dataclass(frozen=True)
-class RowMap:
-    """Image row ``k`` reads layer row ``rho[k]`` on every layer with weight ``weight[n, k]``."""
-
-    rho: np.ndarray
-    weight: np.ndarray
-
-
-def decoupled_rows(layout: RayLayout) -> RowMap | None:
-    """The :class:`RowMap` of ``layout`` if its rows do not couple, else ``None``.
+def decoupled_rows(layout: RayLayout) -> np.ndarray | None:
+    """``rho`` (image row ``k`` reads layer row ``rho[k]``) if the rows of ``layout`` do not
+    couple, else ``None``.
 
     Rows decouple when there is one view row, every image row puts (up to
     :data:`WEIGHT_TOLERANCE`) all its weight on one layer row, the same row on every layer, and
@@ -45,14 +38,14 @@ def decoupled_rows(layout: RayLayout) -> RowMap | None:
     major = np.where(w1 > w0, tables.i1[0], tables.i0[0])
     minor = np.where(tables.i0[0] == tables.i1[0], 0.0, np.minimum(w0, w1))
     strong = np.where(tables.i0[0] == tables.i1[0], w0 + w1, np.maximum(w0, w1))
-    if not np.all(minor <= WEIGHT_TOLERANCE) or not np.all(strong >= 1 - WEIGHT_TOLERANCE):
+    if not np.all(minor <= WEIGHT_TOLERANCE) or not np.all(np.abs(strong - 1) <= WEIGHT_TOLERANCE):
         return None
     if not np.all(major == major[:1]):
         return None
     rho = np.ascontiguousarray(major[0], dtype=np.int32)
     if np.unique(rho).size != rho.size:
         return None
-    return RowMap(rho, np.ascontiguousarray(strong))
+    return rho
 
 
 def transposed_layout(layout: RayLayout) -> RayLayout:
@@ -64,37 +57,12 @@ def transposed_layout(layout: RayLayout) -> RayLayout:
                    display=display, rows=layout.cols, cols=layout.rows)
 
 
-def _row_tables(layout: RayLayout, rows: RowMap) -> AxisTables:
-    """Row tables holding only the major weight of every image row (what the kernels apply)."""
+def _row_tables(layout: RayLayout, rho: np.ndarray) -> AxisTables:
+    """Row tables of weight 1 on layer row ``rho[k]`` (what the kernels apply)."""
     n_layers = layout.display.layers
-    i = np.ascontiguousarray(np.broadcast_to(rows.rho, (1, n_layers, rows.rho.size)), dtype=np.int32)
-    w = np.ascontiguousarray(rows.weight[None].astype(np.float32))
+    i = np.ascontiguousarray(np.broadcast_to(rho, (1, n_layers, rho.size)), dtype=np.int32)
+    w = np.ones(i.shape, dtype=np.float32)
     return AxisTables(i, i.copy(), w, np.zeros_like(w))
-
-
-_WARMED: set[np.dtype] = set()
-
-
-def warm_up_row_kernels(dtype: type = np.float32) -> None:
-    """Compile (or load from numba's cache) the 1-D kernels for ``dtype``, 1 and 3 channels,
-    once per process, so that compilation never falls inside a solver's timed iterations."""
-    key = np.dtype(dtype)
-    if key in _WARMED:
-        return
-    _WARMED.add(key)
-    from optimize.display import Display
-    from optimize.lightfield import ObliqueGeometry
-    from optimize.rays import ray_layout
-
-    display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0)
-    proj = RowwiseProjector(ray_layout(ObliqueGeometry(0.0, 2.0), display, (1, 2), (4, 4)), key)
-    for chans in (1, 3):
-        alpha = np.full((2, 4, 4, chans), 0.1, dtype=key)
-        rays = np.full((1, 2, 4, 4, chans), 0.5, dtype=key)
-        proj.forward(alpha)
-        proj.adjoint(rays)
-        proj.residual_backprojection(alpha, rays, rays)
-        proj.residual_backprojection(alpha, None, rays)
 
 
 class RowwiseProjector(Projector):
@@ -104,8 +72,9 @@ class RowwiseProjector(Projector):
     ----------
     layout
         Rays and display; :func:`decoupled_rows` must hold. Row weights within
-        :data:`WEIGHT_TOLERANCE` of 0 are dropped (its ``layout`` attribute holds the tables
-        actually applied, so sums, explicit matrices and restrictions agree with the kernels).
+        :data:`WEIGHT_TOLERANCE` of 0 or 1 are taken as 0 or 1 (its ``layout`` attribute holds
+        the tables actually applied, so sums, explicit matrices and restrictions agree with the
+        kernels).
     dtype
         ``float32`` (default) or ``float64``.
 
@@ -116,44 +85,51 @@ class RowwiseProjector(Projector):
     """
 
     def __init__(self, layout: RayLayout, dtype: type = np.float32):
-        rows = decoupled_rows(layout)
-        if rows is None:
+        rho = decoupled_rows(layout)
+        if rho is None:
             raise ValueError("the 1-D projector needs one view row whose image rows each read one "
                              "layer row, the same on every layer (rows that do not couple)")
-        super().__init__(replace(layout, rows=_row_tables(layout, rows)), dtype)
+        super().__init__(replace(layout, rows=_row_tables(layout, rho)), dtype)
         cast = self.dtype.type
-        self._rho = rows.rho
-        self._wy = np.ascontiguousarray(rows.weight.astype(cast))
+        self._rho = rho
         c = layout.cols
         self._cols = (c.i0, c.i1, c.w0.astype(cast), c.w1.astype(cast))
         self._exp = kernels.exp_constants(self.dtype)
         self._log = kernels.log_constants(self.dtype)
+        self._inverse: dict[int, np.ndarray] = {}
         self._bits = np.zeros(0, dtype=np.int32 if self.dtype == np.float32 else np.int64)
-        warm_up_row_kernels(self.dtype)
+        warm_up(RowwiseProjector, self.dtype, (1, 2), (0.0, 2.0))
+
+    def _inverse_rows(self, chans: int) -> np.ndarray:
+        """``1 / r`` of view ``j``'s rays (0 where ``r = 0``), ``(V, T·C)``; rows share them."""
+        inv = self._inverse.get(chans)
+        if inv is None:
+            r = self.row_sums()[0, :, 0].astype(np.float64)  # (V, T): the same on every image row
+            per = np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 0.0)
+            inv = self._inverse[chans] = np.ascontiguousarray(
+                np.repeat(per, chans, axis=1).astype(self.dtype))
+        return inv
 
     def forward(self, alpha: np.ndarray) -> np.ndarray:
         a = self._check_layers(alpha)
         out = np.empty((*self.ray_shape, a.shape[3]), dtype=self.dtype)
-        kernels_1d.forward_rows_kernel(a, self._rho, self._wy, *self._cols, out)
+        kernels_1d.forward_rows_kernel(a, self._rho, *self._cols, out)
         return out
 
     def adjoint(self, rays: np.ndarray) -> np.ndarray:
         r = self._check_rays(rays)
         out = np.empty((*self.layer_shape, r.shape[4]), dtype=self.dtype)
-        kernels_1d.adjoint_rows_kernel(r, self._rho, self._wy, *self._cols, out)
+        kernels_1d.adjoint_rows_kernel(r, self._rho, *self._cols, out)
         return out
 
     def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
                                 linear: np.ndarray) -> PassResult:
-        a = self._check_layers(alpha)
-        t = None if target is None else self._check_rays(target, "target")
-        lin = self._check_rays(linear, "light field")
+        a, t, lin = self._check_pass(alpha, target, linear)
         chans = a.shape[3]
-        if (t is not None and t.shape[4] != chans) or lin.shape[4] != chans:
-            raise ValueError("alpha, target and light field must have the same channels")
         out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
         stats = np.zeros((self.ray_shape[2], 2), dtype=np.float64)
-        kernels_1d.sart_pass_rows_kernel(a, t, lin, self._rho, self._wy, *self._cols, *self._exp,
+        kernels_1d.sart_pass_rows_kernel(a, t, lin, self._rho, *self._cols, self._inverse_rows(chans),
+                                         *self._exp,
                                          *self._log, self.dtype.type(self.display.max_absorbance),
                                          self._bits, out, stats)
         return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
