@@ -5,11 +5,12 @@
 * ``grey``: a grey scene stored as RGB solved as three channels vs one (the plan's choice).
 * ``oned``: a horizontal-only light field solved by the 2-D kernels vs the 1-D row kernels (the
   plan's choice) vs 1-D row bands (its choice over the memory budget).
+* ``dropped``: views whose rays miss the display solved along vs dropped (the plan's choice).
 * ``baseline``: PSNR with the baseline as given vs ``--baseline auto`` (plan's scale).
 * ``fig57``: contrast-sensitivity error maps, 2 and 5 layers, two layer resolutions.
 * ``fig56``: PSNR against layer count (1–12) on two built-in scenes, 10 SART iterations.
 
-Run: ``python bench/bench_scene.py [memory grey oned baseline fig57 fig56] [--record]``.
+Run: ``python bench/bench_scene.py [memory grey oned dropped baseline fig57 fig56] [--record]``.
 """
 
 from __future__ import annotations
@@ -169,6 +170,37 @@ def bench_oned(iterations: int = 20, size: int = 256) -> dict:
             "max_layer_difference_1d": float(np.abs(a1 - a2).max())}
 
 
+def bench_dropped(iterations: int = 20, size: int = 192) -> dict:
+    """Views whose rays miss the display: solved with them vs without (the plan drops them)."""
+    from optimize.lightfield import PerspectiveGeometry
+
+    rng = np.random.default_rng(2)
+    d = Display(4, size, size, 60.0, 60.0, 12.0)  # no layer on the image plane, which every ray meets
+    near = tuple(float(x) for x in np.linspace(-30, 30, 7))
+    geo = PerspectiveGeometry(60.0, 60.0, 400.0, camera_y_mm=near,
+                              camera_x_mm=(-80000.0, -50000.0, *near, 50000.0, 80000.0))
+    views = (7, 11)
+    full = make_projector(geo, d, views, (size, size))
+    t = rng.uniform(0.3, 1, (4, size, size, 3)).astype(np.float32)
+    lf = np.clip(np.exp(-full.forward(-np.log(t))) * rng.uniform(0.85, 1, (*views, size, size, 3)), 0, 1)
+    lf = lf.astype(np.float32)
+    plan = make_plan(geo, d, views, (size, size), 3, ArrayWindow(lf))
+    cols = np.asarray(plan.keep_view_cols)
+    kept = full.restrict_views(None, cols)
+    p_full, p_kept = prepare_problem(full, lf), prepare_problem(kept, np.ascontiguousarray(lf[:, cols]))
+    sart(p_full, rules=StopRules(1))
+    sart(p_kept, rules=StopRules(1))
+    t_full = _time(lambda: sart(p_full, rules=StopRules(iterations)))
+    t_kept = _time(lambda: sart(p_kept, rules=StopRules(iterations)))
+    a_full = sart(p_full, rules=StopRules(iterations)).absorbance
+    a_kept = sart(p_kept, rules=StopRules(iterations)).absorbance
+    return {"views": list(views), "views_kept": [len(plan.keep_view_rows), len(cols)],
+            "all_views_s": round(t_full, 3), "kept_views_s": round(t_kept, 3),
+            "ratio": round(t_kept / t_full, 3),
+            "psnr_all_views_on_kept": round(psnr(np.exp(-kept.forward(a_full)), lf[:, cols]), 3),
+            "psnr_kept": round(psnr(np.exp(-kept.forward(a_kept)), lf[:, cols]), 3)}
+
+
 def bench_baseline(iterations: int = 50) -> dict:
     from optimize.depth import estimate_depth_range, scale_baseline, suggest_baseline
 
@@ -239,7 +271,8 @@ def bench_fig56(iterations: int = 10) -> dict:
     return out
 
 
-BENCHES = {"memory": bench_memory, "grey": bench_grey, "oned": bench_oned, "baseline": bench_baseline,
+BENCHES = {"memory": bench_memory, "grey": bench_grey, "oned": bench_oned, "dropped": bench_dropped,
+           "baseline": bench_baseline,
            "fig57": bench_fig57, "fig56": bench_fig56}
 
 
