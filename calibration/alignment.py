@@ -2,7 +2,8 @@
 
 :func:`check_alignment` detects every sheet's fiducials in each photo (sub-pixel ArUco corners
 on the linearised photo), estimates each camera pose from the reference sheet, fits every
-other sheet's offset, rotation and scale with parallax modelled (see
+other sheet's offset, rotation and scale with parallax modelled — and refraction in the
+stack's spacers and cover, when the layout has a stack — (see
 :mod:`calibration.alignment_fit`), combines all photos into one estimate with its uncertainty
 and says what to do in plain words. Layers that are not found are reported as such; the
 others still get results.
@@ -29,6 +30,7 @@ from calibration.geometry import Misalignment
 from calibration.markers import detect_markers
 from calibration.photo import decode
 from calibration.stack_layout import StackLayout
+from optimize.stack import Stack
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,7 @@ class AlignmentReport:
     tolerance: Tolerance
     camera: CameraModel
     detections: tuple[dict[int, np.ndarray], ...] = field(repr=False)
+    stack: Stack | None = None
 
     def corrections(self) -> list[str]:
         """One line per sheet in plain words."""
@@ -127,6 +130,8 @@ class AlignmentReport:
             "camera": {"source": self.camera.source, "approximate": self.camera.approximate,
                        "image_size_px": list(self.camera.image_size)},
             "rms_px": _r(self.fit.rms_px),
+            "stack": None if self.stack is None else self.stack.to_dict(),
+            "refraction": self.stack is not None and not self.stack.is_air,
             "sheets": [{
                 "sheet": s.sheet, "name": s.name, "status": s.status,
                 "misalignment": mis(s.misalignment), "uncertainty": mis(s.sigma),
@@ -209,7 +214,9 @@ def check_alignment(
     camera
         Intrinsics; every photo must have the size they were calibrated for.
     layout
-        The stack's fiducial layout (the sidecar of the printed PDF).
+        The stack's fiducial layout (the sidecar of the printed PDF), with the display's stack
+        (:attr:`StackLayout.stack`): through glass or acrylic spacers every ray is traced with
+        Snell's law, for the poses and for every sheet's fit.
     encoding
         How the photos encode light (``srgb``, ``linear``, ``gamma:G``).
     reference
@@ -273,6 +280,9 @@ def check_alignment(
     fit_sheets = [s for s, n in distinct.items() if s != ref and n >= MIN_MARKERS]
     say(f"fitting {len(fit_sheets)} sheets over {len(used)} photos")
     fit = fit_misalignments(camera, layout, used, ref, fit_sheets)
+    for photo, sheet, mid, err in fit.rejected:
+        notes.append(f"{photo}: marker {mid} of {layout.sheet(sheet).name} left out (a corner "
+                     f"off by {err:.1f} px: partly covered or mis-detected)")
     per_photo: list[JointFit | None] = []
     for o in observations:
         own = [s for s in fit_sheets if o.count(s) >= MIN_MARKERS]
@@ -306,4 +316,4 @@ def check_alignment(
                                   spread, found, total, plain_words(s.name, m, tol, sd)))
     return AlignmentReport(ref, tuple(sheets), fit, tuple(per_photo), tuple(observations),
                            tuple(n for n, _ in photos), tuple(notes), tol, camera,
-                           tuple(detections))
+                           tuple(detections), layout.stack)

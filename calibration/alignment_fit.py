@@ -1,10 +1,12 @@
 """Per-layer misalignment from fiducial detections: camera poses and a joint least-squares fit.
 
 For every photo the camera pose comes from the reference sheet's markers (``solvePnP``, IPPE
-then Levenberg–Marquardt). Then one least-squares problem holds every photo's pose and every
+then Levenberg–Marquardt; through a refracting stack, refined on the reprojection error of the
+refraction model, see :func:`initial_pose`). Then one least-squares problem holds every photo's pose and every
 other sheet's misalignment (offset, rotation, scale, shared by all photos); the residuals are
 detected minus predicted marker corners (:func:`calibration.geometry.predict_fiducials`, which
-knows each sheet's depth, so parallax is modelled, not mistaken for misalignment). The
+knows each sheet's depth, so parallax is modelled, not mistaken for misalignment; with a
+refracting stack in the layout it traces every ray through the cover and spacers). The
 reference sheet is fixed (misalignment zero): the others are measured relative to it.
 Uncertainties come from the Jacobian at the solution, scaled by the residual variance.
 """
@@ -12,7 +14,7 @@ Uncertainties come from the Jacobian at the solution, scaled by the residual var
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -25,6 +27,13 @@ from calibration.stack_layout import StackLayout
 
 #: Each sheet needs this many distinct markers to fit its offset, rotation and scale.
 MIN_MARKERS = 2
+#: A marker whose worst corner misses the fit by more than this many pixels, and by more than
+#: :data:`OUTLIER_FACTOR` times the median marker's, is mis-detected (partly covered by
+#: another layer's mask or marker, seen through the parallax): it is left out and the fit redone.
+OUTLIER_MIN_PX = 2.0
+OUTLIER_FACTOR = 6.0
+#: At most this many markers are left out per fit.
+MAX_REJECTED = 5
 
 
 @dataclass(frozen=True)
@@ -87,10 +96,20 @@ def assign_markers(layout: StackLayout, detected: Mapping[int, np.ndarray],
 
 def initial_pose(camera: CameraModel, layout: StackLayout, obs: PhotoObservation,
                  sheet: int) -> Pose:
-    """Pose from one sheet's markers alone (it is assumed aligned)."""
+    """Pose from one sheet's markers alone (it is assumed aligned).
+
+    ``solvePnP`` (IPPE, then Levenberg–Marquardt) on the markers at the sheet's depth. When the
+    stack refracts (:attr:`StackLayout.refraction`: the sheet may lie behind a cover and
+    spacers), ``solvePnP`` starts from the sheet's paraxial apparent depth and the pose is then
+    refined by least squares on the reprojection error through the exact refraction model
+    (:func:`calibration.geometry.predict_fiducials`).
+    """
     s = layout.sheet(sheet)
+    refraction = layout.refraction
     ids = sorted(obs.by_sheet[sheet])
-    obj = np.concatenate([world_points(s.markers[i], s.z_mm) for i in ids])
+    pts = np.concatenate([s.markers[i] for i in ids])
+    z_start = s.z_mm if refraction is None else refraction.optical_z(s.z_mm)
+    obj = world_points(pts, z_start)
     img = np.concatenate([obs.by_sheet[sheet][i] for i in ids])
     ok, rvec, tvec = cv2.solvePnP(obj, img, camera.matrix, camera.distortion,
                                   flags=cv2.SOLVEPNP_IPPE)
@@ -98,9 +117,21 @@ def initial_pose(camera: CameraModel, layout: StackLayout, obs: PhotoObservation
         raise FiducialError(f"{obs.name}: solvePnP failed on {s.name}'s {len(ids)} markers")
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.matrix, camera.distortion, rvec, tvec)
     pose = Pose(rvec.ravel(), tvec.ravel())
-    if pose.centre_stack()[2] <= s.z_mm:
+    front = s.z_mm if refraction is None else refraction.front_mm
+    if pose.centre_stack()[2] <= front:
         raise FiducialError(f"{obs.name}: the pose from {s.name} puts the camera behind the "
                             "stack; the markers are probably mis-detected")
+    if refraction is not None:
+        def reprojection(v: np.ndarray) -> np.ndarray:
+            return (predict_fiducials(camera, Pose.from_vector(v), pts, s.z_mm,
+                                      refraction=refraction) - img).ravel()
+
+        sol = least_squares(reprojection, pose.vector(), method="lm")
+        pose = Pose.from_vector(sol.x)
+        if pose.centre_stack()[2] <= front:
+            raise FiducialError(f"{obs.name}: the pose from {s.name} through the stack's "
+                                "slabs puts the camera behind the stack; the markers are "
+                                "probably mis-detected")
     return pose
 
 
@@ -118,6 +149,9 @@ class JointFit:
         RMS of the corner residuals; per photo in ``photo_rms_px``.
     residuals_px
         ``(photo, sheet, id) -> (4, 2)`` residual (detected − predicted).
+    rejected
+        Markers left out as mis-detected: ``(photo name, sheet, id, worst corner residual px
+        in the fit that found it)``.
     """
 
     reference: int
@@ -129,12 +163,20 @@ class JointFit:
     photo_rms_px: tuple[float, ...]
     corners: dict[int, int]
     residuals_px: dict[tuple[int, int, int], np.ndarray] = field(repr=False)
+    rejected: tuple[tuple[str, int, int, float], ...] = ()
 
 
 def fit_misalignments(camera: CameraModel, layout: StackLayout,
                       observations: Sequence[PhotoObservation], reference: int,
                       sheets: Sequence[int]) -> JointFit:
-    """Fit every photo's pose and every sheet's misalignment jointly.
+    """Fit every photo's pose and every sheet's misalignment jointly, leaving out outliers.
+
+    After each fit the marker with the worst corner residual is left out and the fit redone
+    when it misses by more than :data:`OUTLIER_MIN_PX` and :data:`OUTLIER_FACTOR` times the
+    median marker's worst corner (a marker partly covered by another layer's mask or marker
+    is found, but with a corner off by pixels), as long as its sheet keeps
+    :data:`MIN_MARKERS` markers (the reference: in that photo) and at most
+    :data:`MAX_REJECTED` markers are left out.
 
     Parameters
     ----------
@@ -149,7 +191,45 @@ def fit_misalignments(camera: CameraModel, layout: StackLayout,
     sheets
         The other sheets to fit (each with enough markers over all photos).
     """
+    obs = list(observations)
+    rejected: list[tuple[str, int, int, float]] = []
+    while True:
+        fit = _fit_once(camera, layout, obs, reference, sheets)
+        if len(rejected) >= MAX_REJECTED:
+            break
+        worst = {key: float(np.max(np.hypot(r[:, 0], r[:, 1])))
+                 for key, r in fit.residuals_px.items()}
+        limit = max(OUTLIER_MIN_PX, OUTLIER_FACTOR * float(np.median(list(worst.values()))))
+        bad = None
+        for key in sorted(worst, key=worst.__getitem__, reverse=True):
+            if worst[key] <= limit:
+                break
+            k, sheet, mid = key
+            if sheet == reference:
+                keeps = obs[k].count(sheet) > MIN_MARKERS
+            else:
+                keeps = len({m for o in obs for m in o.by_sheet.get(sheet, {}) if m != mid}) \
+                    >= MIN_MARKERS
+            if keeps:
+                bad = key
+                break
+        if bad is None:
+            break
+        k, sheet, mid = bad
+        rejected.append((obs[k].name, sheet, mid, worst[bad]))
+        kept = {sh: dict(v) for sh, v in obs[k].by_sheet.items()}
+        del kept[sheet][mid]
+        obs[k] = PhotoObservation(obs[k].name, {sh: v for sh, v in kept.items() if v},
+                                  obs[k].unknown_ids)
+    return replace(fit, rejected=tuple(rejected))
+
+
+def _fit_once(camera: CameraModel, layout: StackLayout,
+              observations: Sequence[PhotoObservation], reference: int,
+              sheets: Sequence[int]) -> JointFit:
+    """One joint least-squares fit of :func:`fit_misalignments` (every marker used)."""
     centre = layout.mask_centre_mm
+    refraction = layout.refraction
     poses0 = [initial_pose(camera, layout, o, reference) for o in observations]
     free = [s for s in sheets if s != reference]
     n_p = 6 * len(observations)
@@ -185,7 +265,8 @@ def fit_misalignments(camera: CameraModel, layout: StackLayout,
         for k, s, mids in groups:
             sh = layout.sheet(s)
             pts = np.concatenate([sh.markers[m] for m in mids])
-            pred = predict_fiducials(camera, poses[k], pts, sh.z_mm, mis.get(s), centre)
+            pred = predict_fiducials(camera, poses[k], pts, sh.z_mm, mis.get(s), centre,
+                                     refraction)
             out[pos:pos + pred.size] = pred.ravel()
             pos += pred.size
         return out - obs_px

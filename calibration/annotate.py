@@ -45,7 +45,8 @@ def annotate_photo(image: np.ndarray, report: AlignmentReport, layout: StackLayo
         if pose is not None and sheet in fit.misalignment:
             for mid, c in markers.items():
                 pred = predict_fiducials(report.camera, pose, sh.markers[mid], sh.z_mm,
-                                         fit.misalignment[sheet], layout.mask_centre_mm)
+                                         fit.misalignment[sheet], layout.mask_centre_mm,
+                                         layout.refraction)
                 for p, d in zip(pred, c):
                     pi = tuple(int(v) for v in np.rint(p))
                     cv2.drawMarker(out, pi, (255, 255, 255), cv2.MARKER_CROSS, 6 * scale, 1)

@@ -14,14 +14,14 @@ are measured there, and a per-pixel difference map is returned.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
-from calibration.geometry import Misalignment, Pose, plane_homography
+from calibration.geometry import Misalignment, Pose, plane_homography, predict_fiducials
 from calibration.markers import detect_markers
 from calibration.render import render_view, stack_textures, texture_resolution
 from calibration.stack_layout import StackLayout
@@ -75,10 +75,12 @@ def undistort_photo(linear: np.ndarray, camera: CameraModel) -> np.ndarray:
 def simulated_view(camera: CameraModel, pose: Pose, layout: StackLayout, masks: np.ndarray,
                    misalignments: Mapping[int, Misalignment] | None = None,
                    supersample: int = 2) -> np.ndarray:
-    """The stack as the camera at ``pose`` sees it, linear, backlight = 1."""
+    """The stack as the camera at ``pose`` sees it, linear, backlight = 1 (rendered through
+    the layout's refracting slabs, if any)."""
     ppm = texture_resolution(camera, pose, supersample, tuple(layout.mask_centre_mm))
     planes = stack_textures(layout, masks, ppm, dict(misalignments or {}))
-    return render_view(camera, pose, planes, supersample=supersample)
+    return render_view(camera, pose, planes, supersample=supersample,
+                       refraction=layout.refraction)
 
 
 def display_region(camera: CameraModel, pose: Pose, layout: StackLayout,
@@ -88,13 +90,28 @@ def display_region(camera: CameraModel, pose: Pose, layout: StackLayout,
     w, h = camera.image_size
     region = np.ones((h, w), np.uint8)
     hm, wm = layout.layer_size_mm
-    rect = np.array([[0, 0], [wm, 0], [wm, hm], [0, hm]], np.float64)
+    refraction = layout.refraction
+    if refraction is None:
+        outline = np.array([[0, 0], [wm, 0], [wm, hm], [0, hm]], np.float64)
+    else:  # through refracting slabs straight edges bow slightly: trace points along them
+        a = np.linspace(0.0, 1.0, 17)[:-1, None]
+        outline = np.concatenate([a * [wm, 0], [wm, 0] + a * [0, hm],
+                                  [wm, hm] - a * [wm, 0], [0, hm] - a * [0, hm]])
+    # the simulated view has no lens distortion
+    flat = None if refraction is None else replace(camera, distortion=np.zeros(5))
     for s in layout.sheets:
-        hom = plane_homography(camera, pose, s.z_mm, (misalignments or {}).get(s.sheet),
-                               layout.mask_centre_mm)
-        quad = cv2.perspectiveTransform(rect.reshape(-1, 1, 2), hom).reshape(-1, 2)
+        mis = (misalignments or {}).get(s.sheet)
+        if flat is None:
+            hom = plane_homography(camera, pose, s.z_mm, mis, layout.mask_centre_mm)
+            quad = cv2.perspectiveTransform(outline.reshape(-1, 1, 2), hom).reshape(-1, 2)
+        else:
+            quad = predict_fiducials(flat, pose, outline, s.z_mm, mis, layout.mask_centre_mm,
+                                     refraction)
         one = np.zeros((h, w), np.uint8)
-        cv2.fillConvexPoly(one, np.rint(quad).astype(np.int32), 1)
+        if refraction is None:
+            cv2.fillConvexPoly(one, np.rint(quad).astype(np.int32), 1)
+        else:
+            cv2.fillPoly(one, [np.rint(quad).astype(np.int32).reshape(-1, 1, 2)], 1)
         region &= one
     if erode_px > 0:
         region = cv2.erode(region, np.ones((2 * erode_px + 1,) * 2, np.uint8))

@@ -2,9 +2,13 @@
 
 Each sheet is a transmittance image in the layer frame (mm) at its depth; a pinhole camera
 ``K, R, t`` maps it to the image by a plane homography (with the sheet's misalignment), and the
-view is ``backlight × Π sheets``. The same renderer draws the simulated view for an estimated
-camera pose (photo against simulation) and the synthetic photos the tests use; camera effects
-(blur, noise, vignetting, gamma, quantisation) are a separate step, :func:`camera_effects`.
+view is ``backlight × Π sheets``. Through a refracting stack (glass spacers, a cover plate:
+:class:`calibration.geometry.Slabs`) the map is no homography: every photo pixel's ray is
+traced forward — in air from the camera, refracted at each slab interface (Snell) — to the
+exact point where it crosses each sheet, and the sheet is sampled there (``cv2.remap``).
+The same renderer draws the simulated view for an estimated camera pose (photo against
+simulation) and the synthetic photos the tests use; camera effects (blur, noise, vignetting,
+gamma, quantisation) are a separate step, :func:`camera_effects`.
 Lens distortion is not rendered: undistort a photo before comparing (see
 :func:`calibration.compare.undistort_photo`).
 """
@@ -19,7 +23,7 @@ import cv2
 import numpy as np
 
 from calibration.camera import CameraModel
-from calibration.geometry import Misalignment, Pose, plane_homography
+from calibration.geometry import Misalignment, Pose, Slabs, plane_homography
 from calibration.stack_layout import StackLayout
 from fab.fiducials import marker_bits
 from optimize.colour import linear_to_srgb
@@ -210,9 +214,71 @@ def texture_resolution(camera: CameraModel, pose: Pose, supersample: int = 2,
     return max(2.0, 1.25 * supersample * camera.focal_px / max(dist, 1e-6))
 
 
+class _PixelRays:
+    """The air rays of every supersampled pixel, for tracing them through refracting slabs.
+
+    Supersampled pixel ``j`` sits at photo pixel ``(j + 0.5) / f − 0.5``. A ray leaves the
+    camera centre ``C`` (stack frame) along ``(a_x, a_y, −1)`` per unit of depth, so its air
+    tangent is ``t = |a|`` and it crosses depth ``z`` at ``C_xy + a · D(t) / t``
+    (:meth:`calibration.geometry.Slabs.travel_per_tangent`, computed here one medium at a time
+    and shared by all sheets). The per-pixel arrays are float32 (``cv2.remap`` takes float32
+    maps, and interpolates on a 1/32-pixel grid): the traced positions are good to ~1e-5 mm.
+    """
+
+    def __init__(self, camera: CameraModel, pose: Pose, width: int, height: int, f: int) -> None:
+        xs = (np.arange(width * f, dtype=np.float64) + 0.5) / f - 0.5
+        ys = (np.arange(height * f, dtype=np.float64) + 0.5) / f - 0.5
+        m = pose.rotation.T @ np.linalg.inv(camera.matrix)  # pixel (x, y, 1) -> world dir
+        down = m[2, 0] * xs[None, :] + m[2, 1] * ys[:, None] + m[2, 2]  # world z = -stack z
+        away = down <= 1e-12  # rays that do not go toward the stack
+        down[away] = 1e-12  # they end far outside every sheet
+        self.ax = ((m[0, 0] * xs[None, :] + m[0, 1] * ys[:, None] + m[0, 2]) / down
+                   ).astype(np.float32)
+        self.ay = ((m[1, 0] * xs[None, :] + m[1, 1] * ys[:, None] + m[1, 2]) / down
+                   ).astype(np.float32)
+        self.t2 = self.ax * self.ax + self.ay * self.ay
+        self.centre = pose.centre_stack()
+        self._inv_cos: dict[float, np.ndarray] = {}
+
+    def medium(self, index: float) -> np.ndarray:
+        """``1 / sqrt(n² + (n² − 1) t²)`` per pixel (cached: all sheets share it)."""
+        if index not in self._inv_cos:
+            n2 = np.float32(index * index)
+            v = self.t2 * (n2 - np.float32(1.0))
+            v += n2
+            np.sqrt(v, out=v)
+            self._inv_cos[index] = np.reciprocal(v, out=v)
+        return self._inv_cos[index]
+
+    def maps(self, refraction: Slabs, plane: PlaneTexture) -> tuple[np.ndarray, np.ndarray]:
+        """Texture-pixel coordinates (``cv2.remap`` maps) where every ray crosses ``plane``.
+
+        The crossing ``C_xy + a · D(t) / t`` (the exact Snell trace) is moved back to where
+        the sheet was printed (its misalignment undone) and turned into texture pixels.
+        """
+        g = np.zeros_like(self.t2)
+        for index, length in refraction.media_lengths(plane.z_mm, self.centre[2]).items():
+            if index == 1.0:
+                g += np.float32(length)
+            else:
+                g += np.float32(length) * self.medium(index)
+        m = np.eye(3) if plane.misalignment is None else plane.misalignment.matrix(
+            np.asarray(plane.centre_mm))
+        a = np.linalg.inv(plane.pixel_to_mm()) @ np.linalg.inv(m)
+        cx, cy = float(self.centre[0]), float(self.centre[1])
+        out = []
+        for row in a[:2]:
+            v = np.float32(row[0]) * self.ax
+            v += np.float32(row[1]) * self.ay
+            v *= g
+            v += np.float32(row[0] * cx + row[1] * cy + row[2])
+            out.append(v)
+        return out[0], out[1]
+
+
 def render_view(camera: CameraModel, pose: Pose, planes: Sequence[PlaneTexture],
                 *, backlight: float = 1.0, supersample: int = 2,
-                channels: int | None = None) -> np.ndarray:
+                channels: int | None = None, refraction: Slabs | None = None) -> np.ndarray:
     """Render ``backlight × Π planes`` through a distortion-free pinhole camera.
 
     Parameters
@@ -227,6 +293,10 @@ def render_view(camera: CameraModel, pose: Pose, planes: Sequence[PlaneTexture],
         Render at this factor and area-average down (anti-aliasing).
     channels
         Output channels (default: the largest of the planes').
+    refraction
+        The stack's refracting slabs (:attr:`calibration.stack_layout.StackLayout.refraction`):
+        each pixel's ray is traced through them to every sheet. ``None``: straight rays (one
+        plane homography per sheet).
 
     Returns
     -------
@@ -240,13 +310,20 @@ def render_view(camera: CameraModel, pose: Pose, planes: Sequence[PlaneTexture],
     c = channels or max((p.image.shape[2] for p in planes), default=1)
     out = np.full((h * f, w * f, c), backlight, np.float32)
     s = np.array([[f, 0, 0.5 * f - 0.5], [0, f, 0.5 * f - 0.5], [0, 0, 1.0]])
+    rays = None if refraction is None or refraction.is_air else _PixelRays(camera, pose, w, h, f)
     for p in planes:
-        hom = s @ plane_homography(camera, pose, p.z_mm, p.misalignment,
-                                   np.asarray(p.centre_mm)) @ p.pixel_to_mm()
         img = p.image if p.image.shape[2] > 1 else p.image[..., 0]
-        warped = cv2.warpPerspective(np.ascontiguousarray(img, np.float32), hom, (w * f, h * f),
-                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                     borderValue=(p.outside,) * 4)
+        img = np.ascontiguousarray(img, np.float32)
+        if rays is None:
+            hom = s @ plane_homography(camera, pose, p.z_mm, p.misalignment,
+                                       np.asarray(p.centre_mm)) @ p.pixel_to_mm()
+            warped = cv2.warpPerspective(img, hom, (w * f, h * f), flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_CONSTANT,
+                                         borderValue=(p.outside,) * 4)
+        else:
+            mx, my = rays.maps(refraction, p)
+            warped = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                               borderValue=(p.outside,) * 4)
         if warped.ndim == 2:
             warped = warped[..., None]
         out *= warped

@@ -3,20 +3,27 @@
 Read from the fiducial sidecar that ``layered3d pdf`` writes (``masks.fiducials.json``, see
 ``fab/README.md``). Marker corners are in the *layer frame* (mm, origin at the mask's top-left
 as the viewer sees it, x right, y down); ``z_mm`` grows toward the viewer.
+
+A sidecar written for a display with a stack (glass or acrylic spacers, a cover plate) records
+it under ``"stack"`` (:meth:`optimize.stack.Stack.to_dict`); :attr:`StackLayout.refraction`
+turns it into the slabs the alignment check traces rays through. Older sidecars, and displays
+without a stack, have none: straight rays, as in air.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from calibration.errors import FiducialError
+from calibration.geometry import Slabs
 from fab.fiducials import DICTIONARY_NAME
 from fab.mask_pdf import SIDECAR_FORMAT
+from optimize.stack import Stack
 
 
 @dataclass(frozen=True)
@@ -54,13 +61,33 @@ class SheetMarkers:
 
 @dataclass(frozen=True)
 class StackLayout:
-    """Every sheet of a stack with its fiducials."""
+    """Every sheet of a stack with its fiducials, and the display's stack (``None``: air)."""
 
     sheets: tuple[SheetMarkers, ...]
     layer_size_mm: tuple[float, float]
     marker_size_mm: float
     source: str
     dictionary: str = DICTIONARY_NAME
+    stack: Stack | None = None
+
+    def __post_init__(self) -> None:
+        if self.stack is not None:
+            check_stack(self, self.stack, self.source)
+
+    @property
+    def layer_depths_mm(self) -> tuple[float, ...]:
+        """Depth of every layer, back to front (from its sheets)."""
+        by_layer = {s.layer: s.z_mm for s in self.sheets}
+        return tuple(by_layer[k] for k in sorted(by_layer))
+
+    @property
+    def refraction(self) -> Slabs | None:
+        """The refracting slabs in front of and between the sheets (``None``: none, or all air)."""
+        return Slabs.from_stack(self.stack, self.layer_depths_mm)
+
+    def with_stack(self, stack: Stack | None) -> StackLayout:
+        """The same layout with another stack (checked against the sheets' depths)."""
+        return replace(self, stack=stack)
 
     @property
     def mask_centre_mm(self) -> np.ndarray:
@@ -79,6 +106,30 @@ class StackLayout:
 
 def _fail(where: str, msg: str) -> FiducialError:
     return FiducialError(f"{where}: {msg}")
+
+
+def check_stack(layout: StackLayout, stack: Stack, where: str) -> None:
+    """Raise :class:`FiducialError` unless ``stack`` holds the layout's layers at its depths.
+
+    The stack must hold as many layers as the sheets use, and each gap must be the distance
+    between the depths of its two layers (to 1 µm; the sidecar rounds depths to 1 nm).
+    """
+    layers = sorted({s.layer for s in layout.sheets})
+    if layers != list(range(len(layers))):
+        raise _fail(where, f"sheets use layers {[k + 1 for k in layers]}, not 1..N")
+    if stack.layers != len(layers):
+        raise _fail(where, f"the stack holds {stack.layers} layers ({len(stack.gaps)} gaps) but "
+                           f"the fiducial layout has {len(layers)}")
+    for s in layout.sheets:
+        same = [o.z_mm for o in layout.sheets if o.layer == s.layer]
+        if max(same) - min(same) > 1e-6:
+            raise _fail(where, f"the sheets of layer {s.layer + 1} lie at different depths")
+    z = np.asarray([next(o.z_mm for o in layout.sheets if o.layer == k) for k in layers])
+    for k, g in enumerate(stack.gaps):
+        if abs((z[k + 1] - z[k]) - g.thickness_mm) > 1e-3:
+            raise _fail(where, f"stack gap {k + 1} (layer {k + 1} to {k + 2}) is "
+                               f"{g.thickness_mm:g} mm but the sheets lie "
+                               f"{z[k + 1] - z[k]:g} mm apart")
 
 
 def parse_layout(data: object, source: str = "<memory>") -> StackLayout:
@@ -119,7 +170,13 @@ def parse_layout(data: object, source: str = "<memory>") -> StackLayout:
         raise _fail(source, "lists no sheets")
     if [s.sheet for s in sheets] != list(range(len(sheets))):
         raise _fail(source, "sheets must be numbered 0, 1, 2, ... in order")
-    return StackLayout(tuple(sheets), (h, w), msize, source)
+    stack = None
+    if data.get("stack") is not None:
+        try:
+            stack = Stack.from_dict(data["stack"])
+        except ValueError as exc:
+            raise _fail(source, f"stack: {exc}") from None
+    return StackLayout(tuple(sheets), (h, w), msize, source, stack=stack)
 
 
 def load_layout(path: str | os.PathLike[str]) -> StackLayout:

@@ -28,6 +28,7 @@ from calibration.stack_layout import StackLayout
 from optimize.display import Display
 from optimize.lightfield import PerspectiveGeometry
 from optimize.resultdir import write_layers, write_result_json
+from optimize.stack import Stack
 
 
 def smooth_masks(n: int, rows: int, cols: int, rng: np.random.Generator,
@@ -44,13 +45,14 @@ def smooth_masks(n: int, rows: int, cols: int, rng: np.random.Generator,
 
 def write_stack_result(directory: str | os.PathLike[str], masks: np.ndarray,
                        layer_size_mm: tuple[float, float], thickness_mm: float,
-                       camera_distance_mm: float = 400.0) -> Path:
-    """Write an optimizer result folder for ``masks`` (evenly spaced layers)."""
+                       camera_distance_mm: float = 400.0, stack: Stack | None = None) -> Path:
+    """Write an optimizer result folder for ``masks`` (evenly spaced layers, or the layers of
+    ``stack``: its gaps must add up to ``thickness_mm``)."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     n, rows, cols, ch = masks.shape
     display = Display(n, rows, cols, layer_size_mm[0], layer_size_mm[1], thickness_mm,
-                      min_transmission=float(max(1e-3, min(0.5, masks.min()))))
+                      min_transmission=float(max(1e-3, min(0.5, masks.min()))), stack=stack)
     geom = PerspectiveGeometry(20.0, 20.0, camera_distance_mm)
     write_layers(d / "layers.npz", masks)
     write_result_json(d / "result.json", {
@@ -92,6 +94,9 @@ def stack_photo(layout: StackLayout, masks: np.ndarray | None, camera: CameraMod
     occlude_sheets
         Sheets whose markers are covered (rendered without markers): a layer that cannot be
         found.
+
+    The photo is rendered through the layout's stack (:attr:`StackLayout.refraction`): with
+    glass spacers every pixel's ray is refracted on its way to each sheet.
     effects
         Passed to :func:`calibration.render.camera_effects` (``blur_px``, ``noise``, ...).
     """
@@ -100,11 +105,11 @@ def stack_photo(layout: StackLayout, masks: np.ndarray | None, camera: CameraMod
     if occlude_sheets:
         from dataclasses import replace
 
-        bare = StackLayout(tuple(replace(s, markers={}) if s.sheet in occlude_sheets else s
-                                 for s in layout.sheets), layout.layer_size_mm,
-                           layout.marker_size_mm, layout.source)
+        bare = replace(layout, sheets=tuple(replace(s, markers={}) if s.sheet in occlude_sheets
+                                            else s for s in layout.sheets))
         planes = stack_textures(bare, masks, ppm, misalignments)
-    linear = render_view(camera, pose, planes, supersample=supersample)
+    linear = render_view(camera, pose, planes, supersample=supersample,
+                         refraction=layout.refraction)
     return camera_effects(linear, rng, **effects)  # type: ignore[arg-type]
 
 

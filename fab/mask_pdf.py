@@ -244,6 +244,9 @@ def write_mask_pdf(
         "crosses_mm": [[_r(x), _r(y)] for x, y in fid.crosses],
         "sheets": sheets_meta,
     }
+    if layers.stack is not None:
+        # the slabs the sheets sit between: the alignment check traces rays through them
+        meta["stack"] = layers.stack.to_dict()
     side = Path(sidecar_path) if sidecar_path is not None else sidecar_path_for(out_path)
     blob = json.dumps(meta, indent=1).encode("utf-8")
     finish_pdf(doc.save_bytes(), out_path, before_replace=lambda: write_bytes(side, blob))

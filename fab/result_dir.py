@@ -5,7 +5,8 @@ The contract (read by :func:`optimize.resultdir.read_layers`): ``layers.npz`` ho
 ``[t_min, 1]`` with ``C`` 1 or 3, layer 0 nearest the backlight, image row 0 at the top;
 ``result.json`` holds ``display`` (``layers``, ``resolution_px`` ``[H, W]``,
 ``layer_size_mm`` ``[height, width]``, ``thickness_mm``, ``layer_z_mm``, ``min_transmission``),
-``scene`` and ``created``. Other keys are ignored.
+``scene`` and ``created``; ``display.stack`` (optional) the cover, gaps and back slab
+(:class:`optimize.stack.Stack`). Other keys are ignored.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 
 from fab.errors import FabricationError
 from optimize.resultdir import LAYERS_FILE, RESULT_FILE, read_layers, write_layers, write_result_json
+from optimize.stack import Stack
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,8 @@ class OptimizedLayers:
         Depth of each layer in mm (grows toward the viewer).
     thickness_mm, min_transmission, scene, created
         As in ``result.json``.
+    stack
+        The display's slabs (spacers, cover) with their refractive indices; ``None``: air.
     """
 
     transmittance: np.ndarray
@@ -43,6 +47,7 @@ class OptimizedLayers:
     min_transmission: float
     scene: str
     created: str
+    stack: Stack | None = None
 
     @property
     def n_layers(self) -> int:
@@ -75,6 +80,7 @@ def load_result(result_dir: str | os.PathLike[str]) -> OptimizedLayers:
         min_transmission=d.min_transmission,
         scene=str(stored.meta.get("scene", "")),
         created=str(stored.meta.get("created", "")),
+        stack=d.stack,
     )
 
 

@@ -18,9 +18,11 @@ from calibration.photo import decode, read_photo, write_photo
 from calibration.stack_layout import StackLayout, find_sidecar, load_layout
 from layered3d.errors import UserError
 from layered3d.images import ensure_dir, error_colours, write_error_png, write_srgb_png
+from layered3d.options import finite_float, stack_from_args
 from optimize.atomic import write_json
 from optimize.colour import to_uint8_srgb
 from optimize.resultdir import read_result
+from optimize.stack import Stack
 
 #: Difference maps are colour-mapped over [0, DIFF_MAX] (linear RMSE).
 DIFF_MAX = 0.1
@@ -60,6 +62,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="scale tolerance (percent)")
     p.add_argument("--no-compare", action="store_true",
                    help="skip the photo-against-simulation comparison")
+    g = p.add_argument_group(
+        "stack", "the slabs the sheets sit between (rays are traced through them with Snell's "
+        "law). Default: the stack recorded in the sidecar, else the result's display, else air")
+    g.add_argument("--spacer-mm", type=finite_float, metavar="MM",
+                   help="thickness of every spacer between consecutive layers (uniform stack, "
+                   "no cover); must match the layer depths")
+    g.add_argument("--spacer-index", metavar="N|MATERIAL",
+                   help="refractive index of the spacers: air, glass (1.52), pmma (1.49) or a "
+                   "number >= 1 (alone: the result's gaps; `air` checks without refraction)")
+    g.add_argument("--stack", metavar="FILE.toml",
+                   help="stack file: cover, every gap and the back slab with thickness and "
+                   "index (see README)")
     p.set_defaults(func=run)
 
 
@@ -76,6 +90,37 @@ def _check_layout(layout: StackLayout, layer_z: np.ndarray, result: str) -> None
                             "do not belong together")
 
 
+def _resolve_stack(args: argparse.Namespace, layout: StackLayout, display_stack: Stack | None,
+                   layers: int, thickness_mm: float) -> tuple[StackLayout, str]:
+    """The layout with the stack to trace rays through, and where that stack came from."""
+    override = stack_from_args(args, layers, thickness_mm)
+    if override is not None:
+        return layout.with_stack(override), "command line"
+    if layout.stack is not None:
+        return layout, "sidecar"
+    if display_stack is not None:
+        return layout.with_stack(display_stack), "result (the sidecar records none)"
+    return layout, "none"
+
+
+def describe_stack(stack: Stack | None) -> str:
+    """One line: ``"2 mm cover n 1.52, 3 gaps of 4 mm n 1.52"`` or ``"air"``."""
+    if stack is None or stack.is_air:
+        return "air (straight rays)"
+    parts = []
+    if stack.cover.thickness_mm > 0:
+        parts.append(f"{stack.cover.thickness_mm:g} mm cover n {stack.cover.index:g}")
+    gaps = sorted({(g.thickness_mm, g.index) for g in stack.gaps})
+    if len(gaps) == 1:
+        d, n = gaps[0]
+        parts.append(f"{len(stack.gaps)} gap{'s' * (len(stack.gaps) != 1)} of {d:g} mm "
+                     f"n {n:g}")
+    else:
+        parts.append("gaps " + ", ".join(f"{g.thickness_mm:g} mm n {g.index:g}"
+                                         for g in stack.gaps))
+    return ", ".join(parts)
+
+
 def _stem(k: int, photo: str) -> str:
     return f"{k:02d}_" + re.sub(r"[^A-Za-z0-9_-]+", "_", Path(photo).stem)[:40]
 
@@ -86,6 +131,11 @@ def run(args: argparse.Namespace) -> int:
     side = Path(args.fiducials) if args.fiducials else find_sidecar(args.result)
     layout = load_layout(side)
     _check_layout(layout, stored.display.layer_z, args.result)
+    layout, stack_source = _resolve_stack(args, layout, stored.display.stack,
+                                          stored.display.layers, stored.display.thickness_mm)
+    if stack_source != "none":
+        print(f"stack: {describe_stack(layout.stack)} (from the {stack_source}); rays are "
+              "traced through it")
     ref_layer = args.reference_layer - 1
     ref = [s.sheet for s in layout.sheets if s.layer == ref_layer]
     if not ref:
@@ -107,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
     data = report.to_dict()
     data["result"] = str(args.result)
     data["fiducials"] = str(side)
+    data["stack_source"] = stack_source
     comparisons = []
     for k, (name, img) in enumerate(photos):
         stem = _stem(k, name)
