@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from fab.psf import InkBlur
-from optimize.projector import PassResult, Projector, log_target
+from optimize.projector import PassResult, Projector, TransmittancePass, log_target
 
 
 class PrintedProjector(Projector):
@@ -22,6 +22,8 @@ class PrintedProjector(Projector):
     layer's edge) and column sums ``Kᵀ (Pᵀ 1)``; the fused pass runs the inner projector's
     kernel on ``K alpha`` and applies ``Kᵀ`` to its back projection. The inner pass weights
     residuals by ``P``'s row sums, which are ≥ those of ``P K``: SART's step bound still holds.
+    The transmittance pass likewise runs the inner pass on ``K alpha``; its weights and its
+    Gauss–Newton majorizer use ``P``'s row sums, so the majorizer stays an upper bound.
     The target is clamped with ``P K``'s row sums, as :attr:`optimize.problem.Problem.target`
     is, and kept per light field (the size of the light field).
     """
@@ -72,3 +74,15 @@ class PrintedProjector(Projector):
         pr = self.inner.residual_backprojection(self.blur.apply(a), target, linear)
         back = self.blur.adjoint(pr.backprojection).astype(self.dtype, copy=False)
         return PassResult(back, pr.squared_error, pr.weighted_residual)
+
+    def transmittance_backprojection(self, alpha: np.ndarray, linear: np.ndarray, *,
+                                     weighted: bool = False,
+                                     curvature: bool = False) -> TransmittancePass:
+        a = self._check_layers(alpha)
+        tp = self.inner.transmittance_backprojection(self.blur.apply(a), linear,
+                                                     weighted=weighted, curvature=curvature)
+        back = self.blur.adjoint(tp.backprojection).astype(self.dtype, copy=False)
+        curv = None
+        if tp.curvature is not None:
+            curv = np.maximum(self.blur.adjoint(tp.curvature), 0).astype(self.dtype, copy=False)
+        return TransmittancePass(back, tp.squared_error, curv)

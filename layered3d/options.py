@@ -174,7 +174,8 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
                    help="iterations (default 50)")
     g.add_argument("--relaxation", type=finite_float, metavar="L",
                    help="relaxation: λ in (0, 2) for sart, os-sart and the SART warm start of "
-                        "transmittance; step in (0, 1] for fista (default 1)")
+                        "transmittance --transmittance-method lbfgsb; step in (0, 1] for fista, "
+                        "in (0, 2) for transmittance (default 1)")
     g.add_argument("--tolerance", type=finite_float, metavar="TOL",
                    help="stop once the relative change of the layers falls below TOL")
     g.add_argument("--subsets", type=positive_int, metavar="N",
@@ -182,7 +183,11 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
     g.add_argument("--ordering", choices=ORDERINGS,
                    help="os-sart: subset ordering (default angular-distance)")
     g.add_argument("--warm-start", type=int, metavar="N",
-                   help="transmittance: SART iterations before L-BFGS-B (default 5)")
+                   help="transmittance: log-domain iterations first (FISTA, or SART before "
+                        "L-BFGS-B; default 5)")
+    g.add_argument("--transmittance-method", choices=("fista", "lbfgsb"),
+                   help="transmittance: Gauss–Newton-preconditioned FISTA (default) or scipy "
+                        "L-BFGS-B")
     g.add_argument("--interp", choices=("nearest", "bilinear"), default="bilinear",
                    help="ray–layer interpolation (default bilinear)")
     g.add_argument("--projector", choices=("matrix-free", "explicit"), default="matrix-free",
@@ -450,7 +455,8 @@ def load_input(args: argparse.Namespace, printer: PrinterProfile | None = None
 
 #: Solver options of the command line, per option destination: (solver, keyword).
 SOLVER_OPTION_FLAGS = {"subsets": ("os-sart", "subsets"), "ordering": ("os-sart", "ordering"),
-                       "warm_start": ("transmittance", "warm_start")}
+                       "warm_start": ("transmittance", "warm_start"),
+                       "transmittance_method": ("transmittance", "method")}
 
 
 def solver_options_from_args(args: argparse.Namespace, solvers: list[str]) -> dict[str, dict]:

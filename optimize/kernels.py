@@ -259,6 +259,38 @@ def _weighted_residual(q, tg, inv):
     return acc
 
 
+@njit(cache=True, nogil=True, fastmath=True)
+def _transmittance_residual(e, ln, inv, weighted, out):
+    """``out = w · (e − ln) · e`` with ``w = inv`` (``weighted``) or 1; returns ``Σ (e − ln)²``
+    (flat rows): the ray-space factor of the transmittance gradient."""
+    acc = e[0] - e[0]
+    if weighted:
+        for m in range(e.size):
+            d = e[m] - ln[m]
+            acc += d * d
+            out[m] = inv[m] * d * e[m]
+    else:
+        for m in range(e.size):
+            d = e[m] - ln[m]
+            acc += d * d
+            out[m] = d * e[m]
+    return acc
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _curvature_rows(e, inv, weighted, out):
+    """``out = w · e² · r`` (flat rows), ``r`` the ray's row sum (``1/inv``, 0 where it crosses
+    no layer) and ``w = 1/r`` (``weighted``: ``out = e²``) or 1. Spread by ``Pᵀ`` it gives
+    the diagonal majorizer ``Pᵀ W E² P 1`` of the Gauss–Newton matrix ``Pᵀ W E² P``."""
+    zero = e.dtype.type(0)
+    if weighted:
+        for m in range(e.size):
+            out[m] = e[m] * e[m] if inv[m] > zero else zero
+    else:
+        for m in range(e.size):
+            out[m] = e[m] * e[m] / inv[m] if inv[m] > zero else zero
+
+
 # ---------------------------------------------------------------------------- column steps
 
 
@@ -409,6 +441,38 @@ def _pass_rows(z, target, linear, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reducti
         stats[ch, 1] += wres
 
 
+@njit(cache=True, parallel=True)
+def _transmittance_rows(z, linear, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reduction, taylor,
+                        weighted, base, zt, zt_curv, bits, stats):
+    """The fused transmittance work of view column ``j``, per ray row: ``q = P alpha`` (from
+    ``z``), ``e = exp(−q)``, ``stats[ch, 0] += Σ (e − linear)²``, and ``w · (e − linear) · e``
+    spread onto ``zt[ch]`` (``w = 1/r`` if ``weighted``, else 1). ``zt_curv`` not ``None``:
+    ``w · e² · r`` spread onto ``zt_curv[ch]`` too (:func:`_curvature_rows`)."""
+    chunks = zt.shape[0]
+    u_count, _v, s_count, t_count, chans = linear.shape
+    size = t_count * chans
+    for ch in prange(chunks):
+        q = np.empty(size, dtype=z.dtype)
+        e = np.empty(size, dtype=z.dtype)
+        inv = np.zeros(size, dtype=z.dtype)
+        rsum = np.empty(t_count, dtype=z.dtype)
+        ay = np.full(z.shape[0], -1.0, dtype=z.dtype)
+        sse = 0.0
+        for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
+            for i in range(u_count):
+                _combine_rows(z, i, k, r_i0, r_i1, r_w0, r_w1, q)
+                exp_neg(q, reduction, taylor, e, bits[ch])
+                if weighted or zt_curv is not None:
+                    _inverse_row_sums(i, k, j, r_w0, r_w1, c_w0, c_w1, ay, rsum, inv)
+                if zt_curv is not None:
+                    _curvature_rows(e, inv, weighted, q)
+                    _spread_rows(q, i, k, r_i0, r_i1, r_w0, r_w1, zt_curv[ch], base[ch])
+                sse += _transmittance_residual(e, linear[i, j, k].reshape(size), inv, weighted,
+                                               q)
+                _spread_rows(q, i, k, r_i0, r_i1, r_w0, r_w1, zt[ch], base[ch])
+        stats[ch, 0] += sse
+
+
 # ---------------------------------------------------------------------------- kernels
 
 
@@ -457,6 +521,35 @@ def sart_pass_kernel(alpha, target, linear, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, 
         _pass_rows(z, target, linear, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reduction, taylor,
                    log_bits, series, amax, base, zt, bits, stats)
         _scatter_view(zt, j, c_i0, c_i1, c_w0, c_w1, base, stop, g)
+
+
+@njit(cache=True)
+def transmittance_pass_kernel(alpha, linear, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1,
+                              base, stop, reduction, taylor, weighted, z, zt, zt_curv, bits, g,
+                              h, stats):
+    """One fused pass of the transmittance-domain gradient over all rays.
+
+    For the absorbance ``alpha`` computes ``q = P alpha`` ray by ray, ``e = exp(−q)``, the
+    squared error ``Σ (e − linear)²`` (into ``stats[:, 0]``, per chunk) and the back
+    projection ``g = Pᵀ [w ⊙ (e − linear) ⊙ e]`` — minus the gradient of
+    ``½ Σ w (exp(−P alpha) − linear)²`` — with ``w = 1/r`` per ray if ``weighted`` (as SART
+    weights), else 1. ``h`` not ``None`` (with its scratch ``zt_curv``, shaped like ``zt``):
+    also ``h = Pᵀ [w ⊙ e² ⊙ r]``, the diagonal majorizer of the Gauss–Newton matrix
+    ``Pᵀ W E² P``. Scratch and constants as in :func:`sart_pass_kernel`.
+    """
+    g[:] = 0
+    zt[:] = 0
+    stats[:] = 0
+    if h is not None:
+        h[:] = 0
+        zt_curv[:] = 0
+    for j in range(linear.shape[1]):
+        _resample_view(alpha, j, c_i0, c_i1, c_w0, c_w1, base, stop, z)
+        _transmittance_rows(z, linear, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reduction, taylor,
+                            weighted, base, zt, zt_curv, bits, stats)
+        _scatter_view(zt, j, c_i0, c_i1, c_w0, c_w1, base, stop, g)
+        if h is not None:
+            _scatter_view(zt_curv, j, c_i0, c_i1, c_w0, c_w1, base, stop, h)
 
 
 def default_chunks() -> int:

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from optimize.metrics import psnr_from_mse
-from optimize.projector import PassResult, Projector, log_target
+from optimize.projector import PassResult, Projector, TransmittancePass, log_target
 from optimize.solvers.base import Recorder, SolveResult
 from optimize.validation import require_finite_array
 
@@ -64,6 +64,15 @@ class Problem:
         """One pass of :meth:`Projector.residual_backprojection` for this problem's target
         (derived ray by ray unless :attr:`target` has been built)."""
         return self.projector.residual_backprojection(alpha, self._target, self.linear)
+
+    def transmittance_backprojection(self, alpha: np.ndarray, *, weighted: bool = False,
+                                     curvature: bool = False) -> TransmittancePass:
+        """One pass of :meth:`Projector.transmittance_backprojection` against this problem's
+        light field: ``Pᵀ [w ⊙ (e − L) ⊙ e]`` (minus the gradient of the displayed error
+        ``½ Σ w (exp(−P alpha) − L)²``), its squared error, and, if ``curvature``, the
+        Gauss–Newton diagonal majorizer ``Pᵀ [w ⊙ e² ⊙ r]``."""
+        return self.projector.transmittance_backprojection(alpha, self.linear, weighted=weighted,
+                                                           curvature=curvature)
 
     @property
     def channels(self) -> int:

@@ -46,6 +46,27 @@ class PassResult:
     weighted_residual: float
 
 
+@dataclass(frozen=True)
+class TransmittancePass:
+    """Outcome of one transmittance-domain pass (see :meth:`Projector.transmittance_backprojection`).
+
+    Attributes
+    ----------
+    backprojection
+        ``Pᵀ [w ⊙ (e − linear) ⊙ e]`` with ``e = exp(−P alpha)``, shape ``(N, H, W, C)``: minus
+        the gradient of ``½ Σ w (e − linear)²``.
+    squared_error
+        ``Σ (e − linear)²`` over all rays and channels (float64, unweighted).
+    curvature
+        ``Pᵀ [w ⊙ e² ⊙ r]`` (``r`` the row sums), the diagonal majorizer of the Gauss–Newton
+        matrix ``Pᵀ W E² P``, shape ``(N, H, W, C)``; ``None`` unless asked for.
+    """
+
+    backprojection: np.ndarray
+    squared_error: float
+    curvature: np.ndarray | None = None
+
+
 class Projector(ABC):
     """Interface of the propagation matrix; see the module docstring."""
 
@@ -169,6 +190,37 @@ class Projector(ABC):
         wres = float(np.sum(np.where(hit, d * d / safe, 0.0)))
         return PassResult(self.adjoint(weighted.astype(self.dtype)), sq, wres)
 
+    def transmittance_backprojection(self, alpha: np.ndarray, linear: np.ndarray, *,
+                                     weighted: bool = False,
+                                     curvature: bool = False) -> TransmittancePass:
+        """One transmittance-domain pass: ``Pᵀ [w ⊙ (e − linear) ⊙ e]``, ``e = exp(−P alpha)``,
+        and the squared error (see :class:`TransmittancePass`).
+
+        ``weighted`` sets the per-ray weight ``w = 1/r`` (``r`` the row sum, as SART weights;
+        0 for rays that cross no layer), else ``w = 1``. ``curvature`` also returns the
+        Gauss–Newton diagonal majorizer ``Pᵀ [w ⊙ e² ⊙ r]`` (one more back projection). This
+        generic version runs a forward and one or two adjoint projections; the matrix-free
+        projector fuses them into one pass.
+        """
+        lin = self._check_rays(linear, "light field")
+        q = self.forward(alpha)
+        if lin.shape[4] != q.shape[4]:
+            raise ValueError("alpha and light field must have the same channels")
+        e = np.exp(-q.astype(np.float64))
+        d = e - lin
+        sq = float(np.sum(d * d))
+        rs = self.row_sums()[..., None].astype(np.float64)
+        if weighted:
+            w = np.divide(1.0, rs, out=np.zeros_like(rs), where=rs > 0)
+            d *= w
+        back = self.adjoint((d * e).astype(self.dtype))
+        curv = None
+        if curvature:
+            e *= e
+            e *= (rs * w) if weighted else rs
+            curv = self.adjoint(e.astype(self.dtype))
+        return TransmittancePass(back, sq, curv)
+
     def as_linear_operator(self) -> LinearOperator:
         """Single-channel ``P`` as a ``scipy.sparse.linalg.LinearOperator`` (vectors in, out)."""
         n_rays, n_unknowns = self.shape
@@ -233,6 +285,9 @@ def warm_up_kernels(dtype: type = np.float32) -> None:
         proj.adjoint(rays)
         proj.residual_backprojection(alpha, rays, rays)
         proj.residual_backprojection(alpha, None, rays)
+        for weighted in (False, True):
+            proj.transmittance_backprojection(alpha, rays, weighted=weighted)
+            proj.transmittance_backprojection(alpha, rays, weighted=weighted, curvature=True)
 
 
 class MatrixFreeProjector(Projector):
@@ -314,6 +369,26 @@ class MatrixFreeProjector(Projector):
                                  *self._exp, *self._log, self.dtype.type(self.display.max_absorbance),
                                  self._views(chans), self._spread(chans), bits, out, stats)
         return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
+
+    def transmittance_backprojection(self, alpha: np.ndarray, linear: np.ndarray, *,
+                                     weighted: bool = False,
+                                     curvature: bool = False) -> TransmittancePass:
+        a = self._check_layers(alpha)
+        lin = self._check_rays(linear, "light field")
+        chans = a.shape[3]
+        if lin.shape[4] != chans:
+            raise ValueError("alpha and light field must have the same channels")
+        bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
+                            np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
+        out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
+        curv = np.empty_like(out) if curvature else None
+        spread = self._spread(chans)
+        spread_curv = self._buffer("zt_curv", spread.shape) if curvature else None
+        stats = np.zeros((self.chunks, 1), dtype=np.float64)
+        kernels.transmittance_pass_kernel(a, lin, *self._rows, *self._cols, *self._chunk_rows,
+                                          *self._exp, bool(weighted), self._views(chans), spread,
+                                          spread_curv, bits, out, curv, stats)
+        return TransmittancePass(out, float(stats[:, 0].sum()), curv)
 
 
 class ExplicitProjector(Projector):

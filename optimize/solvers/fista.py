@@ -37,12 +37,14 @@ from optimize.solvers.base import (
 @njit(cache=True, parallel=True, fastmath=True)
 def _gradient_step(y, step, g, x, amax, x_new, diff):
     """``x_new = clamp(y + step·g, 0, amax)``, ``diff = x_new − x``; returns
-    ``⟨y − x_new, diff⟩`` (the restart test). Flat ``(P, C)`` views, ``step`` is ``(P, 1)``."""
+    ``⟨y − x_new, diff⟩`` (the restart test). Flat ``(P, C)`` views; ``step`` is ``(P, 1)``
+    (one step per layer pixel) or ``(P, C)`` (one per pixel and channel)."""
     zero = y.dtype.type(0)
     test = 0.0
+    per_channel = step.shape[1] > 1
     for p in prange(y.shape[0]):
-        s = step[p, 0]
         for c in range(y.shape[1]):
+            s = step[p, c] if per_channel else step[p, 0]
             v = min(max(y[p, c] + s * g[p, c], zero), amax)
             d = v - x[p, c]
             x_new[p, c] = v
@@ -63,7 +65,7 @@ def _extrapolate(x_new, diff, beta, amax, y):
 _WARMED: set[np.dtype] = set()
 
 
-def _warm_up(dtype: np.dtype) -> None:
+def warm_up_updates(dtype: np.dtype) -> None:
     """Compile the update kernels for ``dtype`` before the solve's clock starts."""
     if dtype in _WARMED:
         return
@@ -124,7 +126,7 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
     def flat(a: np.ndarray) -> np.ndarray:
         return a.reshape(-1, chans)
 
-    _warm_up(np.dtype(proj.dtype))
+    warm_up_updates(np.dtype(proj.dtype))
     rec = Recorder(rules, callback)
     weighted: list[float] = []
     restarts: list[int] = []

@@ -73,9 +73,10 @@ SOLVERS: dict[str, SolverSpec] = {
                    (0.0, 2.0, False), ("subsets", "ordering", "seed", "decay")),
         SolverSpec("fista", fista, "accelerated projected gradient (FISTA, restart) on "
                    "SART's weighted problem", (0.0, 1.0, True), ("restart",)),
-        SolverSpec("transmittance", transmittance_solver, "L-BFGS-B on the displayed error "
-                   "‖exp(−Pα) − L‖², warm-started by SART", (0.0, 2.0, False),
-                   ("warm_start", "memory")),
+        SolverSpec("transmittance", transmittance_solver, "the displayed error "
+                   "‖exp(−Pα) − L‖²: Gauss–Newton-preconditioned FISTA after a few log-domain "
+                   "FISTA iterations (or method lbfgsb: L-BFGS-B after SART)", (0.0, 2.0, False),
+                   ("warm_start", "method", "memory")),
         SolverSpec("lsq", lsq, "scipy lsq_linear (trust-region reflective), small problems "
                    "only", None, ("tol", "max_unknowns")),
     )

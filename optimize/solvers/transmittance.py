@@ -5,12 +5,30 @@ weights dark and bright rays alike; the viewer sees ``exp(−P alpha)``. This so
 
 ``g(alpha) = ½ ‖exp(−P alpha) − L‖²``  subject to  ``0 ≤ alpha ≤ −log t_min``,
 
-whose gradient is ``∇g = −Pᵀ[(e − L) ⊙ e]`` with ``e = exp(−P alpha)`` (a forward and an
-adjoint projection per evaluation). It runs scipy's L-BFGS-B (bounded limited-memory BFGS)
-on the variables ``x = alpha / d`` with ``d = √(1 / column sums)``, the square root of SART's
-preconditioner, so that pixels crossed by many rays and by few have comparable curvature;
-layer pixels no ray reaches are fixed at 0. ``g`` is not convex, so it starts from a few SART
-iterations (which are part of the history and of the time).
+whose gradient is ``∇g = −Pᵀ[(e − L) ⊙ e]`` with ``e = exp(−P alpha)``. ``g`` is not convex,
+so both methods start from a few iterations of a log-domain solver (part of the history and
+of the time). Layer pixels no ray reaches are fixed at 0.
+
+``method="fista"`` (default, fast)
+    After ``warm_start`` iterations of log-domain FISTA, accelerated projected gradient
+    (FISTA with gradient and function restart) on ``g`` in the projector's dtype, one fused
+    pass per iteration (:meth:`~optimize.problem.Problem.transmittance_backprojection`). It is
+    preconditioned by the Gauss–Newton majorizer: ``Pᵀ E² P ≼ D = diag(Pᵀ [e² ⊙ r])`` (``r``
+    the row sums; ``P ≥ 0``), the transmittance analogue of SART's ``diag(Pᵀ R P 1)``, so the
+    step is ``s / D`` per layer pixel and channel. ``D`` carries the factor ``e²`` — a pixel
+    seen only through dark rays gets a large step, its gradient being small by the same
+    factor; ``D`` is floored at ``10⁻³ ×`` the pixel's column sum. It is computed once, in
+    the first pass after the warm start (from that iterate's ``e``). A rise of ``g``
+    restarts the momentum; a second rise within two iterations halves ``s`` and recomputes
+    ``D`` at the current iterate (the steps overshoot). The warm start
+    matters because ``D`` is built from its ``e``: measured on the built-in 9×9 × 128² scenes,
+    switching after 3–5 log-domain iterations gave the highest PSNR for 40–60 iterations in
+    all (switching after 10/15/20 lost 0.01/0.02/0.03 dB at 50 iterations, after 0 the
+    majorizer built from clear layers is far too large and it lost 0.2 dB).
+``method="lbfgsb"``
+    scipy's L-BFGS-B (float64, a forward and an adjoint projection per evaluation) on the
+    variables ``x = alpha / d`` with ``d = √(1 / column sums)``, after ``warm_start`` SART
+    iterations. Slower per iteration; kept for small problems and as a reference.
 """
 
 from __future__ import annotations
@@ -29,11 +47,26 @@ from optimize.solvers.base import (
     initial_absorbance,
     relative_change,
 )
+from optimize.solvers.fista import _extrapolate, _gradient_step, fista, warm_up_updates
 from optimize.solvers.sart import sart, validate_relaxation
 from optimize.validation import require_int_at_least
 
-#: SART iterations before L-BFGS-B takes over (default).
+#: Log-domain iterations (FISTA, or SART for L-BFGS-B) before the transmittance stage (default).
 DEFAULT_WARM_START = 5
+
+#: The methods of :func:`transmittance_solver`.
+METHODS = ("fista", "lbfgsb")
+
+#: Relative rise of the displayed error that counts as an increase (function restart); below
+#: it, float32 rounding of the error sum could restart the momentum near convergence.
+INCREASE_TOLERANCE = 1e-5
+
+#: A rise of the error within this many iterations of the previous one halves the step: the
+#: momentum had no time to build up, so the steps themselves overshoot.
+OSCILLATION_WINDOW = 2
+
+#: Floor of the Gauss–Newton majorizer ``D``, relative to the pixel's column sum.
+CURVATURE_FLOOR = 1e-3
 
 
 class _Objective:
@@ -69,42 +102,181 @@ class _Objective:
 def transmittance_solver(problem: Problem, *, rules: StopRules | None = None,
                          relaxation: float = 1.0, initial: np.ndarray | None = None,
                          callback: Callback | None = None, warm_start: int = DEFAULT_WARM_START,
-                         memory: int = 10) -> SolveResult:
-    """Minimise the displayed error ``½ ‖exp(−P alpha) − L‖²`` under the bounds (L-BFGS-B).
+                         method: str = "fista", memory: int = 10) -> SolveResult:
+    """Minimise the displayed error ``½ ‖exp(−P alpha) − L‖²`` under the bounds.
 
     Parameters
     ----------
     problem
         From :func:`optimize.problem.prepare_problem`.
     rules
-        Stopping rules (default: 50 iterations, counting the SART warm start).
+        Stopping rules (default: 50 iterations, counting the warm start). The relative change
+        is that of the returned iterate, also during the warm start.
     relaxation
-        λ in (0, 2) of the SART warm start.
+        In (0, 2). ``method="fista"``: the step ``s`` relative to the Gauss–Newton majorizer
+        (default 1; above ~1.3 it can oscillate and is then halved). ``method="lbfgsb"``:
+        λ of the SART warm start.
     initial
         Starting absorbance ``(N, H, W, C)`` (before the warm start); default all zero.
     callback
         Called with a :class:`~optimize.solvers.base.Step` after every iteration (and for
         iteration 0); returning ``True`` stops the solve.
     warm_start
-        SART iterations before L-BFGS-B (≥ 0).
+        Log-domain iterations first (≥ 0): FISTA (``"fista"``) or SART (``"lbfgsb"``).
+    method
+        ``"fista"`` (default) or ``"lbfgsb"``, see the module docstring.
     memory
-        L-BFGS memory (corrections kept, ≥ 1).
+        L-BFGS memory (corrections kept, ≥ 1; ``"lbfgsb"`` only).
 
     Returns
     -------
     SolveResult
-        ``info["evaluations"]``: objective evaluations of L-BFGS-B (each a forward and an
-        adjoint projection); ``info["warm_start"]``: SART iterations run first;
-        ``info["message"]``: scipy's message when L-BFGS-B stopped by itself.
+        ``info["warm_start"]``: log-domain iterations run first. ``"fista"``:
+        ``info["restarts"]`` (iterations at which the momentum restarted),
+        ``info["step_reductions"]`` (iterations at which ``s`` was halved), ``info["step"]``
+        (the final ``s``). ``"lbfgsb"``: ``info["evaluations"]`` (objective evaluations, each
+        a forward and an adjoint projection) and ``info["message"]`` (scipy's, when L-BFGS-B
+        stopped by itself).
     """
+    if method not in METHODS:
+        raise ValueError(f"transmittance method must be one of {', '.join(METHODS)}, "
+                         f"got {method!r}")
+    if method == "fista":
+        return _fista_method(problem, rules=rules, relaxation=relaxation, initial=initial,
+                             callback=callback, warm_start=warm_start)
+    return _lbfgsb_method(problem, rules=rules, relaxation=relaxation, initial=initial,
+                          callback=callback, warm_start=warm_start, memory=memory)
+
+
+def _warm_recorder(rec: Recorder, track: bool) -> tuple[Callback, dict]:
+    """A callback that records the warm start's steps in ``rec`` (with the relative change
+    of its iterates when ``track``); ``state["stopped"]`` tells whether ``rec`` said stop."""
+    state: dict = {"stopped": False, "previous": None}
+
+    def on_step(step) -> bool | None:
+        change = None
+        if track:
+            if state["previous"] is not None:
+                change = relative_change(step.alpha, state["previous"])
+            state["previous"] = step.alpha.copy()
+        seconds = rec.elapsed() if step.iteration > 0 else 0.0
+        if rec.record(step.iteration, seconds, step.rmse, step.psnr_db, step.alpha, change):
+            state["stopped"] = True
+            return True
+        return None
+
+    return on_step, state
+
+
+def _fista_method(problem: Problem, *, rules: StopRules | None, relaxation: float,
+                  initial: np.ndarray | None, callback: Callback | None,
+                  warm_start: int) -> SolveResult:
+    """``method="fista"``: log-domain FISTA warm start, then Gauss–Newton-preconditioned FISTA
+    on the displayed error (see the module docstring)."""
+    s = validate_relaxation(relaxation)
+    require_int_at_least("warm_start", warm_start, 0)
+    rules = rules or StopRules()
+    proj = problem.projector
+    dtype = np.dtype(proj.dtype)
+    alpha0 = initial_absorbance(problem, initial)
+    warm_up_updates(dtype)
+    rec = Recorder(rules, callback)
+    track = rules.tolerance is not None
+    solver_desc = {"name": "transmittance", "method": "fista", "warm_start": warm_start,
+                   "step": s}
+
+    # 1. log-domain FISTA, recorded as this solver's first iterations
+    on_step, warm_state = _warm_recorder(rec, track)
+    warm = fista(problem, rules=StopRules(iterations=warm_start), initial=alpha0,
+                 callback=on_step)
+    done = warm.final.iteration
+    reached = problem.inverse_column_sums > 0  # (N, H, W, 1)
+    x = np.where(reached, warm.absorbance, 0).astype(dtype)
+    if warm_state["stopped"]:
+        return problem.result(x, rec, solver_desc, warm_start=done, restarts=[],
+                              step_reductions=[], step=s)
+
+    # 2. FISTA on the displayed error, step s / D
+    chans = x.shape[3]
+    amax = dtype.type(problem.max_absorbance)
+    column_sums = np.divide(1.0, problem.inverse_column_sums,
+                            out=np.zeros(problem.inverse_column_sums.shape, dtype=np.float64),
+                            where=reached)
+    floor = (CURVATURE_FLOOR * column_sums).astype(dtype)
+
+    def steps_from(curvature: np.ndarray, size: float) -> np.ndarray:
+        d = np.maximum(curvature, floor)
+        out = np.zeros(curvature.shape, dtype=dtype)
+        np.divide(dtype.type(size), d, out=out, where=np.broadcast_to(reached, d.shape))
+        return out.reshape(-1, chans)
+
+    def flat(a: np.ndarray) -> np.ndarray:
+        return a.reshape(-1, chans)
+
+    y = x.copy()
+    x_new = np.empty_like(x)
+    diff = np.empty_like(x)
+    previous_y = np.empty_like(x) if track else None
+    tp = problem.transmittance_backprojection(y, curvature=True)
+    step = steps_from(tp.curvature, s)
+    restarts: list[int] = []
+    reductions: list[int] = []
+    t = 1.0
+    refresh = False
+    last_rise = -OSCILLATION_WINDOW - 1  # iteration of the last rise of the error
+    previous_error = tp.squared_error
+    iteration = done
+    while True:
+        test = _gradient_step(flat(y), step, flat(tp.backprojection), flat(x), amax,
+                              flat(x_new), flat(diff))
+        if test > 0.0:  # gradient restart: the step opposes the momentum
+            t = 1.0
+            if not restarts or restarts[-1] != iteration:
+                restarts.append(iteration)
+        t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+        beta = (t - 1.0) / t_next
+        t = t_next
+        if track:
+            np.copyto(previous_y, y)
+        _extrapolate(flat(x_new), flat(diff), dtype.type(beta), amax, flat(y))
+        x, x_new = x_new, x
+        iteration += 1
+        seconds = rec.elapsed()
+        change = relative_change(y, previous_y, scratch=previous_y) if track else None
+        tp = problem.transmittance_backprojection(y, curvature=refresh)
+        if refresh:  # the majorizer at the current iterate, for the reduced step
+            step = steps_from(tp.curvature, s)
+            refresh = False
+        rmse, psnr_db = problem.error(tp.squared_error)
+        if rec.record(iteration, seconds, rmse, psnr_db, y, change):
+            break
+        if tp.squared_error > previous_error * (1.0 + INCREASE_TOLERANCE):
+            # function restart: the error went up, the next step is a plain one
+            t = 1.0
+            restarts.append(iteration)
+            if iteration - last_rise <= OSCILLATION_WINDOW:  # rising again: the step is too long
+                s *= 0.5
+                step *= dtype.type(0.5)
+                reductions.append(iteration)
+                refresh = True
+            last_rise = iteration
+        previous_error = tp.squared_error
+    return problem.result(y, rec, solver_desc, warm_start=done, restarts=restarts,
+                          step_reductions=reductions, step=s)
+
+
+def _lbfgsb_method(problem: Problem, *, rules: StopRules | None, relaxation: float,
+                   initial: np.ndarray | None, callback: Callback | None, warm_start: int,
+                   memory: int) -> SolveResult:
+    """``method="lbfgsb"``: SART warm start, then scipy's L-BFGS-B on scaled variables."""
     lam = validate_relaxation(relaxation)
     require_int_at_least("warm_start", warm_start, 0)
     require_int_at_least("memory", memory, 1)
     rules = rules or StopRules()
     alpha0 = initial_absorbance(problem, initial)
     rec = Recorder(rules, callback)
-    solver_desc = {"name": "transmittance", "warm_start": warm_start, "relaxation": lam,
-                   "memory": memory}
+    solver_desc = {"name": "transmittance", "method": "lbfgsb", "warm_start": warm_start,
+                   "relaxation": lam, "memory": memory}
     info: dict = {}
 
     # 1. the SART warm start, recorded as this solver's first iterations
