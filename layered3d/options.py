@@ -184,7 +184,7 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
                    help="os-sart: subset ordering (default angular-distance)")
     g.add_argument("--warm-start", type=int, metavar="N",
                    help="transmittance: log-domain iterations first (FISTA, or SART before "
-                        "L-BFGS-B; default 5)")
+                        "L-BFGS-B; default 3)")
     g.add_argument("--transmittance-method", choices=("fista", "lbfgsb"),
                    help="transmittance: Gauss–Newton-preconditioned FISTA (default) or scipy "
                         "L-BFGS-B")

@@ -20,11 +20,15 @@ of the time). Layer pixels no ray reaches are fixed at 0.
     factor; ``D`` is floored at ``10⁻³ ×`` the pixel's column sum. It is computed once, in
     the first pass after the warm start (from that iterate's ``e``). A rise of ``g``
     restarts the momentum; a second rise within two iterations halves ``s`` and recomputes
-    ``D`` at the current iterate (the steps overshoot). The warm start
-    matters because ``D`` is built from its ``e``: measured on the built-in 9×9 × 128² scenes,
-    switching after 3–5 log-domain iterations gave the highest PSNR for 40–60 iterations in
-    all (switching after 10/15/20 lost 0.01/0.02/0.03 dB at 50 iterations, after 0 the
-    majorizer built from clear layers is far too large and it lost 0.2 dB).
+    ``D`` at the current iterate (the steps overshoot).
+
+    The warm start matters because ``D`` is built from its ``e``. Measured (PSNR after a fixed number of
+    iterations in all, built-in perspective and oblique RGB scenes, 9×9 views at 128² and
+    256²): switching after 3 log-domain iterations was best at 40–70 iterations in all four
+    cases; after 5 or 8 it lost 0.003–0.01 and 0.01–0.02 dB at 50, after 10/15/20 0.01/0.02/
+    0.03 dB, and switching at once (``D`` from clear layers, far too large) 0.2 dB. The step
+    ``s = 1`` never restarted there; ``s = 1.3`` restarted every 10–15 iterations and ended
+    0.03 dB lower.
 ``method="lbfgsb"``
     scipy's L-BFGS-B (float64, a forward and an adjoint projection per evaluation) on the
     variables ``x = alpha / d`` with ``d = √(1 / column sums)``, after ``warm_start`` SART
@@ -51,8 +55,9 @@ from optimize.solvers.fista import _extrapolate, _gradient_step, fista, warm_up_
 from optimize.solvers.sart import sart, validate_relaxation
 from optimize.validation import require_int_at_least
 
-#: Log-domain iterations (FISTA, or SART for L-BFGS-B) before the transmittance stage (default).
-DEFAULT_WARM_START = 5
+#: Log-domain iterations (FISTA, or SART for L-BFGS-B) before the transmittance stage (default;
+#: see the module docstring for the measurements behind it).
+DEFAULT_WARM_START = 3
 
 #: The methods of :func:`transmittance_solver`.
 METHODS = ("fista", "lbfgsb")
