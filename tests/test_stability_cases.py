@@ -184,7 +184,7 @@ def test_float32_and_float64_agree(name):
     assert abs(r32.final.psnr_db - r64.final.psnr_db) <= 0.05
 
 
-@pytest.mark.parametrize("name", ["sart", "os-sart", "fista"])
+@pytest.mark.parametrize("name", ["sart", "os-sart", "fista", "transmittance"])
 def test_2000_iterations_without_drift(name):
     d = small_display(layers=2, rows=6, cols=8)
     _p, problem = _problem(d, views=(2, 2))
