@@ -15,7 +15,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from optimize.kernels import _scatter_columns, _squared_error, _weighted_residual, exp_neg, log_target
+from optimize.kernels import (
+    _curvature_rows,
+    _scatter_columns,
+    _squared_error,
+    _transmittance_residual,
+    _weighted_residual,
+    exp_neg,
+    log_target,
+)
 
 
 @njit(cache=True, nogil=True, fastmath=True)
@@ -111,3 +119,35 @@ def sart_pass_rows_kernel(alpha, target, linear, rho, c_i0, c_i1, c_w0, c_w1, in
         stats[k, 0] = sse
         stats[k, 1] = wres
 
+
+
+@njit(cache=True, parallel=True)
+def transmittance_pass_rows_kernel(alpha, linear, rho, c_i0, c_i1, c_w0, c_w1, inv_rows, reduction,
+                                   taylor, weighted, bits_dtype, g, h, stats):
+    """One fused transmittance-domain pass (as :func:`optimize.kernels.transmittance_pass_kernel`),
+    row by row: ``g = Pᵀ [w ⊙ (e − linear) ⊙ e]``, ``stats[k, 0] = Σ (e − linear)²`` of image
+    row ``k``, and with ``h`` not ``None`` also ``h = Pᵀ [w ⊙ e² ⊙ r]``; ``w = 1/r`` if
+    ``weighted``, else 1. ``inv_rows`` and ``bits_dtype`` as in :func:`sart_pass_rows_kernel`.
+    """
+    g[:] = 0
+    if h is not None:
+        h[:] = 0
+    v_count, s_count, t_count, chans = linear.shape[1], linear.shape[2], linear.shape[3], linear.shape[4]
+    size = t_count * chans
+    for k in prange(s_count):
+        q = np.empty((t_count, chans), dtype=g.dtype)
+        qf = q.reshape(size)
+        e = np.empty(size, dtype=g.dtype)
+        bits = np.empty(size, dtype=bits_dtype.dtype)
+        sse = 0.0
+        y = rho[k]
+        for j in range(v_count):
+            _gather_row(alpha, y, j, c_i0, c_i1, c_w0, c_w1, q)
+            exp_neg(qf, reduction, taylor, e, bits)
+            inv = inv_rows[j]
+            if h is not None:
+                _curvature_rows(e, inv, weighted, qf)
+                _scatter_row(q, y, j, c_i0, c_i1, c_w0, c_w1, h)
+            sse += _transmittance_residual(e, linear[0, j, k].reshape(size), inv, weighted, qf)
+            _scatter_row(q, y, j, c_i0, c_i1, c_w0, c_w1, g)
+        stats[k, 0] = sse

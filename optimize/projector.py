@@ -115,7 +115,8 @@ class Projector(ABC):
 
     def _check_pass(self, alpha: np.ndarray, target: np.ndarray | None,
                     linear: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
-        """Checked ``(alpha, target, linear)`` of a fused pass: shapes, one channel count."""
+        """Checked ``(alpha, target, linear)`` of a fused pass: shapes, one channel count
+        (``target`` may be ``None``)."""
         a = self._check_layers(alpha)
         t = None if target is None else self._check_rays(target, "target")
         lin = self._check_rays(linear, "light field")
@@ -392,11 +393,8 @@ class MatrixFreeProjector(Projector):
     def transmittance_backprojection(self, alpha: np.ndarray, linear: np.ndarray, *,
                                      weighted: bool = False,
                                      curvature: bool = False) -> TransmittancePass:
-        a = self._check_layers(alpha)
-        lin = self._check_rays(linear, "light field")
+        a, _, lin = self._check_pass(alpha, None, linear)
         chans = a.shape[3]
-        if lin.shape[4] != chans:
-            raise ValueError("alpha and light field must have the same channels")
         bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
                             np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
         out = np.empty((*self.layer_shape, chans), dtype=self.dtype)

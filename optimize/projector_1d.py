@@ -15,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from optimize import kernels, kernels_1d
-from optimize.projector import PassResult, Projector, warm_up
+from optimize.projector import PassResult, Projector, TransmittancePass, warm_up
 from optimize.rays import AxisTables, RayLayout
 
 #: Weights at most this far from 0 or 1 count as 0 or 1 in :func:`decoupled_rows` (float32
@@ -133,3 +133,16 @@ class RowwiseProjector(Projector):
                                          *self._log, self.dtype.type(self.display.max_absorbance),
                                          self._bits, out, stats)
         return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
+
+    def transmittance_backprojection(self, alpha: np.ndarray, linear: np.ndarray, *,
+                                     weighted: bool = False,
+                                     curvature: bool = False) -> TransmittancePass:
+        a, _, lin = self._check_pass(alpha, None, linear)
+        chans = a.shape[3]
+        out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
+        curv = np.empty_like(out) if curvature else None
+        stats = np.zeros((self.ray_shape[2], 1), dtype=np.float64)
+        kernels_1d.transmittance_pass_rows_kernel(a, lin, self._rho, *self._cols,
+                                                  self._inverse_rows(chans), *self._exp, bool(weighted),
+                                                  self._bits, out, curv, stats)
+        return TransmittancePass(out, float(stats[:, 0].sum()), curv)

@@ -42,6 +42,15 @@ def test_row_kernels_equal_the_explicit_matrix_and_are_adjoint(interpolation, ch
         np.testing.assert_allclose(fused.backprojection, generic.backprojection, atol=1e-5)
         assert fused.squared_error == pytest.approx(generic.squared_error, rel=1e-5)
         assert fused.weighted_residual == pytest.approx(generic.weighted_residual, rel=1e-5)
+    for weighted in (False, True):
+        fused = row.transmittance_backprojection(a, y, weighted=weighted, curvature=True)
+        generic = exp.transmittance_backprojection(a, y, weighted=weighted, curvature=True)
+        np.testing.assert_allclose(fused.backprojection, generic.backprojection, atol=1e-5)
+        np.testing.assert_allclose(fused.curvature, generic.curvature, atol=1e-5)
+        assert fused.squared_error == pytest.approx(generic.squared_error, rel=1e-5)
+        plain = row.transmittance_backprojection(a, y, weighted=weighted)
+        assert plain.curvature is None
+        np.testing.assert_allclose(plain.backprojection, fused.backprojection, atol=1e-6)
 
 
 def test_rows_that_couple_take_the_2d_kernels():
@@ -70,7 +79,7 @@ def test_restricting_views_keeps_the_row_kernels(rng):
     np.testing.assert_allclose(sub.forward(a)[0], proj.forward(a)[0, [1, 3]], atol=1e-6)
 
 
-@pytest.mark.parametrize("solver", ["sart", "fista", "os-sart"])
+@pytest.mark.parametrize("solver", ["sart", "fista", "os-sart", "transmittance"])
 def test_every_solver_gives_the_2d_result_on_the_row_kernels(solver, rng):
     d = _display(rows=12, cols=16, layers=3)
     geo = ObliqueGeometry(0.0, 12.0)
