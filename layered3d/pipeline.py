@@ -224,7 +224,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
                        for n in range(display.layers)])
     # the simulated views show what the stack shows: the exact trace through a refracting stack
     exact_views = display.refracting and proj.model != "exact"
-    out_proj = proj if (settings.projector == "matrix-free" or plan.grid is not None) and \
+    out_proj = proj if (settings.projector != "explicit" or plan.grid is not None) and \
         not exact_views else build_projector(lf, display, replace(settings, projector="matrix-free"),
                                              printer, "exact" if display.refracting else None)
     view_rmse, view_psnr = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,

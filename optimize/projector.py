@@ -47,6 +47,27 @@ class PassResult:
     weighted_residual: float
 
 
+@dataclass(frozen=True)
+class TransmittancePass:
+    """Outcome of one transmittance-domain pass (see :meth:`Projector.transmittance_backprojection`).
+
+    Attributes
+    ----------
+    backprojection
+        ``Pᵀ [w ⊙ (e − linear) ⊙ e]`` with ``e = exp(−P alpha)``, shape ``(N, H, W, C)``: minus
+        the gradient of ``½ Σ w (e − linear)²``.
+    squared_error
+        ``Σ (e − linear)²`` over all rays and channels (float64, unweighted).
+    curvature
+        ``Pᵀ [w ⊙ e² ⊙ r]`` (``r`` the row sums), the diagonal majorizer of the Gauss–Newton
+        matrix ``Pᵀ W E² P``, shape ``(N, H, W, C)``; ``None`` unless asked for.
+    """
+
+    backprojection: np.ndarray
+    squared_error: float
+    curvature: np.ndarray | None = None
+
+
 class Projector(ABC):
     """Interface of the propagation matrix; see the module docstring."""
 
@@ -95,6 +116,18 @@ class Projector(ABC):
         if r.ndim != 5 or r.shape[:4] != self.ray_shape:
             raise ValueError(f"{name} must have shape {(*self.ray_shape, 'C')}, got {r.shape}")
         return np.ascontiguousarray(r, dtype=self.dtype)
+
+    def _check_pass(self, alpha: np.ndarray, target: np.ndarray | None,
+                    linear: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """Checked ``(alpha, target, linear)`` of a fused pass: shapes, one channel count
+        (``target`` may be ``None``)."""
+        a = self._check_layers(alpha)
+        t = None if target is None else self._check_rays(target, "target")
+        lin = self._check_rays(linear, "light field")
+        chans = a.shape[3]
+        if (t is not None and t.shape[4] != chans) or lin.shape[4] != chans:
+            raise ValueError("alpha, target and light field must have the same channels")
+        return a, t, lin
 
     # ------------------------------------------------------------------ operator
     @abstractmethod
@@ -173,6 +206,37 @@ class Projector(ABC):
         wres = float(np.sum(np.where(hit, d * d / safe, 0.0)))
         return PassResult(self.adjoint(weighted.astype(self.dtype)), sq, wres)
 
+    def transmittance_backprojection(self, alpha: np.ndarray, linear: np.ndarray, *,
+                                     weighted: bool = False,
+                                     curvature: bool = False) -> TransmittancePass:
+        """One transmittance-domain pass: ``Pᵀ [w ⊙ (e − linear) ⊙ e]``, ``e = exp(−P alpha)``,
+        and the squared error (see :class:`TransmittancePass`).
+
+        ``weighted`` sets the per-ray weight ``w = 1/r`` (``r`` the row sum, as SART weights;
+        0 for rays that cross no layer), else ``w = 1``. ``curvature`` also returns the
+        Gauss–Newton diagonal majorizer ``Pᵀ [w ⊙ e² ⊙ r]`` (one more back projection). This
+        generic version runs a forward and one or two adjoint projections; the matrix-free
+        projector fuses them into one pass.
+        """
+        lin = self._check_rays(linear, "light field")
+        q = self.forward(alpha)
+        if lin.shape[4] != q.shape[4]:
+            raise ValueError("alpha and light field must have the same channels")
+        e = np.exp(-q.astype(np.float64))
+        d = e - lin
+        sq = float(np.sum(d * d))
+        rs = self.row_sums()[..., None].astype(np.float64)
+        if weighted:
+            w = np.divide(1.0, rs, out=np.zeros_like(rs), where=rs > 0)
+            d *= w
+        back = self.adjoint((d * e).astype(self.dtype))
+        curv = None
+        if curvature:
+            e *= e
+            e *= (rs * w) if weighted else rs
+            curv = self.adjoint(e.astype(self.dtype))
+        return TransmittancePass(back, sq, curv)
+
     def as_linear_operator(self) -> LinearOperator:
         """Single-channel ``P`` as a ``scipy.sparse.linalg.LinearOperator`` (vectors in, out)."""
         n_rays, n_unknowns = self.shape
@@ -213,30 +277,45 @@ def _axis_column_sums(tables, count: int) -> np.ndarray:
     return out
 
 
-_WARMED: set[np.dtype] = set()
+_WARMED: set[tuple[type, np.dtype]] = set()
 
 
-def warm_up_kernels(dtype: type = np.float32) -> None:
-    """Compile (or load from numba's cache) every kernel for ``dtype``, 1 and 3 channels.
+def warm_up(projector_class: type, dtype: type, views: tuple[int, int],
+            angles_deg: tuple[float, float]) -> None:
+    """Compile (or load from numba's cache) the kernels of ``projector_class`` for ``dtype``,
+    1 and 3 channels, once per process, on a tiny oblique problem of ``views`` at ``angles_deg``.
 
-    Run once per process by :class:`MatrixFreeProjector`, so compilation happens while the
-    projector is set up and never inside a solver's timed iterations.
+    Run by the matrix-free projectors when they are set up, so compilation never falls inside
+    a solver's timed iterations.
     """
-    key = np.dtype(dtype)
+    key = (projector_class, np.dtype(dtype))
     if key in _WARMED:
         return
     _WARMED.add(key)
     from optimize.lightfield import ObliqueGeometry  # local: avoids a cycle at import time
 
     display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0)
-    proj = MatrixFreeProjector(ray_layout(ObliqueGeometry(2.0, 2.0), display, (2, 2), (4, 4)), key)
+    layout = ray_layout(ObliqueGeometry(*angles_deg), display, views, (4, 4))
+    exercise(projector_class(layout, key[1]))
+
+
+def warm_up_kernels(dtype: type = np.float32) -> None:
+    """Compile every kernel of :class:`MatrixFreeProjector` for ``dtype`` (see :func:`warm_up`)."""
+    warm_up(MatrixFreeProjector, dtype, (2, 2), (2.0, 2.0))
+
+
+def exercise(proj: Projector) -> None:
+    """Run every operation of ``proj`` once, for 1 and 3 channels (compiles its kernels)."""
     for chans in (1, 3):
-        alpha = np.full((2, 4, 4, chans), 0.1, dtype=key)
-        rays = np.full((2, 2, 4, 4, chans), 0.5, dtype=key)
+        alpha = np.full((*proj.layer_shape, chans), 0.1, dtype=proj.dtype)
+        rays = np.full((*proj.ray_shape, chans), 0.5, dtype=proj.dtype)
         proj.forward(alpha)
         proj.adjoint(rays)
         proj.residual_backprojection(alpha, rays, rays)
         proj.residual_backprojection(alpha, None, rays)
+        for weighted in (False, True):
+            proj.transmittance_backprojection(alpha, rays, weighted=weighted)
+            proj.transmittance_backprojection(alpha, rays, weighted=weighted, curvature=True)
 
 
 class MatrixFreeProjector(Projector):
@@ -304,12 +383,8 @@ class MatrixFreeProjector(Projector):
 
     def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
                                 linear: np.ndarray) -> PassResult:
-        a = self._check_layers(alpha)
-        t = None if target is None else self._check_rays(target, "target")
-        lin = self._check_rays(linear, "light field")
+        a, t, lin = self._check_pass(alpha, target, linear)
         chans = a.shape[3]
-        if (t is not None and t.shape[4] != chans) or lin.shape[4] != chans:
-            raise ValueError("alpha, target and light field must have the same channels")
         bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
                             np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
         out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
@@ -318,6 +393,23 @@ class MatrixFreeProjector(Projector):
                                  *self._exp, *self._log, self.dtype.type(self.display.max_absorbance),
                                  self._views(chans), self._spread(chans), bits, out, stats)
         return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
+
+    def transmittance_backprojection(self, alpha: np.ndarray, linear: np.ndarray, *,
+                                     weighted: bool = False,
+                                     curvature: bool = False) -> TransmittancePass:
+        a, _, lin = self._check_pass(alpha, None, linear)
+        chans = a.shape[3]
+        bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
+                            np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
+        out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
+        curv = np.empty_like(out) if curvature else None
+        spread = self._spread(chans)
+        spread_curv = self._buffer("zt_curv", spread.shape) if curvature else None
+        stats = np.zeros((self.chunks, 1), dtype=np.float64)
+        kernels.transmittance_pass_kernel(a, lin, *self._rows, *self._cols, *self._chunk_rows,
+                                          *self._exp, bool(weighted), self._views(chans), spread,
+                                          spread_curv, bits, out, curv, stats)
+        return TransmittancePass(out, float(stats[:, 0].sum()), curv)
 
 
 class ExplicitProjector(Projector):
@@ -449,19 +541,20 @@ def make_projector(geometry: Geometry, display: Display, views: tuple[int, int],
                    refraction: str | None = None) -> Projector:
     """Build a projector for a light field of ``views × resolution`` on ``display``.
 
-    ``kind`` is ``"matrix-free"`` (default) or ``"explicit"``; ``refraction`` the ray model of
-    a refracting stack, ``"exact"`` or ``"paraxial"`` (:func:`resolve_refraction`; ignored in
-    air).
+    ``kind`` is one of :data:`PROJECTOR_KINDS` (see :func:`projector_for_layout`);
+    ``refraction`` the ray model of a refracting stack, ``"exact"`` or ``"paraxial"``
+    (:func:`resolve_refraction`; ignored in air). The exact model's matrix-free projector is
+    :class:`ExactProjector` for both matrix-free kinds.
     """
     layout = ray_layout(geometry, display, views, resolution, interpolation)
     if resolve_refraction(display, refraction) != "exact":
         return projector_for_layout(layout, kind, dtype)
-    if kind == "matrix-free":
+    if kind in ("matrix-free", "matrix-free-2d"):
         return ExactProjector(layout, exact_rays(geometry, display, views, resolution,
                                                  interpolation), geometry, dtype)
     if kind == "explicit":
         return ExplicitProjector(layout, dtype, (geometry, interpolation))
-    raise ValueError(f"projector kind must be 'matrix-free' or 'explicit', got {kind!r}")
+    raise ValueError(f"projector kind must be one of {', '.join(PROJECTOR_KINDS)}, got {kind!r}")
 
 
 def _restricted(geometry: Geometry, layout: RayLayout, view_rows: np.ndarray | None,
@@ -665,12 +758,27 @@ class ExactProjector(Projector):
         return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
 
 
+#: Projector kinds of :func:`projector_for_layout`.
+PROJECTOR_KINDS = ("matrix-free", "matrix-free-2d", "explicit")
+
+
 def projector_for_layout(layout: RayLayout, kind: str = "matrix-free",
                          dtype: type = np.float32) -> Projector:
-    """A projector of ``kind`` (``"matrix-free"`` or ``"explicit"``) over ready ray tables
-    (e.g. a tile's, from :mod:`optimize.tiling`): the per-axis (air or paraxial) model."""
+    """A projector of ``kind`` over ready ray tables (e.g. a tile's, from :mod:`optimize.tiling`).
+
+    ``"matrix-free"`` (default) picks the 1-D row kernels
+    (:class:`optimize.projector_1d.RowwiseProjector`) when the rows of ``layout`` do not couple
+    and the 2-D kernels otherwise; ``"matrix-free-2d"`` always takes the 2-D kernels;
+    ``"explicit"`` builds the CSR matrix. All use the per-axis (air or paraxial) model.
+    """
+    from optimize.projector_1d import RowwiseProjector, decoupled_rows  # local: it imports this module
+
     if kind == "matrix-free":
+        if decoupled_rows(layout) is not None:
+            return RowwiseProjector(layout, dtype)
+        return MatrixFreeProjector(layout, dtype)
+    if kind == "matrix-free-2d":
         return MatrixFreeProjector(layout, dtype)
     if kind == "explicit":
         return ExplicitProjector(layout, dtype)
-    raise ValueError(f"projector kind must be 'matrix-free' or 'explicit', got {kind!r}")
+    raise ValueError(f"projector kind must be one of {', '.join(PROJECTOR_KINDS)}, got {kind!r}")
