@@ -66,7 +66,8 @@ def solve_bytes(views: tuple[int, int], resolution: tuple[int, int], channels: i
 EXACT_ABOVE_PX = 0.25
 
 #: Cost of an exact-model iteration relative to an air (or paraxial) one, measured on the core
-#: benchmark (``bench/bench_refract.py``; perspective ≈ 3×, oblique ≈ 1.3×): the time estimate.
+#: benchmark (``bench/bench_refract.py``: perspective 2.9–3.9×, oblique 2.8–3.0×): the time
+#: estimate.
 EXACT_COST = 3.0
 
 
