@@ -398,8 +398,8 @@ def _adjoint_chunks(res, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
     for ch in prange(chunks):
         off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, zt, ls.size)
         zf, shift = _chunk_view(zt, ch, base)
-        for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
-            for i in range(u_count):
+        for i in range(u_count):  # view rows outermost: rows (k, j) of one i share layer rows
+            for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
                 for j in range(v_count):
                     _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
                                nearest, chans, off, sx, sy, w00, w01, w10, w11, fbuf)
@@ -437,8 +437,8 @@ def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ft
         zf, shift = _chunk_view(zt, ch, base)
         sse = 0.0
         wres = 0.0
-        for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
-            for i in range(u_count):
+        for i in range(u_count):  # view rows outermost: rows (k, j) of one i share layer rows
+            for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
                 for j in range(v_count):
                     _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
                                nearest, chans, off, sx, sy, w00, w01, w10, w11, fbuf)
