@@ -196,8 +196,9 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
                         "rows of a horizontal-only light field do not couple), matrix-free-2d "
                         "(always the 2-D kernels), explicit (sparse matrix, small problems)")
     g.add_argument("--refraction", choices=("auto", "exact", "paraxial"), default="auto",
-                   help="ray model of a refracting stack: exact (Snell's law per ray; about 3× "
-                        "an air iteration for perspective light fields), paraxial (each slab an "
+                   help="ray model of a refracting stack: exact (Snell's law per ray; about 6× "
+                        "an air iteration for perspective, 3× for oblique light fields), "
+                        "paraxial (each slab an "
                         "air gap of d/n; as fast as air), or auto (default: exact where the "
                         "plan finds the paraxial error above 0.25 layer px)")
     g.add_argument("--time-budget", type=finite_float, metavar="S", help="stop after S seconds")

@@ -65,16 +65,17 @@ def solve_bytes(views: tuple[int, int], resolution: tuple[int, int], channels: i
 #: Paraxial error (layer px) above which the auto refraction model is the exact one.
 EXACT_ABOVE_PX = 0.25
 
-#: Cost of an exact-model iteration relative to an air (or paraxial) one, measured on the core
-#: benchmark (``bench/bench_refract.py``: perspective 2.9–3.9×, oblique 2.8–3.0×): the time
-#: estimate.
-EXACT_COST = 3.0
+#: Cost of an exact-model SART iteration relative to an air (or paraxial) one, per geometry,
+#: measured on the core benchmark (``bench/bench_refract.py``, 9×9×512² RGB, bench/RESULTS.md):
+#: the time estimate.
+EXACT_COST = {"perspective": 5.8, "oblique": 3.0}
 
 
-def choose_refraction(requested: str | None, err: ParaxialError) -> tuple[str, str]:
+def choose_refraction(requested: str | None, err: ParaxialError,
+                      kind: str = "perspective") -> tuple[str, str]:
     """The ray model of a refracting stack and why: ``requested`` if given, else ``"exact"``
     where the paraxial error exceeds :data:`EXACT_ABOVE_PX` layer pixels (visible) and
-    ``"paraxial"`` (as fast as air) below."""
+    ``"paraxial"`` (as fast as air) below. ``kind`` is the geometry's (for the cost quoted)."""
     where = (f"rays up to {err.max_angle_deg:.1f}° in air cross the layers within "
              f"{err.max_mm:.3g} mm ({err.max_px:.3g} layer px) of the exact Snell trace "
              "with the paraxial d/n model")
@@ -82,7 +83,7 @@ def choose_refraction(requested: str | None, err: ParaxialError) -> tuple[str, s
         return requested, f"asked for (--refraction {requested}); {where}"
     if err.max_px > EXACT_ABOVE_PX:
         return "exact", (f"{where}: above {EXACT_ABOVE_PX} px, so the exact model (about "
-                         f"{EXACT_COST:.0f}× the iteration time of air)")
+                         f"{EXACT_COST[kind]:.0f}× the iteration time of air)")
     return "paraxial", (f"{where}: at most {EXACT_ABOVE_PX} px, so the paraxial model "
                         "(as fast as air)")
 
@@ -272,7 +273,7 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     refraction = None
     if display.refracting:
         err = paraxial_error(geometry, display, kept_views, resolution, sample=PARAXIAL_SAMPLE)
-        model, why = choose_refraction(refraction_model, err)
+        model, why = choose_refraction(refraction_model, err, geometry.kind)
         refraction = {"model": model, "requested": refraction_model or "auto", "reason": why,
                       "optical_layer_z_mm": [float(z) for z in display.optical_layer_z],
                       "paraxial_error": err.to_dict()}
@@ -388,7 +389,7 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         warnings.append("tiled solve: refraction modelled paraxially "
                         f"(error up to {refraction['paraxial_error']['max_px']:.2g} layer px)")
     if refraction is not None and refraction["model"] == "exact":
-        crossings = int(crossings * EXACT_COST)
+        crossings = int(crossings * EXACT_COST[geometry.kind])
     decisions.append(Decision("baseline", "scaled by " + f"{baseline_scale:.3g}"
                               if baseline_scale != 1.0 else "not scaled", baseline_reason))
     seconds = iterations * crossings * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)

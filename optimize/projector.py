@@ -513,8 +513,8 @@ def build_sparse_matrix(layout: RayLayout, dtype: np.dtype = np.float32) -> sp.c
 REFRACTION_MODELS = ("exact", "paraxial")
 
 #: The model a projector uses when none is asked for and the stack refracts: the paraxial
-#: tables, because the exact kernels cost about 3× an air iteration (bench/bench_refract.py),
-#: beyond the 1.5× the speed target allows. The plan (:mod:`optimize.plan`) switches to
+#: tables, because the exact kernels cost about 6× (perspective) and 3× (oblique) an air
+#: iteration (bench/bench_refract.py), beyond the 1.5× the speed target allows. The plan (:mod:`optimize.plan`) switches to
 #: ``"exact"`` where the paraxial error is visible; the simulation always uses ``"exact"``.
 DEFAULT_REFRACTION = "paraxial"
 
