@@ -514,8 +514,9 @@ REFRACTION_MODELS = ("exact", "paraxial")
 
 #: The model a projector uses when none is asked for and the stack refracts: the paraxial
 #: tables, because the exact kernels cost about 6× (perspective) and 3× (oblique) an air
-#: iteration (bench/bench_refract.py), beyond the 1.5× the speed target allows. The plan (:mod:`optimize.plan`) switches to
-#: ``"exact"`` where the paraxial error is visible; the simulation always uses ``"exact"``.
+#: iteration (bench/bench_refract.py), beyond the 1.5× the speed target allows. The plan
+#: (:mod:`optimize.plan`) switches to ``"exact"`` where the paraxial error is visible; the
+#: simulation always uses ``"exact"``.
 DEFAULT_REFRACTION = "paraxial"
 
 
