@@ -128,7 +128,7 @@ def bench_grey(iterations: int = 20) -> dict:
             "max_layer_difference": float(np.abs(a3 - np.repeat(a1, 3, axis=3)).max())}
 
 
-def bench_oned(iterations: int = 20, size: int = 256) -> dict:
+def bench_oned(iterations: int = 20, size: int = 512) -> dict:
     """Horizontal-only light field: the 2-D kernels vs the 1-D row kernels (the plan's choice
     when it fits) vs 1-D row bands (the plan's choice over the memory budget), same rays."""
     rng = np.random.default_rng(1)
