@@ -31,7 +31,7 @@ from optimize.windows import WindowReader
 SECONDS_PER_CROSSING = {1: 0.83e-9, 3: 1.9e-9}
 #: Time of a 1-D row-kernel SART iteration relative to the 2-D kernels on the same rays
 #: (``python bench/bench_scene.py oned``, bench/RESULTS.md).
-ONE_D_TIME_FACTOR = 0.3
+ONE_D_TIME_FACTOR = 0.8
 #: Light field bytes per 1-D band when a 1-D problem must be split for memory.
 BAND_BYTES = 4 * 2**20
 #: Image rows and columns sampled (edges included) for the paraxial refraction error.
