@@ -118,7 +118,7 @@ def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
                      memory_budget=memory_budget, resident_bytes=lf.nbytes, workers=workers,
                      overlap=overlap, tile_px=tile_px, allow_tiling=printer is None,
                      baseline_scale=baseline_scale, baseline_reason=baseline_reason,
-                     refraction_model=settings.refraction)
+                     refraction_model=settings.refraction, projector=settings.projector)
 
 
 def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,

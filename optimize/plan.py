@@ -207,7 +207,7 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
               memory_budget: int | None = None, resident_bytes: int = 0, workers: int = 1,
               overlap: float = 0.5, tile_px: int | None = None, allow_tiling: bool = True,
               baseline_scale: float = 1.0, baseline_reason: str = "baseline as given",
-              refraction_model: str | None = None) -> Plan:
+              refraction_model: str | None = None, projector: str = "matrix-free") -> Plan:
     """Decide how to solve; see the module docstring.
 
     Parameters
@@ -236,6 +236,9 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     refraction_model
         Ray model of a refracting stack asked for: ``"exact"``, ``"paraxial"``, or ``None``
         (auto: :func:`choose_refraction`). Tiled solves use the paraxial tables.
+    projector
+        The projector kind of the solve (:data:`optimize.projector.PROJECTOR_KINDS`): the 1-D
+        row kernels run only for ``"matrix-free"`` and the separable ray models.
     """
     if refraction_model not in (None, "auto", *REFRACTION_MODELS):
         raise ValueError(f"refraction must be auto, {' or '.join(REFRACTION_MODELS)}, "
@@ -294,10 +297,15 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
                                   "single-channel input" if channels == 1 else "channels differ"))
 
     one_d = None
+    exact = refraction is not None and refraction["model"] == "exact"
+    row_kernels = projector == "matrix-free" and not exact
     if decoupled_rows(layout) is not None:
         one_d = "rows"
-        decisions.append(Decision("parallax", "1-D (row kernels: every image row solved on its own "
-                                  "layer row)",
+        solver_of_rows = ("row kernels: every image row solved on its own layer row" if row_kernels
+                          else "rows decouple, but the " + ("exact ray model" if exact else
+                                                           f"{projector} projector")
+                          + " does not use the 1-D row kernels")
+        decisions.append(Decision("parallax", f"1-D ({solver_of_rows})",
                                   "one view row and every image row reads one layer row on every "
                                   "layer: rows do not couple"))
     elif kept_views[1] == 1 and kept_views[0] > 1 and decoupled_rows(transposed_layout(layout)) is not None:
@@ -334,7 +342,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     elif one_d == "rows" and untiled <= free:
         peak = resident_bytes + untiled
         decisions.append(Decision("tiling", "none", f"1-D and fits the budget (~{untiled / 2**20:.0f} MB of "
-                                  f"{free / 2**20:.0f} MB free): solved whole by the 1-D row kernels"))
+                                  f"{free / 2**20:.0f} MB free): solved whole"
+                                  + (" by the 1-D row kernels" if row_kernels else "")))
     elif one_d == "rows":
         band_bytes = kept_views[1] * resolution[1] * solved_c * 4
         band = min(display.rows, max(8, BAND_BYTES // max(1, band_bytes)))
@@ -393,7 +402,7 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     decisions.append(Decision("baseline", "scaled by " + f"{baseline_scale:.3g}"
                               if baseline_scale != 1.0 else "not scaled", baseline_reason))
     seconds = iterations * crossings * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)
-    if one_d == "rows":
+    if one_d == "rows" and row_kernels:
         seconds *= ONE_D_TIME_FACTOR
     return Plan(views, resolution, channels, keep_rows, keep_cols, geometry, solved_c, one_d, grid,
                 rays, display.unknowns * solved_c, unreached, int(peak), float(seconds), budget,
