@@ -21,10 +21,11 @@ from optimize.atomic import write_json, write_text
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
-from optimize.plan import Plan, make_plan
+from optimize.plan import PARAXIAL_SAMPLE, Plan, choose_refraction, make_plan
 from optimize.problem import Problem, prepare_problem
 from optimize.projector import REFRACTION_MODELS, Projector, make_projector
 from optimize.rays import Interpolation
+from optimize.refraction import paraxial_error
 from optimize.resultdir import LAYERS_FILE, RESULT_FILE, write_layers, write_result_json
 from optimize.solvers.base import HistoryEntry, SolveResult, Step, StopRules
 from optimize.solvers.registry import SOLVER_NAMES, check_options, get_solver, run_solver
@@ -90,10 +91,23 @@ def build_projector(lf: LightField, display: Display, settings: SolveSettings,
     return proj
 
 
+def ray_model(lf: LightField, display: Display, settings: SolveSettings) -> tuple[str | None, str]:
+    """The ray model a solve of ``lf`` on ``display`` uses and why: ``None`` in air, else
+    ``settings.refraction`` when explicit, and for ``auto`` the plan's rule
+    (:func:`optimize.plan.choose_refraction` on the paraxial error of these rays)."""
+    if not display.refracting:
+        return None, "air: no refraction"
+    requested = None if settings.refraction in (None, "auto") else settings.refraction
+    err = paraxial_error(lf.geometry, display, lf.views, lf.resolution, sample=PARAXIAL_SAMPLE)
+    return choose_refraction(requested, err, lf.geometry.kind)
+
+
 def setup_problem(lf: LightField, display: Display, settings: SolveSettings,
                   printer: PrinterProfile | None = None) -> tuple[Projector, Problem]:
-    """Build the projector and the problem of ``lf`` on ``display`` (see :func:`build_projector`)."""
-    proj = build_projector(lf, display, settings, printer)
+    """Build the projector and the problem of ``lf`` on ``display`` (see :func:`build_projector`);
+    ``auto`` refraction is settled by :func:`ray_model`, as the plan settles it."""
+    model, _why = ray_model(lf, display, settings)
+    proj = build_projector(lf, display, settings, printer, refraction=model)
     return proj, prepare_problem(proj, lf.data)
 
 

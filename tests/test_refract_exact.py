@@ -213,3 +213,23 @@ def test_auto_refraction_picks_exact_only_where_the_paraxial_error_shows():
     assert model == "exact" and "above" in why
     assert choose_refraction("paraxial", large)[0] == "paraxial"
     assert choose_refraction("exact", small)[0] == "exact"
+
+
+def test_compare_solvers_uses_the_asked_ray_model(tmp_path, capsys):
+    import json
+
+    from layered3d.cli import main
+
+    common = ["compare-solvers", "sample:perspective-grey", "--grid", "3", "3", "--resolution", "16",
+              "--spacer-mm", "3", "--spacer-index", "glass", "--solvers", "sart", "--iterations", "3"]
+    psnr = {}
+    for model in ("exact", "paraxial"):
+        out = tmp_path / model
+        assert main([*common, "--refraction", model, "--out", str(out)]) == 0
+        assert f"refraction: {model} ray model" in capsys.readouterr().out
+        assert json.loads((out / "compare.json").read_text())["problem"]["ray_model"] == model
+        rows = (out / "compare.csv").read_text().splitlines()[1:]
+        psnr[model] = [float(r.split(",")[3]) for r in rows]
+    # two different operators: the same SART iterations reach different errors
+    assert len(psnr["exact"]) == len(psnr["paraxial"]) == 4
+    assert max(abs(a - b) for a, b in zip(psnr["exact"][1:], psnr["paraxial"][1:])) > 1e-4

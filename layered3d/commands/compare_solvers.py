@@ -25,7 +25,7 @@ from layered3d.options import (
     load_printer,
     solver_options_from_args,
 )
-from layered3d.pipeline import SolveSettings, setup_problem
+from layered3d.pipeline import SolveSettings, ray_model, setup_problem
 from layered3d.progress import solver_progress
 from optimize.atomic import write_json, write_text
 from optimize.solvers.base import StopRules
@@ -79,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         rules = StopRules(iterations, args.time_budget, args.target_psnr, args.tolerance)
         settings = SolveSettings(solver=names[0], iterations=iterations,
-                                 interpolation=args.interp, projector=args.projector)
+                                 interpolation=args.interp, projector=args.projector,
+                                 refraction=getattr(args, "refraction", None))
     except ValueError as exc:
         raise UserError(str(exc)) from None
     options = solver_options_from_args(args, names)
@@ -87,6 +88,9 @@ def run(args: argparse.Namespace) -> int:
     lf, display, scene = load_input(args, printer)
     out = images.ensure_dir(args.out)
     t0 = time.perf_counter()
+    model, why = ray_model(lf, display, settings)
+    if model is not None:
+        print(f"refraction: {model} ray model — {why}")
     _proj, problem = setup_problem(lf, display, settings, printer)
     print(f"problem: {lf.views[0]}×{lf.views[1]} views × {lf.resolution[0]}×{lf.resolution[1]}"
           f" × {lf.channels} channel(s), {display.layers} layers {display.rows}×{display.cols}; "
@@ -112,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     desc = {"input": args.input, "scene": scene, "views": list(lf.views),
             "resolution": list(lf.resolution), "channels": lf.channels,
             "display": display.to_dict(), "interpolation": args.interp,
-            "projector": args.projector, "time_budget": args.time_budget,
+            "projector": args.projector, "ray_model": model or "air", "time_budget": args.time_budget,
             "iterations": args.iterations, "relaxation": args.relaxation,
             "solvers": {n: r.solver for n, r in results.items()}}
     write_json(out / "compare.json", {"problem": desc, "targets": targets, "table": rows})
