@@ -300,10 +300,20 @@ def test_check_alignment_command_traces_through_the_sidecar_stack(glass, capsys)
     data = json.loads((root / "glass" / "alignment.json").read_text())
     assert data["refraction"] is True and data["stack_source"] == "sidecar"
     assert all(abs(s["misalignment"]["dx_mm"]) <= 0.01 for s in data["sheets"]), data["sheets"]
-    # --spacer-index air overrides the sidecar: the parallax error of the air model appears
+    # --spacer-index air alone keeps the recorded cover and gap thicknesses but puts the gaps in
+    # air: the parallax error of three 4 mm gaps modelled as air appears
     assert main(["check-alignment", *common, "--out", str(root / "air"), "--spacer-index",
                  "air"]) == 0
+    assert "stack: 2 mm cover n 1.52, 3 gaps of 4 mm n 1 (from the recorded stack" in \
+        capsys.readouterr().out
     data = json.loads((root / "air" / "alignment.json").read_text())
+    assert data["stack_source"].startswith("recorded stack")
+    assert data["sheets"][3]["misalignment"]["dx_mm"] > 1.4
+    # --stack with every slab in air: no refraction at all
+    flat = root / "flat.toml"
+    flat.write_text("[[gap]]\nthickness_mm = 4.0\nindex = 'air'\n" * 3)
+    assert main(["check-alignment", *common, "--out", str(root / "flat"), "--stack", str(flat)]) == 0
+    data = json.loads((root / "flat" / "alignment.json").read_text())
     assert data["refraction"] is False and data["stack_source"] == "command line"
     assert data["sheets"][3]["misalignment"]["dx_mm"] > 1.4
     # a stack file that does not match the layer depths is one clear line

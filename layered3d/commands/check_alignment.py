@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ from layered3d.options import finite_float, stack_from_args
 from optimize.atomic import write_json
 from optimize.colour import to_uint8_srgb
 from optimize.resultdir import read_result
-from optimize.stack import Stack
+from optimize.stack import Stack, parse_index
 
 #: Difference maps are colour-mapped over [0, DIFF_MAX] (linear RMSE).
 DIFF_MAX = 0.1
@@ -70,7 +71,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "no cover); must match the layer depths")
     g.add_argument("--spacer-index", metavar="N|MATERIAL",
                    help="refractive index of the spacers: air, glass (1.52), pmma (1.49) or a "
-                   "number >= 1 (alone: the result's gaps; `air` checks without refraction)")
+                   "number >= 1 (alone: the recorded stack's gaps and cover with this gap index; "
+                   "`air` checks the gaps without refraction)")
     g.add_argument("--stack", metavar="FILE.toml",
                    help="stack file: cover, every gap and the back slab with thickness and "
                    "index (see README)")
@@ -92,7 +94,22 @@ def _check_layout(layout: StackLayout, layer_z: np.ndarray, result: str) -> None
 
 def _resolve_stack(args: argparse.Namespace, layout: StackLayout, display_stack: Stack | None,
                    layers: int, thickness_mm: float) -> tuple[StackLayout, str]:
-    """The layout with the stack to trace rays through, and where that stack came from."""
+    """The layout with the stack to trace rays through, and where that stack came from.
+
+    ``--spacer-index`` alone changes only the gaps' index of the recorded stack (sidecar, else
+    result), keeping its cover and gap thicknesses; without a recorded stack it makes uniform
+    gaps from the result's thickness.
+    """
+    base = layout.stack if layout.stack is not None else display_stack
+    index_only = (getattr(args, "spacer_index", None) is not None
+                  and getattr(args, "spacer_mm", None) is None and getattr(args, "stack", None) is None)
+    if index_only and base is not None:
+        try:
+            n = parse_index(args.spacer_index, "--spacer-index")
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+        stack = replace(base, gaps=tuple(replace(g, index=n) for g in base.gaps))
+        return layout.with_stack(stack), "recorded stack, gaps' index from the command line"
     override = stack_from_args(args, layers, thickness_mm)
     if override is not None:
         return layout.with_stack(override), "command line"
