@@ -215,26 +215,29 @@ class Projector(ABC):
         ``weighted`` sets the per-ray weight ``w = 1/r`` (``r`` the row sum, as SART weights;
         0 for rays that cross no layer), else ``w = 1``. ``curvature`` also returns the
         Gauss–Newton diagonal majorizer ``Pᵀ [w ⊙ e² ⊙ r]`` (one more back projection). This
-        generic version runs a forward and one or two adjoint projections; the matrix-free
-        projector fuses them into one pass.
+        generic version runs a forward and one or two adjoint projections with two ray-sized
+        arrays in the projector's dtype; the matrix-free projectors fuse them into one pass.
         """
-        lin = self._check_rays(linear, "light field")
-        q = self.forward(alpha)
-        if lin.shape[4] != q.shape[4]:
-            raise ValueError("alpha and light field must have the same channels")
-        e = np.exp(-q.astype(np.float64))
-        d = e - lin
-        sq = float(np.sum(d * d))
-        rs = self.row_sums()[..., None].astype(np.float64)
-        if weighted:
-            w = np.divide(1.0, rs, out=np.zeros_like(rs), where=rs > 0)
+        a, _, lin = self._check_pass(alpha, None, linear)
+        e = self.forward(a)  # q = P alpha, turned into e = exp(−q) in place
+        np.negative(e, out=e)
+        np.exp(e, out=e)
+        d = np.subtract(e, lin, out=np.empty_like(e))  # e − L: the only other ray-sized array
+        sq = 0.0
+        for i in range(d.shape[0]):  # Σ (e − L)² accumulated in float64, one view row at a time
+            row = d[i].reshape(-1).astype(np.float64)
+            sq += float(np.dot(row, row))
+        rs = self.row_sums()[..., None]
+        w = np.divide(1.0, rs, out=np.zeros_like(rs), where=rs > 0) if weighted else None
+        if w is not None:
             d *= w
-        back = self.adjoint((d * e).astype(self.dtype))
+        d *= e
+        back = self.adjoint(d)
         curv = None
         if curvature:
-            e *= e
-            e *= (rs * w) if weighted else rs
-            curv = self.adjoint(e.astype(self.dtype))
+            np.multiply(e, e, out=e)
+            e *= (rs * w) if w is not None else rs
+            curv = self.adjoint(e)
         return TransmittancePass(back, sq, curv)
 
     def as_linear_operator(self) -> LinearOperator:
@@ -617,8 +620,9 @@ class ExactProjector(Projector):
     The crossings are computed on the fly, ray row by ray row, and interpolated in 2-D directly
     from ``alpha`` (:mod:`optimize.exact_kernels`): perspective rays through the tabulated
     radial warp about each camera's foot point, oblique views through their exact per-view
-    offsets. Row and column sums come from the same kernels (``P 1`` and ``Pᵀ 1``), so they
-    are exactly ``P``'s.
+    offsets. Row and column sums come from the exact kernels (``P 1`` and ``Pᵀ 1``); for
+    oblique views, whose ``P`` is applied from per-view float32 tables, they agree with it to
+    float32 rounding (hits and misses identical).
 
     Parameters
     ----------
