@@ -289,11 +289,13 @@ def main() -> int:
         print(f"{name} ({time.perf_counter() - t0:.1f} s): {json.dumps(results[name])}", flush=True)
     if args.record:
         load = os.getloadavg()
+        busy = " — machine shared with other sessions (loaded)" if load[0] > 0.75 * (os.cpu_count() or 1) \
+            else ""
         text = (f"\n## bench_scene.py {' '.join(args.which)}\n\n"
                 f"`python bench/bench_scene.py {' '.join(args.which)} --record`, "
                 f"{dt.datetime.now().isoformat(timespec='minutes')}, {platform.node()} "
                 f"({os.cpu_count()} CPUs, {platform.python_version()}), load average before/after "
-                f"{load[0]:.2f} — machine shared with other sessions (loaded)\n\n```json\n"
+                f"{load[0]:.2f}{busy}\n\n```json\n"
                 f"{json.dumps(results, indent=1)}\n```\n")
         with open(ROOT / "bench" / "RESULTS.md", "a", encoding="utf-8") as f:
             f.write(text)
