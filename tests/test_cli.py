@@ -40,7 +40,18 @@ def test_demo_writes_masks_views_and_report(tmp_path, capsys):
                 "views/error_r06_c06.png", "preview_layer_04.png"):
         assert ref in html and (out / ref).is_file()
     assert len(list((out / "views").glob("sim_*.png"))) == 49
-    assert "dB" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "dB" in text and "masks.pdf" in text
+    # the printable PDF of the same masks, with its fiducial sidecar
+    import pikepdf
+
+    with pikepdf.open(out / "masks.pdf") as pdf:
+        assert len(pdf.pages) >= 1
+        images = [k for page in pdf.pages for k, v in page.Resources.XObject.items()
+                  if v.get("/Subtype") == "/Image"]
+    assert len(images) == 5  # one image per layer
+    fid = json.loads((out / "masks.fiducials.json").read_text())
+    assert len(fid["sheets"]) == 5
 
 
 def _folder_input(tmp_path):

@@ -1,4 +1,5 @@
-"""``layered3d demo --out DIR``: the whole pipeline on a built-in sample scene."""
+"""``layered3d demo --out DIR``: the whole pipeline on a built-in sample scene: plan, solve,
+simulated views and report, and the masks as a printer-ready PDF with fiducials."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import argparse
 from pathlib import Path
 
 from layered3d.commands.optimize_cmd import solve_and_report
+from layered3d.commands.pdf import write_and_describe
 from layered3d.pipeline import SolveSettings
 from optimize.scenes import SCENE_NAMES, sample_scene
 
@@ -18,6 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", default="perspective-rgb", choices=SCENE_NAMES,
                    help="built-in scene (default perspective-rgb)")
     p.add_argument("--iterations", type=int, default=50, metavar="N", help="SART iterations (default 50)")
+    p.add_argument("--printer", default="generic-inkjet", metavar="PROFILE",
+                   help="printer profile of the PDF (TOML file or built-in name; default "
+                        "generic-inkjet, uncalibrated)")
     p.set_defaults(func=run)
 
 
@@ -28,5 +33,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"demo scene: {scene.description}")
     solve_and_report(scene.light_field, scene.display, settings, args.out,
                      f"sample:{args.scene}", f"sample:{args.scene}")
-    print(f"open {Path(args.out) / 'report.html'}")
+    write_and_describe(args.out, args.printer, Path(args.out) / "masks.pdf")
+    print(f"open {Path(args.out) / 'report.html'}; print {Path(args.out) / 'masks.pdf'}")
     return 0

@@ -36,17 +36,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``layered3d pdf``."""
-    profile = load_profile(args.printer)
-    layers = load_result(args.result_dir)
-    meta = write_mask_pdf(
-        layers, profile, args.out, sheet=args.sheet,
-        per_page=1 if args.one_per_page else None, marker_mm=args.marker_mm,
-        margin_mm=args.margin_mm, sidecar_path=args.sidecar,
-    )
+    write_and_describe(args.result_dir, args.printer, args.out, sheet=args.sheet,
+                       per_page=1 if args.one_per_page else None, marker_mm=args.marker_mm,
+                       margin_mm=args.margin_mm, sidecar=args.sidecar)
+    return 0
+
+
+def write_and_describe(result_dir, printer: str, out, *, sheet: str = "A4", per_page: int | None = None,
+                       marker_mm: float = 8.0, margin_mm: float = 10.0, sidecar=None) -> dict:
+    """Write the masks of ``result_dir`` as a PDF for ``printer`` and print what was written
+    and what to watch for (uncalibrated profile, clipped tones, resampling, mirroring); returns
+    the PDF's metadata (:func:`fab.mask_pdf.write_mask_pdf`)."""
+    profile = load_profile(printer)
+    layers = load_result(result_dir)
+    meta = write_mask_pdf(layers, profile, out, sheet=sheet, per_page=per_page,
+                          marker_mm=marker_mm, margin_mm=margin_mm, sidecar_path=sidecar)
     n_sheets = len(meta["sheets"])
-    print(f"wrote {args.out}: {layers.n_layers} layers, {n_sheets} printed sheets on "
+    print(f"wrote {out}: {layers.n_layers} layers, {n_sheets} printed sheets on "
           f"{meta['pages']} page(s) of {meta['sheet_name']}")
-    print(f"fiducial layout: {args.sidecar or sidecar_path_for(args.out)}")
+    print(f"fiducial layout: {sidecar or sidecar_path_for(out)}")
     if not profile.calibrated:
         print(f"note: profile {profile.name!r} is UNCALIBRATED; print `layered3d target`, "
               "measure it and run `layered3d printer-profile fit` for faithful tones")
@@ -64,4 +72,4 @@ def run(args: argparse.Namespace) -> int:
               f"the printer {profile.dpi:g} dpi: the printer driver resamples them")
     if profile.mirror:
         print("mirrored: place each sheet with its ink side toward the backlight")
-    return 0
+    return meta
