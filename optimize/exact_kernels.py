@@ -38,11 +38,13 @@ from numba import njit, prange
 
 from optimize.kernels import (
     _combine_rows,
+    _curvature_rows,
     _inverse_row_sums,
     _resample_view,
     _scatter_view,
     _spread_rows,
     _squared_error,
+    _transmittance_residual,
     _weighted_residual,
     exp_neg,
     log_target,
@@ -478,6 +480,65 @@ def sart_pass_kernel(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls
     _reduce_chunks(zt, base, stop, g)
 
 
+@njit(cache=True, parallel=True)
+def _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
+                          nearest, reduction, taylor, weighted, base, zt, zt_curv, bits, stats):
+    """The fused transmittance work, chunk by chunk (see :func:`transmittance_pass_kernel`)."""
+    chunks = zt.shape[0]
+    u_count, v_count, s_count, t_count, chans = linear.shape
+    n_layers = alpha.shape[0]
+    af = alpha.reshape(n_layers, alpha.size // n_layers)
+    size = t_count * chans
+    for ch in prange(chunks):
+        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, alpha, ls.size)
+        q = np.empty(size, dtype=alpha.dtype)
+        e = np.empty(size, dtype=alpha.dtype)
+        inv = np.empty(size, dtype=alpha.dtype)
+        rs = np.empty(t_count, dtype=alpha.dtype)
+        one = alpha.dtype.type(1)
+        zero = alpha.dtype.type(0)
+        zf, shift = _chunk_view(zt, ch, base)
+        zc = zf
+        if zt_curv is not None:
+            zc, _same = _chunk_view(zt_curv, ch, base)
+        sse = 0.0
+        for i in range(u_count):
+            for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
+                for j in range(v_count):
+                    _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
+                               nearest, chans, off, sx, sy, w00, w01, w10, w11, fbuf)
+                    _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs)
+                    exp_neg(q, reduction, taylor, e, bits[ch])
+                    for l in range(t_count):
+                        r = rs[l]
+                        w = one / r if r > 0 else zero
+                        for c in range(chans):
+                            inv[l * chans + c] = w
+                    if zt_curv is not None:
+                        _curvature_rows(e, inv, weighted, q)
+                        _scatter(q, chans, off, sx, sy, w00, w01, w10, w11, nearest, zc, shift)
+                    sse += _transmittance_residual(e, linear[i, j, k].reshape(size), inv,
+                                                   weighted, q)
+                    _scatter(q, chans, off, sx, sy, w00, w01, w10, w11, nearest, zf, shift)
+        stats[ch, 0] += sse
+
+
+@njit(cache=True)
+def transmittance_pass_kernel(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv,
+                              axes, nearest, reduction, taylor, weighted, base, stop, zt, zt_curv,
+                              bits, g, h, stats):
+    """One fused transmittance-domain pass with the exact crossings (as
+    :func:`optimize.kernels.transmittance_pass_kernel`): ``g = Pᵀ [w ⊙ (e − linear) ⊙ e]``,
+    ``stats[:, 0]`` the squared error, and with ``h`` (scratch ``zt_curv``) not ``None`` also
+    ``h = Pᵀ [w ⊙ e² ⊙ r]``; ``w = 1/r`` if ``weighted``, else 1."""
+    stats[:] = 0
+    _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
+                          nearest, reduction, taylor, weighted, base, zt, zt_curv, bits, stats)
+    _reduce_chunks(zt, base, stop, g)
+    if h is not None:
+        _reduce_chunks(zt_curv, base, stop, h)
+
+
 # ---------------------------------------------------------------------------- oblique, per view
 #
 # An oblique view through a stack is a per-(view, layer) shift: separable per view, with row
@@ -582,3 +643,55 @@ def sart_pass_views_kernel(alpha, target, linear, r_i0, r_i1, r_w0, r_w1, c_i0, 
             _pass_view_rows(z, target, linear, v, i, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1,
                             reduction, taylor, log_bits, series, amax, base, zt, bits, stats)
             _scatter_view(zt, v, c_i0, c_i1, c_w0, c_w1, base, stop, g)
+
+
+@njit(cache=True, parallel=True)
+def _transmittance_view_rows(z, linear, v, i, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1, reduction,
+                             taylor, weighted, base, zt, zt_curv, bits, stats):
+    """The fused transmittance work of view ``v = (i, j)``, per ray row (see
+    :func:`optimize.kernels._transmittance_rows`)."""
+    chunks = zt.shape[0]
+    s_count, t_count, chans = linear.shape[2], linear.shape[3], linear.shape[4]
+    size = t_count * chans
+    for ch in prange(chunks):
+        q = np.empty(size, dtype=z.dtype)
+        e = np.empty(size, dtype=z.dtype)
+        inv = np.zeros(size, dtype=z.dtype)
+        rsum = np.empty(t_count, dtype=z.dtype)
+        ay = np.full(z.shape[0], -1.0, dtype=z.dtype)
+        sse = 0.0
+        for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
+            _combine_rows(z, v, k, r_i0, r_i1, r_w0, r_w1, q)
+            exp_neg(q, reduction, taylor, e, bits[ch])
+            if weighted or zt_curv is not None:
+                _inverse_row_sums(v, k, v, r_w0, r_w1, c_w0, c_w1, ay, rsum, inv)
+            if zt_curv is not None:
+                _curvature_rows(e, inv, weighted, q)
+                _spread_rows(q, v, k, r_i0, r_i1, r_w0, r_w1, zt_curv[ch], base[ch])
+            sse += _transmittance_residual(e, linear[i, j, k].reshape(size), inv, weighted, q)
+            _spread_rows(q, v, k, r_i0, r_i1, r_w0, r_w1, zt[ch], base[ch])
+        stats[ch, 0] += sse
+
+
+@njit(cache=True)
+def transmittance_pass_views_kernel(alpha, linear, r_i0, r_i1, r_w0, r_w1, c_i0, c_i1, c_w0, c_w1,
+                                    base, stop, reduction, taylor, weighted, z, zt, zt_curv, bits, g,
+                                    h, stats):
+    """One fused transmittance-domain pass with per-view tables (as
+    :func:`transmittance_pass_kernel`)."""
+    g[:] = 0
+    zt[:] = 0
+    stats[:] = 0
+    if h is not None:
+        h[:] = 0
+        zt_curv[:] = 0
+    u_count, v_count = linear.shape[0], linear.shape[1]
+    for i in range(u_count):
+        for j in range(v_count):
+            v = i * v_count + j
+            _resample_view(alpha, v, c_i0, c_i1, c_w0, c_w1, base, stop, z)
+            _transmittance_view_rows(z, linear, v, i, j, r_i0, r_i1, r_w0, r_w1, c_w0, c_w1,
+                                     reduction, taylor, weighted, base, zt, zt_curv, bits, stats)
+            _scatter_view(zt, v, c_i0, c_i1, c_w0, c_w1, base, stop, g)
+            if h is not None:
+                _scatter_view(zt_curv, v, c_i0, c_i1, c_w0, c_w1, base, stop, h)

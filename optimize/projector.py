@@ -604,13 +604,7 @@ def warm_up_exact_kernels(dtype: type = np.float32) -> None:
         layout = ray_layout(geometry, display, (2, 2), (4, 4))
         proj = ExactProjector(layout, exact_rays(geometry, display, (2, 2), (4, 4)), geometry,
                               key, warm=False)
-        for chans in (1, 3):
-            alpha = np.full((2, 4, 4, chans), 0.1, dtype=key)
-            rays = np.full((2, 2, 4, 4, chans), 0.5, dtype=key)
-            proj.forward(alpha)
-            proj.adjoint(rays)
-            proj.residual_backprojection(alpha, rays, rays)
-            proj.residual_backprojection(alpha, None, rays)
+        exercise(proj)
         proj.row_sums()
 
 
@@ -761,6 +755,30 @@ class ExactProjector(Projector):
             self.dtype.type(self.display.max_absorbance), *self._chunk_rows,
             self._spread(chans), bits, out, stats)
         return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
+
+    def transmittance_backprojection(self, alpha: np.ndarray, linear: np.ndarray, *,
+                                     weighted: bool = False,
+                                     curvature: bool = False) -> TransmittancePass:
+        a, _, lin = self._check_pass(alpha, None, linear)
+        chans = a.shape[3]
+        bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
+                            np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
+        out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
+        curv = np.empty_like(out) if curvature else None
+        stats = np.zeros((self.chunks, 1), dtype=np.float64)
+        if self._view_tables is not None:
+            z, zt = self._view_scratch(chans)
+            zt_curv = self._buffer("vzt_curv", zt.shape) if curvature else None
+            exact_kernels.transmittance_pass_views_kernel(
+                a, lin, *self._view_tables[0], *self._view_tables[1], *self._view_chunk_rows,
+                *self._exp, bool(weighted), z, zt, zt_curv, bits, out, curv, stats)
+        else:
+            zt = self._spread(chans)
+            zt_curv = self._buffer("zt_curv", zt.shape) if curvature else None
+            exact_kernels.transmittance_pass_kernel(
+                a, lin, *self._args, *self._exp, bool(weighted), *self._chunk_rows, zt, zt_curv,
+                bits, out, curv, stats)
+        return TransmittancePass(out, float(stats[:, 0].sum()), curv)
 
 
 #: Projector kinds of :func:`projector_for_layout`.

@@ -233,3 +233,23 @@ def test_compare_solvers_uses_the_asked_ray_model(tmp_path, capsys):
     # two different operators: the same SART iterations reach different errors
     assert len(psnr["exact"]) == len(psnr["paraxial"]) == 4
     assert max(abs(a - b) for a, b in zip(psnr["exact"][1:], psnr["paraxial"][1:])) > 1e-4
+
+
+@pytest.mark.parametrize("kind", ["perspective", "oblique"])
+@pytest.mark.parametrize("interpolation", ["bilinear", "nearest"])
+def test_fused_exact_transmittance_pass_equals_the_generic_one(kind, interpolation, rng):
+    stack = Stack.uniform(3, 3.0, "glass", cover=Slab(2.0, "glass"))
+    display = Display(3, 20, 24, 20.0, 24.0, 6.0, stack=stack)
+    geo = PerspectiveGeometry(20.0, 20.0, 150.0) if kind == "perspective" else ObliqueGeometry(10.0, 10.0)
+    proj = make_projector(geo, display, (3, 3), (20, 24), interpolation, refraction="exact")
+    for chans in (1, 3):
+        a = rng.uniform(0, 1, (3, 20, 24, chans)).astype(np.float32)
+        y = rng.uniform(0.05, 1, (3, 3, 20, 24, chans)).astype(np.float32)
+        for weighted in (False, True):
+            fused = proj.transmittance_backprojection(a, y, weighted=weighted, curvature=True)
+            generic = Projector.transmittance_backprojection(proj, a, y, weighted=weighted,
+                                                             curvature=True)
+            np.testing.assert_allclose(fused.backprojection, generic.backprojection, atol=2e-6)
+            np.testing.assert_allclose(fused.curvature, generic.curvature, atol=2e-5)
+            assert fused.squared_error == pytest.approx(generic.squared_error, rel=1e-5)
+            assert proj.transmittance_backprojection(a, y, weighted=weighted).curvature is None
