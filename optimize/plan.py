@@ -32,6 +32,9 @@ SECONDS_PER_CROSSING = {1: 0.83e-9, 3: 1.9e-9}
 #: Time of a 1-D row-kernel SART iteration relative to the 2-D kernels on the same rays
 #: (``python bench/bench_scene.py oned``, bench/RESULTS.md).
 ONE_D_TIME_FACTOR = 0.8
+#: Time of an explicit (CSR) SART iteration relative to the matrix-free kernels
+#: (``python bench/bench_core.py``, bench/RESULTS.md: 8.2 s against 0.174 s at 9×9×512² RGB).
+EXPLICIT_TIME_FACTOR = 47.0
 #: Light field bytes per 1-D band when a 1-D problem must be split for memory.
 BAND_BYTES = 4 * 2**20
 #: Image rows and columns sampled (edges included) for the paraxial refraction error.
@@ -404,6 +407,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     seconds = iterations * crossings * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)
     if one_d == "rows" and row_kernels:
         seconds *= ONE_D_TIME_FACTOR
+    if projector == "explicit":
+        seconds *= EXPLICIT_TIME_FACTOR
     return Plan(views, resolution, channels, keep_rows, keep_cols, geometry, solved_c, one_d, grid,
                 rays, display.unknowns * solved_c, unreached, int(peak), float(seconds), budget,
                 float(baseline_scale), decisions, warnings, refraction)

@@ -60,6 +60,8 @@ def test_horizontal_only_light_field_solves_as_1d_and_matches_2d():
         other = make_plan(geo, d, (1, 5), (24, 32), 1, ArrayWindow(lf), projector=kind)
         assert "does not use the 1-D row kernels" in _decision(other, "parallax").choice
         assert other.estimated_seconds > plan.estimated_seconds  # no 1-D speed-up in the estimate
+        if kind == "explicit":  # the sparse matrix is tens of times slower per iteration
+            assert other.estimated_seconds > 20 * plan.estimated_seconds
     plan_small = make_plan(geo, d, (1, 5), (24, 32), 1, ArrayWindow(lf), memory_budget=20_000)
     assert plan_small.grid is not None and plan_small.grid.overlap == (0, 0)
     assert plan_small.grid.tile[1] == 32 and plan_small.grid.tile[0] < 24
