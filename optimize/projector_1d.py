@@ -104,7 +104,8 @@ class RowwiseProjector(Projector):
         """``1 / r`` of view ``j``'s rays (0 where ``r = 0``), ``(V, T·C)``; rows share them."""
         inv = self._inverse.get(chans)
         if inv is None:
-            r = self.row_sums()[0, :, 0].astype(np.float64)  # (V, T): the same on every image row
+            c = self.layout.cols  # row weights are 1: r = Σ_n (w0 + w1) of the column tables
+            r = (c.w0.astype(np.float64) + c.w1).sum(axis=1)  # (V, T), the same on every image row
             per = np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 0.0)
             inv = self._inverse[chans] = np.ascontiguousarray(
                 np.repeat(per, chans, axis=1).astype(self.dtype))

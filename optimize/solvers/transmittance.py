@@ -30,7 +30,7 @@ of the time). Layer pixels no ray reaches are fixed at 0.
     ``s = 1`` never restarted there; ``s = 1.3`` restarted every 10–15 iterations and ended
     0.03 dB lower.
 ``method="lbfgsb"``
-    scipy's L-BFGS-B (float64, a forward and an adjoint projection per evaluation) on the
+    scipy's L-BFGS-B (float64, one transmittance pass per evaluation) on the
     variables ``x = alpha / d`` with ``d = √(1 / column sums)``, after ``warm_start`` SART
     iterations. Slower per iteration; kept for small problems and as a reference.
 """
@@ -88,14 +88,9 @@ class _Objective:
         return self.problem.clamp(a)
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        proj = self.problem.projector
-        q = proj.forward(self.alpha(x))
-        np.negative(q, out=q)
-        np.exp(q, out=q)  # e = exp(−P alpha)
-        r = q - self.problem.linear  # e − L
-        value = 0.5 * float(np.sum(np.square(r, dtype=np.float64)))
-        np.multiply(r, q, out=r)  # (e − L) ⊙ e
-        grad = proj.adjoint(r).astype(np.float64)
+        tp = self.problem.transmittance_backprojection(self.alpha(x))  # one (fused) pass
+        value = 0.5 * tp.squared_error
+        grad = tp.backprojection.astype(np.float64)
         np.negative(grad, out=grad)  # ∇g = −Pᵀ[(e − L) ⊙ e], since ∂e/∂q = −e
         grad *= self.scale
         self.evaluations += 1
@@ -140,7 +135,7 @@ def transmittance_solver(problem: Problem, *, rules: StopRules | None = None,
         ``info["restarts"]`` (iterations at which the momentum restarted),
         ``info["step_reductions"]`` (iterations at which ``s`` was halved), ``info["step"]``
         (the final ``s``). ``"lbfgsb"``: ``info["evaluations"]`` (objective evaluations, each
-        a forward and an adjoint projection) and ``info["message"]`` (scipy's, when L-BFGS-B
+        one transmittance pass) and ``info["message"]`` (scipy's, when L-BFGS-B
         stopped by itself).
     """
     if method not in METHODS:
