@@ -236,11 +236,14 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     write_layers(out / LAYERS_FILE, transmittance)
     images.write_many([(images.write_layer_png, out / f"layer_{n:02d}.png", transmittance[n])
                        for n in range(display.layers)])
-    # the simulated views show what the stack shows: the exact trace through a refracting stack
+    # the simulated views show what the stack shows (the exact trace through refracting slabs),
+    # one view row at a time by matrix-free kernels (an explicit matrix would be rebuilt per row)
     exact_views = display.refracting and proj.model != "exact"
-    out_proj = proj if (settings.projector != "explicit" or plan.grid is not None) and \
-        not exact_views else build_projector(lf, display, replace(settings, projector="matrix-free"),
-                                             printer, "exact" if display.refracting else None)
+    if exact_views or (settings.projector == "explicit" and plan.grid is None):
+        out_proj = build_projector(lf, display, replace(settings, projector="matrix-free"), printer,
+                                   "exact" if display.refracting else None)
+    else:
+        out_proj = proj
     view_rmse, view_psnr = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
                                        images.ensure_dir(out / "views"))
     mse_total = float(np.mean(view_rmse**2))
