@@ -291,15 +291,24 @@ def warm_up(projector_class: type, dtype: type, views: tuple[int, int],
     Run by the matrix-free projectors when they are set up, so compilation never falls inside
     a solver's timed iterations.
     """
-    key = (projector_class, np.dtype(dtype))
+    from optimize.lightfield import ObliqueGeometry  # local: avoids a cycle at import time
+
+    def build(dt: np.dtype) -> list[Projector]:
+        display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0)
+        return [projector_class(ray_layout(ObliqueGeometry(*angles_deg), display, views, (4, 4)), dt)]
+
+    warm_up_once(projector_class, dtype, build)
+
+
+def warm_up_once(kind: type, dtype: type, build) -> None:
+    """Run :func:`exercise` on the projectors ``build(dtype)`` returns, once per process per
+    ``(kind, dtype)``: compiles (or loads from numba's cache) the kernels of ``kind``."""
+    key = (kind, np.dtype(dtype))
     if key in _WARMED:
         return
     _WARMED.add(key)
-    from optimize.lightfield import ObliqueGeometry  # local: avoids a cycle at import time
-
-    display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0)
-    layout = ray_layout(ObliqueGeometry(*angles_deg), display, views, (4, 4))
-    exercise(projector_class(layout, key[1]))
+    for proj in build(key[1]):
+        exercise(proj)
 
 
 def warm_up_kernels(dtype: type = np.float32) -> None:
@@ -319,6 +328,7 @@ def exercise(proj: Projector) -> None:
         for weighted in (False, True):
             proj.transmittance_backprojection(alpha, rays, weighted=weighted)
             proj.transmittance_backprojection(alpha, rays, weighted=weighted, curvature=True)
+    proj.row_sums()
 
 
 class MatrixFreeProjector(Projector):
@@ -585,27 +595,20 @@ def oblique_view_tables(rays: ExactRays, layout: RayLayout) -> tuple[AxisTables,
             axis_tables(x, display.width_mm, display.cols, layout.interpolation))
 
 
-_WARMED_EXACT: set[np.dtype] = set()
-
-
 def warm_up_exact_kernels(dtype: type = np.float32) -> None:
-    """Compile (or load from numba's cache) the exact kernels for ``dtype``, 1 and 3 channels,
-    once per process, so compilation never lands inside a solver's timed iterations."""
-    key = np.dtype(dtype)
-    if key in _WARMED_EXACT:
-        return
-    _WARMED_EXACT.add(key)
+    """Compile the exact kernels for ``dtype`` (perspective and oblique; see
+    :func:`warm_up_once`), so compilation never lands inside a solver's timed iterations."""
     from optimize.lightfield import ObliqueGeometry, PerspectiveGeometry  # local: no cycle
     from optimize.stack import Stack
 
-    display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0,
-                      stack=Stack.uniform(2, 1.0, "glass"))
-    for geometry in (PerspectiveGeometry(1.0, 1.0, 20.0), ObliqueGeometry(2.0, 2.0)):
-        layout = ray_layout(geometry, display, (2, 2), (4, 4))
-        proj = ExactProjector(layout, exact_rays(geometry, display, (2, 2), (4, 4)), geometry,
-                              key, warm=False)
-        exercise(proj)
-        proj.row_sums()
+    def build(dt: np.dtype) -> list[Projector]:
+        display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0,
+                          stack=Stack.uniform(2, 1.0, "glass"))
+        return [ExactProjector(ray_layout(g, display, (2, 2), (4, 4)),
+                               exact_rays(g, display, (2, 2), (4, 4)), g, dt, warm=False)
+                for g in (PerspectiveGeometry(1.0, 1.0, 20.0), ObliqueGeometry(2.0, 2.0))]
+
+    warm_up_once(ExactProjector, dtype, build)
 
 
 class ExactProjector(Projector):
