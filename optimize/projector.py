@@ -78,6 +78,7 @@ class Projector(ABC):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype}")
         self._row_sums: np.ndarray | None = None
         self._column_sums: np.ndarray | None = None
+        self._scratch: dict[str, np.ndarray] = {}
         #: Ray model: ``"air"`` (no refracting stack), ``"paraxial"`` (each slab an air gap of
         #: ``d / n``: the per-axis tables) or ``"exact"`` (Snell's law per ray).
         self.model = "paraxial" if layout.display.refracting else "air"
@@ -116,6 +117,18 @@ class Projector(ABC):
         if r.ndim != 5 or r.shape[:4] != self.ray_shape:
             raise ValueError(f"{name} must have shape {(*self.ray_shape, 'C')}, got {r.shape}")
         return np.ascontiguousarray(r, dtype=self.dtype)
+
+    def _buffer(self, name: str, shape: tuple[int, ...],
+                dtype: np.dtype | None = None) -> np.ndarray:
+        """Scratch array ``name``, reused while its shape stays the same."""
+        buf = self._scratch.get(name)
+        if buf is None or buf.shape != shape:
+            buf = self._scratch[name] = np.empty(shape, dtype=dtype or self.dtype)
+        return buf
+
+    def _bits(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Integer scratch of the float's size (``exp_neg``'s and ``log_target``'s)."""
+        return self._buffer("bits", shape, np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
 
     def _check_pass(self, alpha: np.ndarray, target: np.ndarray | None,
                     linear: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
@@ -357,16 +370,7 @@ class MatrixFreeProjector(Projector):
         self._chunk_rows = kernels.chunk_rows(*self._rows, self.chunks)
         self._exp = kernels.exp_constants(self.dtype)
         self._log = kernels.log_constants(self.dtype)
-        self._scratch: dict[str, np.ndarray] = {}
         warm_up_kernels(self.dtype)
-
-    def _buffer(self, name: str, shape: tuple[int, ...],
-                dtype: np.dtype | None = None) -> np.ndarray:
-        """Scratch array ``name``, reused while its shape stays the same."""
-        buf = self._scratch.get(name)
-        if buf is None or buf.shape != shape:
-            buf = self._scratch[name] = np.empty(shape, dtype=dtype or self.dtype)
-        return buf
 
     def _views(self, chans: int) -> np.ndarray:
         """Scratch for one view column's resampled layers, ``(N, H, T, C)``."""
@@ -398,8 +402,7 @@ class MatrixFreeProjector(Projector):
                                 linear: np.ndarray) -> PassResult:
         a, t, lin = self._check_pass(alpha, target, linear)
         chans = a.shape[3]
-        bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
-                            np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
+        bits = self._bits((self.chunks, self.layout.resolution[1] * chans))
         out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
         stats = np.zeros((self.chunks, 2), dtype=np.float64)
         kernels.sart_pass_kernel(a, t, lin, *self._rows, *self._cols, *self._chunk_rows,
@@ -412,8 +415,7 @@ class MatrixFreeProjector(Projector):
                                      curvature: bool = False) -> TransmittancePass:
         a, _, lin = self._check_pass(alpha, None, linear)
         chans = a.shape[3]
-        bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
-                            np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
+        bits = self._bits((self.chunks, self.layout.resolution[1] * chans))
         out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
         curv = np.empty_like(out) if curvature else None
         spread = self._spread(chans)
@@ -649,12 +651,8 @@ class ExactProjector(Projector):
         self._args = rays.args()
         u_count, v_count = layout.views
         self._tasks = exact_kernels.default_tasks(u_count * v_count * layout.resolution[0])
-        self._chunk_rows = exact_kernels.chunk_rows(
-            rays.mode, layout.views, layout.resolution[0], *self._args[1:], layout.display.layers,
-            self.chunks)
         self._exp = kernels.exp_constants(self.dtype)
         self._log = kernels.log_constants(self.dtype)
-        self._scratch: dict[str, np.ndarray] = {}
         self._view_tables: tuple | None = None
         if rays.mode == exact_kernels.OBLIQUE:  # separable per view: per-view tables
             rows, cols = oblique_view_tables(rays, layout)
@@ -662,14 +660,10 @@ class ExactProjector(Projector):
             self._view_tables = ((rows.i0, rows.i1, rows.w0.astype(cast), rows.w1.astype(cast)),
                                  (cols.i0, cols.i1, cols.w0.astype(cast), cols.w1.astype(cast)))
             self._view_chunk_rows = kernels.chunk_rows(*self._view_tables[0], self.chunks)
-
-    def _buffer(self, name: str, shape: tuple[int, ...],
-                dtype: np.dtype | None = None) -> np.ndarray:
-        """Scratch array ``name``, reused while its shape stays the same."""
-        buf = self._scratch.get(name)
-        if buf is None or buf.shape != shape:
-            buf = self._scratch[name] = np.empty(shape, dtype=dtype or self.dtype)
-        return buf
+        else:  # perspective: the layer rows each chunk of image rows touches, from the crossings
+            self._chunk_rows = exact_kernels.chunk_rows(
+                rays.mode, layout.views, layout.resolution[0], *self._args[1:],
+                layout.display.layers, self.chunks)
 
     def _spread(self, chans: int) -> np.ndarray:
         """Scratch of the chunks' spread layer rows, ``(chunks, N, rows, W, C)``."""
@@ -736,14 +730,9 @@ class ExactProjector(Projector):
 
     def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
                                 linear: np.ndarray) -> PassResult:
-        a = self._check_layers(alpha)
-        t = None if target is None else self._check_rays(target, "target")
-        lin = self._check_rays(linear, "light field")
+        a, t, lin = self._check_pass(alpha, target, linear)
         chans = a.shape[3]
-        if (t is not None and t.shape[4] != chans) or lin.shape[4] != chans:
-            raise ValueError("alpha, target and light field must have the same channels")
-        bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
-                            np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
+        bits = self._bits((self.chunks, self.layout.resolution[1] * chans))
         out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
         stats = np.zeros((self.chunks, 2), dtype=np.float64)
         if self._view_tables is not None:
@@ -764,8 +753,7 @@ class ExactProjector(Projector):
                                      curvature: bool = False) -> TransmittancePass:
         a, _, lin = self._check_pass(alpha, None, linear)
         chans = a.shape[3]
-        bits = self._buffer("bits", (self.chunks, self.layout.resolution[1] * chans),
-                            np.dtype(np.int32 if self.dtype == np.float32 else np.int64))
+        bits = self._bits((self.chunks, self.layout.resolution[1] * chans))
         out = np.empty((*self.layer_shape, chans), dtype=self.dtype)
         curv = np.empty_like(out) if curvature else None
         stats = np.zeros((self.chunks, 1), dtype=np.float64)
