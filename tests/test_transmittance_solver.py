@@ -168,3 +168,20 @@ def test_optimize_command_runs_both_transmittance_methods(tmp_path):
     assert main(["optimize", "sample:perspective-grey", "--grid", "3", "3", "--resolution", "16",
                  "--solver", "fista", "--transmittance-method", "lbfgsb",
                  "--out", str(tmp_path / "x")]) == 2
+
+
+def test_both_methods_stop_on_the_relative_change_during_the_warm_start():
+    _p, problem = _rendered(chans=1)
+    for method in ("fista", "lbfgsb"):
+        r = run_solver("transmittance", problem, rules=StopRules(iterations=50, tolerance=0.5),
+                       options={"method": method, "warm_start": 20})
+        assert r.stopped_by == "tolerance" and r.final.iteration < 20, method
+
+
+def test_lsq_leaves_no_stored_target_on_the_shared_problem():
+    d = small_display(layers=2, rows=6, cols=7)
+    proj = make_projector(GEOMETRIES["oblique"], d, (2, 2), (6, 7))
+    lf = np.clip(np.exp(-proj.forward(np.full((2, 6, 7, 1), 0.3, np.float32))), 0, 1)
+    problem = prepare_problem(proj, lf.astype(np.float32))
+    run_solver("lsq", problem, rules=StopRules(iterations=50))
+    assert problem.stored_target is None

@@ -16,6 +16,7 @@ from scipy.optimize import lsq_linear
 from scipy.sparse.linalg import LinearOperator
 
 from optimize.problem import Problem
+from optimize.projector import log_target
 from optimize.solvers.base import Callback, Recorder, SolveResult, StopRules
 from optimize.validation import require_int_at_least, require_positive
 
@@ -102,10 +103,13 @@ def lsq(problem: Problem, *, rules: StopRules | None = None, relaxation: float |
     statuses: list[int] = []
     iterations: list[int] = []
     stop = rec.record(0, 0.0, *problem.error(pr.squared_error), alpha)
+    # the log-domain target, built here and not through problem.target, which would keep it on
+    # the shared problem and hand it to every later solver's passes
+    target = log_target(problem.linear, problem.projector.row_sums(), problem.max_absorbance)
     for c in range(problem.channels):
         if stop:
             break
-        b = w * problem.target[..., c].astype(np.float64).ravel()
+        b = w * target[..., c].astype(np.float64).ravel()
         res = lsq_linear(operator, b, bounds=(0.0, problem.max_absorbance), method="trf",
                          tol=tol, lsq_solver="lsmr", max_iter=max(rules.iterations, 1))
         x = res.x.reshape(problem.projector.layer_shape)

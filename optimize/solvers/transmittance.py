@@ -280,20 +280,12 @@ def _lbfgsb_method(problem: Problem, *, rules: StopRules | None, relaxation: flo
     info: dict = {}
 
     # 1. the SART warm start, recorded as this solver's first iterations
-    stopped_early = False
-
-    def warm_step(step) -> bool | None:
-        nonlocal stopped_early
-        if rec.record(step.iteration, step.seconds, step.rmse, step.psnr_db, step.alpha):
-            stopped_early = True
-            return True
-        return None
-
+    warm_step, warm_state = _warm_recorder(rec, rules.tolerance is not None)
     warm = sart(problem, rules=StopRules(iterations=warm_start), relaxation=lam,
                 initial=alpha0, callback=warm_step)
     alpha = warm.absorbance
     done = warm.final.iteration
-    if stopped_early:
+    if warm_state["stopped"]:
         return problem.result(alpha, rec, solver_desc, evaluations=0, warm_start=done)
 
     # 2. L-BFGS-B on the scaled variables
