@@ -103,10 +103,13 @@ def ray_model(lf: LightField, display: Display, settings: SolveSettings) -> tupl
 
 
 def setup_problem(lf: LightField, display: Display, settings: SolveSettings,
-                  printer: PrinterProfile | None = None) -> tuple[Projector, Problem]:
-    """Build the projector and the problem of ``lf`` on ``display`` (see :func:`build_projector`);
-    ``auto`` refraction is settled by :func:`ray_model`, as the plan settles it."""
-    model, _why = ray_model(lf, display, settings)
+                  printer: PrinterProfile | None = None, *,
+                  model: str | None = None) -> tuple[Projector, Problem]:
+    """Build the projector and the problem of ``lf`` on ``display`` (see :func:`build_projector`)
+    with the ray ``model`` (default: :func:`ray_model`'s, which settles ``auto`` as the plan
+    does)."""
+    if model is None:
+        model, _why = ray_model(lf, display, settings)
     proj = build_projector(lf, display, settings, printer, refraction=model)
     return proj, prepare_problem(proj, lf.data)
 

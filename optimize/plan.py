@@ -18,7 +18,7 @@ import numpy as np
 
 from optimize.display import Display
 from optimize.lightfield import Geometry, select_views
-from optimize.projector import REFRACTION_MODELS, MatrixFreeProjector
+from optimize.projector import REFRACTION_MODELS, layout_column_sums
 from optimize.projector_1d import decoupled_rows, transposed_layout
 from optimize.rays import RayLayout, ray_layout
 from optimize.refraction import ParaxialError, paraxial_error
@@ -324,7 +324,7 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     else:
         decisions.append(Decision("parallax", "2-D", f"{kept_views[0]}×{kept_views[1]} views"))
 
-    unreached = int(np.count_nonzero(MatrixFreeProjector(layout).column_sums() == 0))
+    unreached = int(np.count_nonzero(layout_column_sums(layout) == 0))
     if unreached:
         decisions.append(Decision("unreached pixels", f"{unreached} left transparent",
                                   f"{unreached} of {display.unknowns} layer pixels are reached by no "

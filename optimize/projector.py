@@ -192,10 +192,7 @@ class Projector(ABC):
     def column_sums(self) -> np.ndarray:
         """Sum of ``P``'s entries per layer pixel, ``(N, H, W)``; 0 where no ray reaches."""
         if self._column_sums is None:
-            _n, height, width = self.layer_shape
-            per_row = _axis_column_sums(self.layout.rows, height)  # (N, H)
-            per_col = _axis_column_sums(self.layout.cols, width)  # (N, W)
-            self._column_sums = (per_row[:, :, None] * per_col[:, None, :]).astype(self.dtype)
+            self._column_sums = layout_column_sums(self.layout).astype(self.dtype)
         return self._column_sums
 
     def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
@@ -281,6 +278,15 @@ def log_target(linear: np.ndarray, row_sums: np.ndarray, max_absorbance: float) 
         np.minimum(-np.log(np.maximum(linear[i], tiny)), row_sums[i][..., None] * max_absorbance,
                    out=out[i])
     return out
+
+
+def layout_column_sums(layout: RayLayout) -> np.ndarray:
+    """Column sums of the separable ``P`` of ``layout``, ``(N, H, W)`` float64, from its
+    per-axis tables alone (no projector, no kernels); 0 where no ray reaches."""
+    d = layout.display
+    per_row = _axis_column_sums(layout.rows, d.rows)  # (N, H)
+    per_col = _axis_column_sums(layout.cols, d.cols)  # (N, W)
+    return per_row[:, :, None] * per_col[:, None, :]
 
 
 def _axis_column_sums(tables, count: int) -> np.ndarray:

@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     model, why = ray_model(lf, display, settings)
     if model is not None:
         print(f"refraction: {model} ray model — {why}")
-    _proj, problem = setup_problem(lf, display, settings, printer)
+    _proj, problem = setup_problem(lf, display, settings, printer, model=model)
     print(f"problem: {lf.views[0]}×{lf.views[1]} views × {lf.resolution[0]}×{lf.resolution[1]}"
           f" × {lf.channels} channel(s), {display.layers} layers {display.rows}×{display.cols}; "
           f"set up in {time.perf_counter() - t0:.2f} s; solvers: {', '.join(names)}")
