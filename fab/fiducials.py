@@ -212,8 +212,7 @@ def fiducial_layout(
         raise LayoutError(
             f"{n_sheets} sheets are too many for {DICTIONARY_NAME}'s 250 fiducial ids"
         )
-    slots = slots[: per_sheet * n_sheets]
-    slots = [Slot(i, sl.ring, sl.x, sl.y, sl.side) for i, sl in enumerate(slots)]
+    slots = slots[: per_sheet * n_sheets]  # a prefix: slot i keeps index i
     owner = tuple(i % n_sheets for i in range(len(slots)))
     c = gap + m / 2
     crosses = ((-c, -c), (w + c, -c), (w + c, h + c), (-c, h + c))

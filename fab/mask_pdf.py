@@ -90,9 +90,6 @@ class _BlockFrame:
     def y(self, yl: float) -> float:
         return self.p.y_mm + self.g.mask_y_mm + yl
 
-    def point(self, xl: float, yl: float) -> tuple[float, float]:
-        return self.x(xl), self.y(yl)
-
     def rect(self, x: float, y: float, w: float, h: float) -> tuple[float, float, float, float]:
         """Layer-frame rect → page rect (x, y, w, h) with positive size."""
         xa, xb = self.x(x), self.x(x + w)

@@ -49,11 +49,6 @@ class PageCanvas:
         self.c.setCreator("layered3d fab")
         self.c.setProducer("layered3d fab (reportlab + pikepdf)")
 
-    def set_page_size(self, width_mm: float, height_mm: float) -> None:
-        """Size of the pages that follow."""
-        self.width_mm, self.height_mm = width_mm, height_mm
-        self.c.setPageSize((width_mm * MM, height_mm * MM))
-
     def new_page(self) -> None:
         """End the current page."""
         self.c.showPage()

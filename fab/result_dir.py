@@ -67,8 +67,6 @@ def load_result(result_dir: str | os.PathLike[str]) -> OptimizedLayers:
     """
     try:
         stored = read_layers(result_dir)
-    except FileNotFoundError:
-        raise
     except ValueError as exc:
         raise FabricationError(str(exc)) from None
     d = stored.display

@@ -52,15 +52,6 @@ def expected_bound(display: Display, z_mm: np.ndarray | float) -> np.ndarray:
     return cutoff_frequency(display) * np.sqrt(2.0 * (2 * n - 1) * h * h / (a + 12.0 * (n - 1) * dz * dz))
 
 
-def frequency_bound(display: Display, z_mm: np.ndarray | float, bound: Bound = "expected") -> np.ndarray:
-    """Eq. 4.7 (``bound="upper"``) or eq. 4.8 (``bound="expected"``)."""
-    if bound == "upper":
-        return upper_bound(display, z_mm)
-    if bound == "expected":
-        return expected_bound(display, z_mm)
-    raise ValueError(f"bound must be 'upper' or 'expected', got {bound!r}")
-
-
 def half_depth_of_field(display: Display, frequency: float, bound: Bound = "expected") -> float:
     """Largest ``|z_a − Z_s|`` (mm) at which the bound still reaches ``frequency`` cycles/mm.
 
@@ -68,13 +59,13 @@ def half_depth_of_field(display: Display, frequency: float, bound: Bound = "expe
     """
     if not (math.isfinite(frequency) and frequency > 0):
         raise ValueError(f"frequency must be a finite number > 0 cycles/mm, got {frequency!r}")
+    if bound not in ("upper", "expected"):
+        raise ValueError(f"bound must be 'upper' or 'expected', got {bound!r}")
     n, h = _stack(display)
     xi0 = cutoff_frequency(display)
     a = (n + 1) * h * h
     ratio = (xi0 / frequency) ** 2
     top = a * (n * n * ratio - 1.0) if bound == "upper" else 2.0 * (2 * n - 1) * h * h * ratio - a
-    if bound not in ("upper", "expected"):
-        raise ValueError(f"bound must be 'upper' or 'expected', got {bound!r}")
     return math.sqrt(top / (12.0 * (n - 1))) if top > 0 else 0.0
 
 

@@ -121,13 +121,6 @@ class AxisWindow:
     length: int
     tables: AxisTables
 
-    @property
-    def span(self) -> tuple[int, int]:
-        """Union ``(first, end)`` of the image pixels over all views (the window to read)."""
-        if self.length == 0:
-            return 0, 0
-        return int(self.start.min()), int(self.start.max()) + self.length
-
 
 def axis_window(tables: AxisTables, lo: int, hi: int, image_count: int) -> AxisWindow:
     """Slice the full display's tables of one axis down to the layer pixels ``lo:hi``.
