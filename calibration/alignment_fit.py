@@ -249,24 +249,23 @@ def _fit_once(camera: CameraModel, layout: StackLayout,
                for j, s in enumerate(free)}
         return poses, mis
 
+    # group the terms by (photo, sheet), in order, for one projectPoints call each; the points
+    # do not depend on the unknowns, so they are gathered once
+    groups: list[tuple[int, int, list[int]]] = []
+    for k, s, mid in terms:
+        if not groups or groups[-1][:2] != (k, s):
+            groups.append((k, s, []))
+        groups[-1][2].append(mid)
+    group_points = [(k, s, layout.sheet(s).z_mm,
+                     np.concatenate([layout.sheet(s).markers[m] for m in mids]))
+                    for k, s, mids in groups]
+
     def residuals(x: np.ndarray) -> np.ndarray:
         poses, mis = unpack(x)
         out = np.empty_like(obs_px)
         pos = 0
-        # group by (photo, sheet) for one projectPoints call each
-        k_prev, s_prev, chunk = None, None, []
-        groups: list[tuple[int, int, list[int]]] = []
-        for k, s, mid in terms:
-            if (k, s) != (k_prev, s_prev):
-                chunk = []
-                groups.append((k, s, chunk))
-                k_prev, s_prev = k, s
-            chunk.append(mid)
-        for k, s, mids in groups:
-            sh = layout.sheet(s)
-            pts = np.concatenate([sh.markers[m] for m in mids])
-            pred = predict_fiducials(camera, poses[k], pts, sh.z_mm, mis.get(s), centre,
-                                     refraction)
+        for k, s, z_mm, pts in group_points:
+            pred = predict_fiducials(camera, poses[k], pts, z_mm, mis.get(s), centre, refraction)
             out[pos:pos + pred.size] = pred.ravel()
             pos += pred.size
         return out - obs_px

@@ -233,8 +233,12 @@ class SerialAdapter:
             if b"\n" not in data and time.monotonic() >= deadline:
                 return None
 
-    def discard_input(self) -> bytes:
-        """Return (and drop) everything already received, without waiting."""
+    def discard_input(self, keep_partial: bool = False) -> bytes:
+        """Return (and drop) everything already received, without waiting.
+
+        ``keep_partial``: bytes after the last newline (a line still arriving) stay buffered
+        for the next read and are not returned.
+        """
         data = bytes(self._buffer)
         self._buffer.clear()
         ser = self._port()
@@ -245,4 +249,8 @@ class SerialAdapter:
                 data += ser.read(waiting)
         except _IO_ERRORS as exc:
             raise self._lost(exc) from exc
+        if keep_partial:
+            end = data.rfind(b"\n") + 1
+            self._buffer += data[end:]
+            data = data[:end]
         return data

@@ -208,16 +208,10 @@ class L3DProtocol(Protocol):
         return reply
 
     def _drain(self) -> None:
-        data = self.adapter.discard_input()
-        if not data:
-            return
-        lines = data.split(b"\n")
-        tail = lines.pop()  # an incomplete line: keep it for the next read
-        for line in lines:
+        data = self.adapter.discard_input(keep_partial=True)  # a line still arriving stays
+        for line in data.split(b"\n")[:-1]:
             if self._parse(line) is not None:
                 self.stats.stale += 1  # a late reply to an earlier request
-        if tail:
-            self.adapter._buffer[:0] = tail
 
     def exchange(self, verb: str, *args: int) -> codec.Reply:
         """Send one request and return the ``OK`` reply that echoes its sequence number.

@@ -306,5 +306,5 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     }
     write_result_json(out / RESULT_FILE, meta)
     write_report(out, meta=meta, metrics=metrics, history=history,
-                 views=report_views(lf.views))
+                 views=report_views(lf.views), transmittance=transmittance)
     return metrics

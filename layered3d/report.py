@@ -55,17 +55,13 @@ def _plot_view_psnr(path: Path, per_view: list[list[float]]) -> None:
 
 
 def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryEntry],
-                 views: list[tuple[int, int]]) -> Path:
-    """Write ``out/report.html`` (and its plots) for a finished optimisation; returns its path."""
+                 views: list[tuple[int, int]], transmittance: np.ndarray) -> Path:
+    """Write ``out/report.html`` (and its plots and layer previews) for a finished
+    optimisation with layers ``transmittance`` ``(N, H, W, C)``; returns its path."""
     _plot_history(out / "psnr_time.png", history)
     _plot_view_psnr(out / "psnr_views.png", metrics["per_view_psnr_db"])
-    from optimize.resultdir import read_result
-
-    stored = read_result(out) if (out / "result.json").exists() else None
-    layers = stored.transmittance if stored is not None else None
-    if layers is not None:
-        for n in range(layers.shape[0]):
-            images.write_srgb_png(out / f"preview_layer_{n:02d}.png", layers[n])
+    images.write_many([(images.write_srgb_png, out / f"preview_layer_{n:02d}.png", transmittance[n])
+                       for n in range(transmittance.shape[0])])
     d = meta["display"]
     e = html.escape
     rows = [
