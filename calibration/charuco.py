@@ -118,7 +118,7 @@ def write_board_pdf(spec: BoardSpec, out_path: str | os.PathLike[str], *, sheet:
     w, h = spec.size_mm
     if w > sh.width_mm - 10 or h > sh.height_mm - 25:
         if h <= sh.width_mm - 10 and w <= sh.height_mm - 25:
-            sh = type(sh)(sh.name + " landscape", sh.height_mm, sh.width_mm)
+            sh = sh.landscape()
         else:
             raise CalibrationError(f"a {w:g} x {h:g} mm board does not fit on {sh.name} "
                                    f"({sh.width_mm:g} x {sh.height_mm:g} mm); use a larger "

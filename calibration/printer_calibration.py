@@ -30,7 +30,7 @@ from calibration.markers import detect_markers
 from calibration.photo import decode
 from fab.profile import PrinterProfile, PSFSpec
 from fab.profile_fit import ChannelFit, fit_profile
-from fab.target import TARGET_FORMAT, TARGET_MARKER_IDS
+from fab.target import KNIFE_EDGE_ANGLE_DEG, KNIFE_EDGE_HALF, TARGET_FORMAT, TARGET_MARKER_IDS
 from optimize.colour import linear_to_srgb
 
 
@@ -158,9 +158,9 @@ def fit_knife_edge(trans: np.ndarray, hom: np.ndarray, meta: Mapping[str, Any],
     pitch = 25.4 / dpi
     x, y, w, h = (float(v) for v in spread["knife_edge"]["rect_mm"])
     size_px = round(w / pitch)
-    half = size_px * 0.3 * pitch  # fab.target.knife_edge: |u|, |v| <= 0.3 px
+    half = size_px * KNIFE_EDGE_HALF * pitch  # as fab.target.knife_edge draws it
     cx, cy = x + w / 2, y + h / 2
-    a = math.radians(5.0)
+    a = math.radians(KNIFE_EDGE_ANGLE_DEG)
     # photo pixels of the block
     corners = np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h]], np.float64)
     quad = cv2.perspectiveTransform(corners.reshape(-1, 1, 2), hom).reshape(-1, 2)

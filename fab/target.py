@@ -50,7 +50,13 @@ def _patch_pixels(channel: str, v8: int) -> tuple[int, int, int]:
     return (rgb[0], rgb[1], rgb[2])
 
 
-def knife_edge(px: int, angle_deg: float = 5.0) -> np.ndarray:
+#: Tilt of the knife-edge square (degrees) and its half side as a fraction of the block: the
+#: printer calibration's ink-spread fit (:mod:`calibration.printer_calibration`) reads both.
+KNIFE_EDGE_ANGLE_DEG = 5.0
+KNIFE_EDGE_HALF = 0.3
+
+
+def knife_edge(px: int, angle_deg: float = KNIFE_EDGE_ANGLE_DEG) -> np.ndarray:
     """``px`` × ``px`` binary image: a dark square tilted by ``angle_deg`` on white (slanted
     edges for spread/MTF measurement), uint8 0/255."""
     c = (px - 1) / 2
@@ -58,7 +64,7 @@ def knife_edge(px: int, angle_deg: float = 5.0) -> np.ndarray:
     a = np.deg2rad(angle_deg)
     u = np.cos(a) * xx + np.sin(a) * yy
     v = -np.sin(a) * xx + np.cos(a) * yy
-    half = px * 0.3
+    half = px * KNIFE_EDGE_HALF
     return np.where((np.abs(u) <= half) & (np.abs(v) <= half), 0, 255).astype(np.uint8)
 
 
