@@ -192,10 +192,13 @@ class LazyLightField:
         return _checked(out, self.name)
 
     def iter_views(self) -> Iterator[tuple[int, int, np.ndarray]]:
-        """Yield ``(i, j, view)`` for every selected view, one view in memory at a time."""
+        """Yield ``(i, j, view)`` for every selected view, one view row in memory at a time
+        (one read per view row: a quilt or a grid image is decoded once per row, not per view)."""
+        columns = np.arange(self.views[1])
         for i in range(self.views[0]):
+            row = self.read_window(views=(np.array([i]), columns))[0]
             for j in range(self.views[1]):
-                yield i, j, self.read_window(views=(np.array([i]), np.array([j])))[0, 0]
+                yield i, j, row[j]
 
     def materialise(self, geometry: Geometry | None = None) -> LightField:
         """Read the whole selection into a :class:`LightField`.
