@@ -16,7 +16,7 @@ from optimize.colour import to_uint8_srgb
 ERROR_MAP_MAX = 0.25
 
 
-def _write_png(path: str | os.PathLike, pixels: np.ndarray) -> None:
+def write_png(path: str | os.PathLike, pixels: np.ndarray) -> None:
     """Write an ``(H, W)`` or ``(H, W, 3)`` RGB uint8/uint16 array as PNG, atomically."""
     img = pixels[..., 0] if pixels.ndim == 3 and pixels.shape[2] == 1 else pixels
     if img.ndim == 3:
@@ -28,12 +28,12 @@ def _write_png(path: str | os.PathLike, pixels: np.ndarray) -> None:
 
 def write_srgb_png(path: str | os.PathLike, linear: np.ndarray) -> None:
     """Write a linear ``(H, W, C)`` image in [0, 1] as an 8-bit sRGB PNG."""
-    _write_png(path, to_uint8_srgb(linear))
+    write_png(path, to_uint8_srgb(linear))
 
 
 def write_layer_png(path: str | os.PathLike, transmittance: np.ndarray) -> None:
     """Write a layer's transmittance ``(H, W, C)`` as a 16-bit PNG of *linear* values."""
-    _write_png(path, np.round(np.clip(transmittance, 0, 1) * 65535.0).astype(np.uint16))
+    write_png(path, np.round(np.clip(transmittance, 0, 1) * 65535.0).astype(np.uint16))
 
 
 def error_colours(err: np.ndarray, vmax: float = ERROR_MAP_MAX) -> np.ndarray:
@@ -46,7 +46,7 @@ def error_colours(err: np.ndarray, vmax: float = ERROR_MAP_MAX) -> np.ndarray:
 
 def write_error_png(path: str | os.PathLike, err: np.ndarray, vmax: float = ERROR_MAP_MAX) -> None:
     """Write an error map as a colour-mapped PNG."""
-    _write_png(path, error_colours(err, vmax))
+    write_png(path, error_colours(err, vmax))
 
 
 def write_many(jobs: list[tuple], workers: int = 4) -> None:

@@ -18,7 +18,7 @@ from calibration.errors import CalibrationError
 from calibration.photo import decode, read_photo, write_photo
 from calibration.stack_layout import StackLayout, find_sidecar, load_layout
 from layered3d.errors import UserError
-from layered3d.images import ensure_dir, error_colours, write_error_png, write_srgb_png
+from layered3d.images import ensure_dir, error_colours, write_png
 from layered3d.options import finite_float, stack_from_args
 from optimize.atomic import write_json
 from optimize.colour import to_uint8_srgb
@@ -90,6 +90,11 @@ def _check_layout(layout: StackLayout, layer_z: np.ndarray, result: str) -> None
             raise UserError(f"{layout.source}: {s.name} is at z = {s.z_mm:g} mm but {result} "
                             f"puts it at {float(layer_z[s.layer]):g} mm; sidecar and result "
                             "do not belong together")
+
+
+def _rgb(u: np.ndarray) -> np.ndarray:
+    """An ``(H, W, 1)`` or ``(H, W, 3)`` image as three channels (grey repeated)."""
+    return np.repeat(u, 3, axis=2) if u.shape[2] == 1 else u
 
 
 def _resolve_stack(args: argparse.Namespace, layout: StackLayout, display_stack: Stack | None,
@@ -189,15 +194,13 @@ def run(args: argparse.Namespace) -> int:
         except CalibrationError as exc:
             print(f"warning: {name}: no comparison with the simulation: {exc}")
             continue
-        write_srgb_png(out / f"simulated_{stem}.png", cmp_.simulated)
-        write_srgb_png(out / f"registered_{stem}.png", cmp_.photo_registered)
-        write_error_png(out / f"difference_{stem}.png", cmp_.difference, DIFF_MAX)
-        def rgb(v: np.ndarray) -> np.ndarray:
-            u = to_uint8_srgb(v)
-            return np.repeat(u, 3, axis=2) if u.shape[2] == 1 else u
-
-        side_by_side = np.concatenate([rgb(cmp_.photo_registered), rgb(cmp_.simulated),
-                                       error_colours(cmp_.difference, DIFF_MAX)], axis=1)
+        sim8 = to_uint8_srgb(cmp_.simulated)  # each image converted once, written twice
+        reg8 = to_uint8_srgb(cmp_.photo_registered)
+        diff8 = error_colours(cmp_.difference, DIFF_MAX)
+        write_png(out / f"simulated_{stem}.png", sim8)
+        write_png(out / f"registered_{stem}.png", reg8)
+        write_png(out / f"difference_{stem}.png", diff8)
+        side_by_side = np.concatenate([_rgb(reg8), _rgb(sim8), diff8], axis=1)
         write_photo(out / f"compare_{stem}.png", side_by_side)
         comparisons.append({"photo": name, **cmp_.summary()})
     data["comparison"] = comparisons
