@@ -163,6 +163,13 @@ def add_display_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--stack", metavar="FILE.toml",
                    help="stack file: cover, every gap and the back slab with thickness and "
                         "index (see README); sets the layer count and depths")
+    g.add_argument("--image-plane-mm", type=finite_float, metavar="Z",
+                   help="where the light field's image plane lies, as z in air coordinates "
+                        "(mm from the layers' physical mid-plane, toward the viewer positive): "
+                        "its rays are straight lines in air through their pixel there, refracted "
+                        "where they enter the stack. Default: the stack's apparent mid-plane "
+                        "(the physical mid-plane without glass), so content without disparity "
+                        "appears centred in the display")
 
 
 def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -> None:
@@ -447,6 +454,7 @@ def open_input(args: argparse.Namespace, printer: PrinterProfile | None = None) 
             thickness_mm=thickness,
             min_transmission=args.min_transmission if args.min_transmission is not None
             else default_t_min,
+            image_plane_mm=getattr(args, "image_plane_mm", None),
             stack=stack,
         )
     except ValueError as exc:

@@ -10,6 +10,7 @@ import numpy as np
 
 from layered3d import images
 from optimize.atomic import atomic_path, write_text
+from optimize.display import Display
 from optimize.solvers.base import HistoryEntry
 
 
@@ -72,6 +73,7 @@ def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryE
         ("display", f"{d['layers']} layers, {d['resolution_px'][0]}×{d['resolution_px'][1]} px, "
                     f"{d['layer_size_mm'][0]:.1f}×{d['layer_size_mm'][1]:.1f} mm, "
                     f"{d['thickness_mm']} mm thick, t_min {d['min_transmission']}"),
+        ("image plane", Display.from_dict(d).image_plane_description()),
         ("solver", f"{metrics['solver']}, {metrics['iterations']} iterations "
                    f"(stopped by {metrics['stopped_by']}), {metrics['interpolation']}, {metrics['projector']}"),
         ("PSNR / RMSE", f"{metrics['psnr_db']:.2f} dB / {metrics['rmse']:.4f}"),

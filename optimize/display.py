@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from optimize.stack import Stack
 from optimize.validation import require_finite, require_int_at_least, require_positive
+
+#: How ``image_plane_mm`` is meant (recorded in ``result.json``): a plane in air coordinates
+#: that the light field's straight air rays cross (see :class:`Display`).
+IMAGE_PLANE_CONVENTION = "air"
 
 
 @dataclass(frozen=True)
@@ -38,7 +42,14 @@ class Display:
         over ``[-thickness/2, thickness/2]`` (a single layer sits at 0); after construction
         it always holds the depths.
     image_plane_mm
-        ``z`` of the light field's image plane; default 0, the display's mid-plane.
+        ``z`` of the light field's image plane **in air coordinates**: the light field's rays
+        are straight lines in air (camera point or direction, and the point ``s`` where the
+        line crosses the plane ``z = image_plane_mm``); inside a refracting stack they bend,
+        but the plane is where their straight air extension crosses it. ``z`` is measured from
+        the layers' physical mid-plane, toward the viewer positive. Default (``None``): the
+        stack's apparent (paraxial) mid-plane, :attr:`apparent_mid_plane_mm`, so that content
+        with no disparity appears centred in the display; without glass that is the physical
+        mid-plane, 0. After construction it always holds the value.
     stack
         Optional :class:`optimize.stack.Stack`: the cover, gaps and back slab with their
         refractive indices. ``None`` (default) is air everywhere and changes nothing. With a
@@ -57,7 +68,7 @@ class Display:
     thickness_mm: float
     min_transmission: float = 0.01
     depths_mm: tuple[float, ...] | None = None
-    image_plane_mm: float = 0.0
+    image_plane_mm: float | None = None
     stack: Stack | None = None
 
     def __post_init__(self) -> None:
@@ -67,7 +78,6 @@ class Display:
         require_positive("height_mm", self.height_mm)
         require_positive("width_mm", self.width_mm)
         require_positive("thickness_mm", self.thickness_mm)
-        require_finite("image_plane_mm", self.image_plane_mm)
         t = self.min_transmission
         if not (isinstance(t, int | float) and math.isfinite(t) and 0.0 < t < 1.0):
             raise ValueError(f"min_transmission must lie in (0, 1), got {t!r}")
@@ -97,6 +107,11 @@ class Display:
                 if not np.allclose(gaps, want, rtol=0.0, atol=1e-9):
                     raise ValueError(f"depths_mm {z} do not match the stack's gaps {tuple(want)}")
         object.__setattr__(self, "depths_mm", z)
+        if self.image_plane_mm is None:
+            object.__setattr__(self, "image_plane_mm", self.apparent_mid_plane_mm)
+        else:
+            object.__setattr__(self, "image_plane_mm",
+                               require_finite("image_plane_mm", self.image_plane_mm))
 
     def _check_stack(self) -> None:
         st = self.stack
@@ -125,6 +140,38 @@ class Display:
         """Paraxial optical ``z`` of every layer (each gap counts ``d / n``); see
         :meth:`optimize.stack.Stack.optical_z`. Equal to :attr:`layer_z` without a stack."""
         return self.optical_z(self.layer_z)
+
+    @property
+    def apparent_mid_plane_mm(self) -> float:
+        """Air-coordinate ``z`` of the stack's apparent mid-plane: halfway between where the
+        back and the front layer appear from the viewer's side (paraxially, each slab an air
+        gap of ``d / n``). The physical mid-plane, 0, without a refracting stack."""
+        if not self.refracting:
+            return 0.0
+        z = self.optical_layer_z
+        return float(0.5 * (z[0] + z[-1]))
+
+    @property
+    def image_plane_is_default(self) -> bool:
+        """``True`` if the image plane is the apparent mid-plane (the default)."""
+        return abs(self.image_plane_mm - self.apparent_mid_plane_mm) <= 1e-9
+
+    def image_plane_description(self) -> str:
+        """Where the light field's image plane lies and why, in one sentence."""
+        z = self.image_plane_mm
+        where = f"z = {z:+.4g} mm in air coordinates (0 = the layers' physical mid-plane)"
+        if not self.refracting:
+            why = ("the display's mid-plane (default)" if self.image_plane_is_default
+                   else "given (the display's mid-plane is z = 0)")
+            return f"{where}: {why}"
+        app = self.apparent_mid_plane_mm
+        if self.image_plane_is_default:
+            return (f"{where}: the stack's apparent mid-plane (default), where the glass makes "
+                    f"the physical mid-plane appear; rays are straight in air to the front "
+                    f"surface (z = {self.front_surface_mm:+.4g} mm), then refract")
+        return (f"{where}: given; the stack's apparent mid-plane is z = {app:+.4g} mm "
+                f"({z - app:+.4g} mm from it); rays are straight in air to the front surface "
+                f"(z = {self.front_surface_mm:+.4g} mm), then refract")
 
     @property
     def front_surface_mm(self) -> float:
@@ -163,15 +210,27 @@ class Display:
             "layer_z_mm": list(self.depths_mm),
             "min_transmission": self.min_transmission,
             "image_plane_mm": self.image_plane_mm,
+            "image_plane_convention": IMAGE_PLANE_CONVENTION,
             **({"stack": self.stack.to_dict()} if self.stack is not None else {}),
         }
 
     @classmethod
     def from_dict(cls, d: dict) -> Display:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`.
+
+        A description written before the air-coordinate convention (no
+        ``image_plane_convention`` key) gave the image plane as a *physical* depth that the
+        refracted rays passed through; with a refracting stack it is converted to the air
+        coordinate of the same plane as the glass shows it (its paraxial apparent depth), which
+        is exactly what the paraxial model of those results assumed.
+        """
         rows, cols = d["resolution_px"]
         height, width = d["layer_size_mm"]
-        return cls(
+        convention = d.get("image_plane_convention")
+        if convention not in (None, IMAGE_PLANE_CONVENTION):
+            raise ValueError(f"unknown image_plane_convention {convention!r} (this version "
+                             f"knows {IMAGE_PLANE_CONVENTION!r})")
+        display = cls(
             layers=int(d["layers"]),
             rows=int(rows),
             cols=int(cols),
@@ -183,3 +242,7 @@ class Display:
             image_plane_mm=float(d.get("image_plane_mm", 0.0)),
             stack=Stack.from_dict(d["stack"]) if d.get("stack") else None,
         )
+        if convention is None and display.refracting:
+            old = float(d.get("image_plane_mm", 0.0))
+            display = replace(display, image_plane_mm=float(display.optical_z(old)))
+        return display

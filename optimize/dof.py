@@ -8,6 +8,12 @@ The layers' spatial cut-off is ``ξ0 = 1 / (2 p)`` for a pixel pitch ``p``. A pl
 
 with ``N`` layers, thickness ``h = z_N − z_1`` and image plane ``Z_s``. Frequencies are in
 cycles per mm, depths in mm. Both bounds need at least two layers (``h > 0``).
+
+Depths are *apparent* depths, in the air coordinates of the light field (where a scene point
+must lie for its straight air rays to meet): behind glass the layers act where they appear,
+at their paraxial optical depths (:attr:`optimize.display.Display.optical_layer_z`, each slab
+an air gap of ``d / n``), so ``h`` is the apparent thickness and a glass stack's depth of
+field is about ``1 / n`` of the same stack's in air.
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ def _stack(display: Display) -> tuple[int, float]:
     n = display.layers
     if n < 2:
         raise ValueError(f"depth-of-field bounds need at least 2 layers, the display has {n}")
-    z = display.layer_z
+    z = display.optical_layer_z  # apparent depths (physical ones in air)
     return n, float(z[-1] - z[0])
 
 

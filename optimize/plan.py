@@ -91,6 +91,14 @@ def choose_refraction(requested: str | None, err: ParaxialError,
                         "(as fast as air)")
 
 
+def image_plane_facts(display: Display) -> dict:
+    """Where the light field's image plane lies and why (``plan.json`` → ``image_plane``)."""
+    return {"z_mm": display.image_plane_mm, "coordinates": "air",
+            "apparent_mid_plane_mm": display.apparent_mid_plane_mm,
+            "default": display.image_plane_is_default,
+            "reason": display.image_plane_description()}
+
+
 @dataclass(frozen=True)
 class Decision:
     """One decision of the plan: what (``name``), the choice, and why."""
@@ -146,6 +154,7 @@ class Plan:
     decisions: list[Decision] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     refraction: dict | None = None
+    image_plane: dict | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready form (``plan.json``)."""
@@ -160,6 +169,7 @@ class Plan:
             "memory_budget_mb": round(self.memory_budget_bytes / 2**20, 1),
             "baseline_scale": self.baseline_scale, "geometry": self.geometry.to_dict(),
             "decisions": [d.to_dict() for d in self.decisions], "warnings": list(self.warnings),
+            **({"image_plane": self.image_plane} if self.image_plane is not None else {}),
             **({"refraction": self.refraction} if self.refraction is not None else {}),
         }
 
@@ -276,6 +286,9 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     else:
         decisions.append(Decision("views", "all kept", "every view row and column reaches the display"))
     kept_views = (len(keep_rows), len(keep_cols))
+    image_plane = image_plane_facts(display)
+    decisions.append(Decision("image plane", f"z = {display.image_plane_mm:+.4g} mm (air)",
+                              image_plane["reason"]))
     refraction = None
     if display.refracting:
         err = paraxial_error(geometry, display, kept_views, resolution, sample=PARAXIAL_SAMPLE)
@@ -411,4 +424,4 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         seconds *= EXPLICIT_TIME_FACTOR
     return Plan(views, resolution, channels, keep_rows, keep_cols, geometry, solved_c, one_d, grid,
                 rays, display.unknowns * solved_c, unreached, int(peak), float(seconds), budget,
-                float(baseline_scale), decisions, warnings, refraction)
+                float(baseline_scale), decisions, warnings, refraction, image_plane)

@@ -125,28 +125,31 @@ def crossings(geometry: Geometry, display: Display, views: tuple[int, int],
               resolution: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Crossing positions ``(y of shape (U, N, S), x of shape (V, N, T))`` in mm.
 
-    With a refracting stack (``display.stack``) the crossings are paraxial: every slab acts as
-    an air gap of thickness ``d / n`` (:attr:`Display.optical_layer_z`), which keeps them
-    separable per axis. The exact ones are not (the refracted angle depends on the full
-    angle, so a view row's offset changes with the view column): :mod:`optimize.refraction`
-    traces them and the exact projectors use that (``make_projector(refraction="exact")``).
+    The light field's rays are straight lines in air through their image-plane point at
+    ``z = Z_s`` (:attr:`Display.image_plane_mm`, air coordinates). With a refracting stack
+    (``display.stack``) the crossings are paraxial: every slab acts as an air gap of thickness
+    ``d / n``, so a ray keeps its air line in *optical* depth and meets layer ``n`` at its
+    optical depth (:attr:`Display.optical_layer_z`), which keeps the tables separable per
+    axis. The exact crossings are not (the refracted angle depends on the full angle, so a
+    view row's offset changes with the view column): :mod:`optimize.refraction` traces them
+    and the exact projectors use that (``make_projector(refraction="exact")``).
     """
     u_count, v_count = views
     s_count, t_count = resolution
     img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
     ys = pixel_centres(s_count, img_h)
     xs = pixel_centres(t_count, img_w)
-    # Paraxial refraction: optical depths (each slab d / n; identity without a stack). The
-    # camera plane lies in air in front of the stack, where optical and physical z agree.
+    # Paraxial refraction: optical depths of the layers (identity without a stack). The image
+    # plane and the camera plane are air coordinates already: a straight air line keeps them.
     z = display.optical_layer_z
-    z_s = float(display.optical_z(display.image_plane_mm))
+    z_s = float(display.image_plane_mm)
     if isinstance(geometry, PerspectiveGeometry):
         cy, cx = geometry.positions(u_count, v_count)
-        z_u = display.image_plane_mm + geometry.camera_distance_mm
+        z_u = z_s + geometry.camera_distance_mm
         if display.front_surface_mm >= z_u:
             raise ValueError(
                 f"camera plane (z = {z_u} mm) must lie in front of every layer "
-                f"(front layer at z = {display.front_surface_mm} mm): increase camera_distance_mm"
+                f"(front surface at z = {display.front_surface_mm} mm): increase camera_distance_mm"
             )
         return (crossing_perspective(cy, ys, z, z_s, z_u),
                 crossing_perspective(cx, xs, z, z_s, z_u))

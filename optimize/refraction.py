@@ -1,16 +1,20 @@
 """Exact ray trace through a refracting stack (Snell's law, flat parallel slabs).
 
-Light-field rays are defined in air on the viewer side: a perspective ray leaves its camera at
-``(u_y, u_x, Z_u)``, an oblique ray has the air direction ``(tan θ_y, tan θ_x, 1)``. Inside a
-slab of index ``n`` the ray keeps its azimuth and bends toward the normal:
-``sin θ' = sin θ / n``. With the air tangent ``t = tan θ`` (of the full, not per-axis, angle)
-the tangent inside is
+A light field is a set of rays in air: a perspective ray is the straight line from its camera
+``(u_y, u_x, Z_u)`` through its image-plane point ``(s_y, s_x, Z_s)``; an oblique ray is the
+straight line of air direction ``(tan θ_y, tan θ_x, 1)`` through ``(s_y, s_x, Z_s)``. The
+image plane ``Z_s`` (:attr:`optimize.display.Display.image_plane_mm`) is a plane in *air
+coordinates*: the ray is straight in air until it reaches the stack's front surface
+(:attr:`Display.front_surface_mm`), and ``s`` is where that straight line, continued, crosses
+``Z_s`` (wherever the glass lies). At the front surface and at every slab face the ray keeps
+its azimuth and bends toward the normal: ``sin θ' = sin θ / n``. With the air tangent
+``t = tan θ`` (of the full, not per-axis, angle) the tangent inside is
 
     ``tan θ' = t / sqrt(n² + (n² − 1) t²)``,
 
 always finite for ``n ≥ 1``: a ray entering from air never meets total internal reflection
-(``sin θ' = sin θ / n < 1``). Every ray passes through its image-plane point ``(s_y, s_x)`` at
-``z = Z_s`` on its refracted path, so the coordinates of the light field keep their meaning.
+(``sin θ' = sin θ / n < 1``). The air tangent is known from the ray itself
+(``t = |s − u| / (Z_u − Z_s)`` for a perspective ray), so the trace is closed-form.
 
 Because ``tan θ'`` depends on the full angle, the exact crossings do not separate per axis:
 they are computed per ray, shape ``(U, V, S, T, N)``. Two ray models serve the projectors
@@ -22,6 +26,16 @@ as fast as air), whose error :func:`paraxial_error` reports, and the *exact* one
 (:mod:`optimize.exact_kernels`): per-view offsets for oblique views
 (:func:`oblique_offsets`), the tabulated radial warp for perspective ones
 (:func:`perspective_tables`).
+
+Worked example (``tests/test_refract_trace.py``): a 2 mm glass cover (n = 1.52) and two
+4 mm glass gaps, layers at z = −4, 0, +4 mm, front surface at z = 6 mm, image plane at the
+physical mid-plane (``Z_s = 0``), camera 300 mm in front of it at x = 0, ray through
+s = 30 mm: ``t = 30 / 300 = 0.1``; in air the line reaches the front surface at
+``x = 30 · (300 − 6) / 300 = 29.4`` mm; in glass ``tan θ' = 0.1 / sqrt(1.52² + 1.3104 · 0.01)
+= 0.0656037``, so the ray moves on outward by ``0.0656037`` mm per mm of depth and crosses the
+front layer (z = 4) at ``29.4 + 2 · 0.0656037 = 29.53121`` mm, the middle one at ``29.79362``
+mm and the back one at ``30.05604`` mm; the straight air line would have crossed them at 29.6,
+30.0 and 30.4 mm.
 """
 
 from __future__ import annotations
@@ -62,16 +76,6 @@ def _slab_lengths(display: Display, z_a: np.ndarray, z_b: float) -> tuple[np.nda
     return np.concatenate([inside, air[..., None]], axis=-1), np.concatenate([n, [1.0]])
 
 
-def _signed_lengths(display: Display, z: np.ndarray, z_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Signed path lengths per medium from ``z_s`` to every ``z`` (negative behind ``z_s``)."""
-    z = np.asarray(z, dtype=np.float64)
-    lo = np.minimum(z, z_s)
-    hi = np.maximum(z, z_s)
-    ln_lo, n = _slab_lengths(display, lo, float(np.max(np.append(hi, z_s))))
-    ln_hi, _ = _slab_lengths(display, hi, float(np.max(np.append(hi, z_s))))
-    return (ln_lo - ln_hi) * np.where(z >= z_s, 1.0, -1.0)[..., None], n
-
-
 def trace_oblique(tan_y: np.ndarray, tan_x: np.ndarray, ys: np.ndarray, xs: np.ndarray,
                   display: Display, z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Exact crossings of oblique rays with the planes ``z`` (default: the layers).
@@ -105,68 +109,63 @@ def oblique_offsets(tan_y: np.ndarray, tan_x: np.ndarray, display: Display,
 
     Every ray of view ``(i, j)`` has the same air direction, hence the same refracted direction
     in every slab: it crosses plane ``z_n`` at ``(y_s + o_y[i, j, n], x_s + o_x[i, j, n])``, a
-    per-view shift. ``o_y = tan θ_y · h_n(t)`` and ``o_x = tan θ_x · h_n(t)`` with
-    ``h_n(t) = Σ_m ±L_m / sqrt(n_m² + (n_m² − 1) t²)`` (signed path lengths from ``Z_s``) and
-    ``t = hypot(tan θ_y, tan θ_x)``: both offsets depend on both view indices, so the exact
-    crossings are per-view affine but not separable per axis.
+    per-view shift. From a plane ``z_top`` in air in front of the stack (and of ``Z_s``), where
+    the straight air line is at ``s + (z_top − Z_s) · tan θ``, the ray travels ``L_m tan θ_m``
+    sideways in each medium on the way down to ``z_n``:
+    ``o = tan θ · h_n(t)``, ``h_n(t) = (z_top − Z_s) − Σ_m L_m / sqrt(n_m² + (n_m² − 1) t²)``
+    with ``t = hypot(tan θ_y, tan θ_x)`` (``h_n = z_n − Z_s`` in air): both offsets depend on
+    both view indices, so the exact crossings are per-view affine but not separable per axis.
     """
     z = display.layer_z if z is None else np.asarray(z, dtype=np.float64)
     z_s = float(display.image_plane_mm)
-    lengths, n = _signed_lengths(display, z, z_s)  # (N, M), (M,)
+    z_top = float(max(display.front_surface_mm, z_s, float(np.max(z))))
+    lengths, n = _slab_lengths(display, z, z_top)  # (N, M), (M,)
     a = np.asarray(tan_y, dtype=np.float64)[:, None]
     b = np.asarray(tan_x, dtype=np.float64)[None, :]
     t = np.hypot(a, b)  # (U, V)
     inv = 1.0 / np.sqrt(n * n + (n * n - 1.0) * (t * t)[..., None])  # (U, V, M)
-    h = inv @ lengths.T  # (U, V, N): lateral travel per unit air tangent
+    h = (z_top - z_s) - inv @ lengths.T  # (U, V, N): lateral travel per unit air tangent
     return np.ascontiguousarray(a[..., None] * h), np.ascontiguousarray(b[..., None] * h)
 
 
-def _solve_tangent(c: np.ndarray, lengths: np.ndarray, n: np.ndarray,
-                   iterations: int = 60) -> np.ndarray:
-    """Air tangent ``t ≥ 0`` with ``Σ_k L_k tan θ_k(t) = c`` (Newton, monotone from below).
-
-    ``φ(t) = Σ L_k t / sqrt(n_k² + (n_k² − 1) t²)`` is increasing and concave, and the paraxial
-    start ``t₀ = c / Σ L_k / n_k`` lies below the root, so Newton's iterates increase
-    monotonically to it (quadratically near it).
-    """
-    n2 = n * n
-    t = c / np.sum(lengths / n)
-    for _ in range(iterations):
-        q = n2 + (n2 - 1.0) * (t * t)[..., None]
-        phi = np.sum(lengths * (t[..., None] / np.sqrt(q)), axis=-1) - c
-        dphi = np.sum(lengths * n2 / (q * np.sqrt(q)), axis=-1)
-        step = phi / dphi
-        t = t - step
-        if np.all(np.abs(step) <= 1e-15 * np.maximum(1.0, t)):
-            break
-    return t
+def _air_lengths(display: Display, distance_mm: float) -> np.ndarray:
+    """Path lengths per medium (the stack's slabs, then air) of the straight air line from the
+    camera plane to the image plane: all ``distance_mm`` in air, shape ``(M,)``."""
+    m = 1 + (0 if display.stack is None else 1 + len(display.stack.gaps))
+    out = np.zeros(m)
+    out[-1] = distance_mm
+    return out
 
 
 def trace_perspective(cam_y: np.ndarray, cam_x: np.ndarray, ys: np.ndarray, xs: np.ndarray,
                       display: Display, camera_distance_mm: float,
                       z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Exact crossings of perspective rays (camera in air through the image-plane point).
+    """Exact crossings of perspective rays (camera in air, straight air line through the
+    image-plane point, refracted at every slab face).
 
     The ray from camera ``(cam_y[i], cam_x[j])`` on the plane ``Z_u = Z_s + camera_distance``
-    that passes, refracted, through ``(ys[k], xs[l])`` at ``Z_s``: its air tangent is found by
-    Newton's method (:func:`_solve_tangent`) to machine precision. Returns ``(y, x)`` of shape
+    through ``(ys[k], xs[l])`` at ``Z_s`` (air coordinates) has the air tangent
+    ``t = r / (Z_u − Z_s)``, ``r = |s − u|``; it crosses the physical plane ``z`` at
+    ``u + (s − u) · Σ_m f_m L_m(z) / (Z_u − Z_s)`` with ``L_m`` its path length in each medium
+    from the camera plane down to ``z`` and ``f_m = tan θ_m / t``. Returns ``(y, x)`` of shape
     ``(U, V, S, T, N)`` for the planes ``z`` (default: the layers).
     """
     z = display.layer_z if z is None else np.asarray(z, dtype=np.float64)
     z_s = float(display.image_plane_mm)
-    z_u = z_s + float(camera_distance_mm)
+    dist = float(camera_distance_mm)
+    z_u = z_s + dist
     if display.front_surface_mm >= z_u or np.any(z >= z_u):
         raise ValueError(f"camera plane (z = {z_u} mm) must lie in air in front of the stack "
                          f"(front surface at z = {display.front_surface_mm} mm)")
-    l_s, n = _slab_lengths(display, np.asarray(z_s), z_u)  # (M,)
-    l_z, _ = _slab_lengths(display, z, z_u)  # (N, M)
+    l_z, n = _slab_lengths(display, z, z_u)  # (N, M)
+    l_s = _air_lengths(display, dist)  # (M,)
     dy = ys[None, None, :, None] - np.asarray(cam_y, dtype=np.float64)[:, None, None, None]
     dx = xs[None, None, None, :] - np.asarray(cam_x, dtype=np.float64)[None, :, None, None]
     dy, dx = np.broadcast_arrays(dy, dx)  # (U, V, S, T)
-    t = _solve_tangent(np.hypot(dy, dx), l_s, n)
+    t = np.hypot(dy, dx) / dist
     inv = 1.0 / np.sqrt(n * n + (n * n - 1.0) * (t * t)[..., None])  # (U, V, S, T, M)
-    # travel to z over travel to Z_s, as 1 + (difference) / (travel to Z_s): exactly 1 on the
-    # image plane (as in the matrix-free kernels, so both break nearest-neighbour ties alike)
+    # travel to z over travel to Z_s, as 1 + (difference) / (travel to Z_s): the same sums as
+    # the matrix-free kernels, so both break nearest-neighbour ties alike
     ratio = 1.0 + (inv @ (l_z - l_s[None, :]).T) / (inv @ l_s)[..., None]
     y = np.asarray(cam_y, dtype=np.float64)[:, None, None, None, None] + dy[..., None] * ratio
     x = np.asarray(cam_x, dtype=np.float64)[None, :, None, None, None] + dx[..., None] * ratio
@@ -312,12 +311,12 @@ def _max_air_tangent(geometry: Geometry, display: Display, views: tuple[int, int
         ty, tx = geometry.tangents(*views)
         return float(np.max(np.hypot(ty[row], tx)))
     cy, cx = geometry.positions(*views)
-    z = np.asarray([display.front_surface_mm])
-    ey, ex = exact_crossings(geometry, display, views, resolution, z=z, view_rows=np.array([row]),
-                             pixels=pixels)
-    z_u = display.image_plane_mm + geometry.camera_distance_mm
-    d = np.hypot(ey[0, ..., 0] - cy[row], ex[0, ..., 0] - cx[:, None, None])
-    return float(np.max(d) / (z_u - display.front_surface_mm))
+    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
+    ys = pixel_centres(resolution[0], img_h)[np.asarray(pixels[0])]
+    xs = pixel_centres(resolution[1], img_w)[np.asarray(pixels[1])]
+    dy = np.max(np.abs(ys - cy[row]))
+    dx = np.max(np.abs(xs[:, None] - cx[None, :]))
+    return float(np.hypot(dy, dx) / geometry.camera_distance_mm)
 
 
 # ---------------------------------------------------------------------------- matrix-free
@@ -393,25 +392,26 @@ def perspective_tables(display: Display, r_max: float, camera_distance_mm: float
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
     """Tables of the exact perspective crossings: ``(lz, ls, ftab, rinv, error_px)``.
 
-    A perspective ray from camera ``u`` through image-plane point ``s`` (``r = |s − u|``)
-    crosses layer ``n`` at ``u + (s − u) · g_n(r)``,
-    ``g_n = 1 + Σ_m f_m (L[n, m] − L_s[m]) / Σ_m f_m L_s[m]``
-    with ``f_m = 1 / sqrt(n_m² + (n_m² − 1) t²)`` and the air tangent ``t(r)`` solved exactly
-    (:func:`_solve_tangent`). ``f_m`` is tabulated over ``[0, r_max]``; the grid is refined
-    (doubling, from 1024 intervals) until the crossing error at the grid midpoints is below
-    ``tolerance_px`` layer pixels, which the returned ``error_px`` reports.
+    A perspective ray from camera ``u`` through image-plane point ``s`` (``r = |s − u|``, air
+    tangent ``t = r / D`` with ``D`` the camera distance) crosses layer ``n`` at
+    ``u + (s − u) · g_n(r)``, ``g_n = 1 + Σ_m f_m (L[n, m] − L_s[m]) / Σ_m f_m L_s[m]``
+    with ``f_m = 1 / sqrt(n_m² + (n_m² − 1) t²)`` (``f = 1`` in air), ``L[n, m]`` the path
+    length in medium ``m`` from the camera plane to layer ``n`` and ``L_s`` that of the straight
+    air line to the image plane (``D`` in air). ``f_m`` is tabulated over ``[0, r_max]``; the
+    grid is refined (doubling, from 1024 intervals) until the crossing error at the grid
+    midpoints is below ``tolerance_px`` layer pixels, which the returned ``error_px`` reports.
     """
-    z_s = float(display.image_plane_mm)
-    z_u = z_s + float(camera_distance_mm)
+    dist = float(camera_distance_mm)
+    z_u = float(display.image_plane_mm) + dist
     lz, n = _media(display, display.layer_z, z_u)  # (N, M)
-    ls, _ = _media(display, np.asarray(z_s), z_u)  # (M,)
+    ls = np.zeros(n.size)
+    ls[-1] = dist  # the air line to the image plane, all in air
     lz = lz - ls[None, :]  # relative to the image plane: g_n = 1 + Σ f L / Σ f L_s
-    l_all, n_all = _slab_lengths(display, np.asarray(z_s), z_u)
     scale = max(display.rows / display.height_mm, display.cols / display.width_mm)
     n2 = (n * n)[:, None]
 
     def factors(r: np.ndarray) -> np.ndarray:
-        t = _solve_tangent(r, l_all, n_all)
+        t = r / dist
         return 1.0 / np.sqrt(n2 + (n2 - 1.0) * (t * t)[None, :])  # (M, len(r))
 
     def crossing(f: np.ndarray, r: np.ndarray) -> np.ndarray:

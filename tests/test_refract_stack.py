@@ -143,3 +143,66 @@ def test_cli_stack_errors_are_one_clear_line(tmp_path, capsys, argv, message):
                  "--out", str(tmp_path / "p"), *argv])
     assert code == 2
     assert message in capsys.readouterr().err
+
+
+def test_image_plane_defaults_to_the_apparent_mid_plane():
+    # thesis build: layers at -8 … 8 mm, 2 mm glass cover, 4 mm glass gaps: the layers appear
+    # at 10 − (glass in front) / 1.52; the default image plane is halfway between the apparent
+    # back and front layers, in air coordinates
+    st = Stack.uniform(5, 4.0, "glass", cover=Slab(2.0, "glass"))
+    d = Display(layers=5, rows=4, cols=4, height_mm=10, width_mm=10, thickness_mm=16.0, stack=st)
+    back, front = 10.0 - 18.0 / 1.52, 10.0 - 2.0 / 1.52
+    assert d.image_plane_mm == pytest.approx((back + front) / 2.0, abs=1e-12)
+    assert d.image_plane_mm == pytest.approx(10.0 - 10.0 / 1.52)  # where z = 0 appears
+    assert d.image_plane_is_default and "apparent mid-plane (default)" in d.image_plane_description()
+    given = Display(layers=5, rows=4, cols=4, height_mm=10, width_mm=10, thickness_mm=16.0,
+                    stack=st, image_plane_mm=0.0)
+    assert given.image_plane_mm == 0.0 and not given.image_plane_is_default
+    assert "given" in given.image_plane_description()
+    # air (and an air stack) keep the physical mid-plane, also for depths off centre
+    air = Display(layers=2, rows=4, cols=4, height_mm=10, width_mm=10, thickness_mm=1.0,
+                  depths_mm=(2.0, 3.0))
+    assert air.image_plane_mm == 0.0
+    assert Display(layers=5, rows=4, cols=4, height_mm=10, width_mm=10, thickness_mm=16.0,
+                   stack=Stack.uniform(5, 4.0, "air")).image_plane_mm == 0.0
+    # a glass cover alone moves everything (and the default image plane) toward the viewer
+    cov = Display(layers=5, rows=4, cols=4, height_mm=10, width_mm=10, thickness_mm=16.0,
+                  stack=Stack.uniform(5, 4.0, "air", cover=Slab(3.0, "glass")))
+    assert cov.image_plane_mm == pytest.approx(3.0 * (1 - 1 / 1.52))
+    with pytest.raises(ValueError, match="image_plane_mm"):
+        Display(layers=2, rows=4, cols=4, height_mm=10, width_mm=10, thickness_mm=1.0,
+                image_plane_mm=float("nan"))
+
+
+def test_results_written_before_the_air_convention_load_with_their_plane_converted():
+    st = Stack.uniform(5, 4.0, "glass", cover=Slab(2.0, "glass"))
+    d = Display(layers=5, rows=4, cols=4, height_mm=10, width_mm=10, thickness_mm=16.0, stack=st)
+    new = d.to_dict()
+    assert new["image_plane_convention"] == "air" and Display.from_dict(new) == d
+    old = {k: v for k, v in new.items() if k != "image_plane_convention"}
+    old["image_plane_mm"] = 0.0  # the old default: the physical mid-plane, rays refracted through it
+    # the paraxial model of those results is the air line through the plane's apparent depth
+    assert Display.from_dict(old).image_plane_mm == pytest.approx(float(d.optical_z(0.0)))
+    air_old = {k: v for k, v in Display(layers=2, rows=4, cols=4, height_mm=10, width_mm=10,
+                                        thickness_mm=1.0, image_plane_mm=0.5).to_dict().items()
+               if k != "image_plane_convention"}
+    assert Display.from_dict(air_old).image_plane_mm == 0.5  # no glass: nothing to convert
+    with pytest.raises(ValueError, match="image_plane_convention"):
+        Display.from_dict({**new, "image_plane_convention": "mid-glass"})
+
+
+def test_cli_image_plane_option_reaches_plan_and_projector(tmp_path, capsys):
+    import json
+    outs = {}
+    for name, extra in (("default", []), ("given", ["--image-plane-mm", "0"])):
+        out = tmp_path / name
+        code = main(["plan", "sample:oblique-grey", "--grid", "3", "3", "--resolution", "16",
+                     "--spacer-mm", "3", "--spacer-index", "glass", "--out", str(out), *extra])
+        text = capsys.readouterr()
+        assert code == 0, text.err
+        outs[name] = json.loads((out / "plan.json").read_text())["image_plane"]
+        assert "image plane" in text.out
+    app = 6.0 - 12.0 / 1.52 / 2.0  # 5 layers over 12 mm of glass (no cover): apparent mid
+    assert outs["default"]["default"] and outs["default"]["z_mm"] == pytest.approx(app)
+    assert outs["given"]["z_mm"] == 0.0 and not outs["given"]["default"]
+    assert outs["given"]["apparent_mid_plane_mm"] == pytest.approx(app)

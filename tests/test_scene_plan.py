@@ -130,8 +130,11 @@ def test_plan_dict_lists_every_decision_with_a_reason():
     sc = sample_scene("perspective-rgb", (3, 3), (32, 32))
     d = plan_for(sc.light_field, sc.display, SolveSettings()).to_dict()
     names = [x["name"] for x in d["decisions"]]
-    assert names == ["views", "channels", "parallax", "unreached pixels", "tiling", "baseline"]
+    assert names == ["views", "image plane", "channels", "parallax", "unreached pixels", "tiling",
+                     "baseline"]
     assert all(x["reason"] for x in d["decisions"])
+    assert d["image_plane"]["z_mm"] == 0.0 and d["image_plane"]["default"]
+    assert "mid-plane (default)" in d["image_plane"]["reason"]
     assert d["rays"] == 9 * 32 * 32 and d["estimated_peak_mb"] > 0 and d["estimated_seconds"] > 0
 
 

@@ -14,6 +14,12 @@ import json
 from layered3d.options import add_input_options, finite_float, open_input_lazy, resolve_geometry
 from optimize.formats.stats import exposure_outliers, light_field_stats
 
+#: How ``optimize`` places the light field's image plane (``info`` knows no display).
+IMAGE_PLANE_NOTE = ("each ray is a straight line in air through its pixel on the image plane "
+                    "(zero disparity there); optimize puts that plane at --image-plane-mm Z, "
+                    "air coordinates from the layers' physical mid-plane, default the stack's "
+                    "apparent mid-plane (the physical one without glass)")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``info`` subcommand."""
@@ -44,6 +50,7 @@ def describe(args: argparse.Namespace) -> dict:
         "geometry_missing": missing,
         "details": {k: v for k, v in lazy.details.items() if k != "parameters"},
         "warnings": list(lazy.warnings),
+        "image_plane": IMAGE_PLANE_NOTE,
     }
     if lazy.is_selected:
         facts["stored"] = {"views": list(lazy.full_views), "resolution": list(lazy.full_resolution)}
@@ -108,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"geometry:    {desc} (from {f['geometry_source']})")
     else:
         print(f"geometry:    not known: {f['geometry_missing']}")
+    print(f"image plane: {f['image_plane']}")
     print(f"memory:      {f['memory_float32_mb']:.1f} MB as float32")
     for w in f["warnings"]:
         print(f"warning:     {w}")

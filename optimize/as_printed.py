@@ -1,0 +1,215 @@
+"""What the printed, assembled display shows: the as-printed model.
+
+The solvers use convenient models of the display (bilinear or nearest weights, one ray per
+view pixel, paraxial or exact refraction). The print is different, and this module models the
+print itself:
+
+* a printed mask is a grid of **constant squares** (the PDF is written without interpolation):
+  a ray reads the square it crosses, at the layer resolution, never a blend of neighbours;
+* with a printer profile the squares are **spread by the ink** (the profile's PSF blurs the
+  absorbance of the printed field, see :mod:`fab.psf`), and the values printed are what the
+  tone curve and the 8-bit PDF can print (``realised``);
+* rays are **straight in air and refract exactly** at every slab face (Snell's law,
+  :mod:`optimize.refraction`), whatever model the solver used;
+* a **view pixel averages a bundle of rays** over its footprint: ``K × K`` rays per view pixel
+  (``view_samples``), stratified over the pixel's square on the image plane (the pixel's
+  cell split into ``K × K`` equal cells, one ray through each centre), from the view's camera
+  point (perspective) or along its direction (oblique); their transmittances (the product of
+  the layers' along each ray) are averaged.
+
+Without a printer profile the squares are exact: a ray reads its square directly (nearest,
+exact for constant squares). With an ink spread the printed absorbance is built on a raster
+``oversample`` times finer than the layers (squares repeated, then blurred) and read with
+bilinear interpolation, which is accurate because the spread field is smooth.
+
+The averaging over ``K × K`` stratified rays is the midpoint rule of the pixel's integral; its
+error falls as ``1 / K`` at the edges of printed squares. :data:`DEFAULT_VIEW_SAMPLES` is chosen
+from the measured convergence (``bench/bench_as_printed.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from optimize.display import Display
+from optimize.lightfield import Geometry, LightField, select_views
+from optimize.projector import make_projector
+from optimize.validation import require_finite_array, require_int_at_least
+
+#: Rays per view pixel and axis of the as-printed model (``--view-samples``).
+DEFAULT_VIEW_SAMPLES = 3
+#: Largest ``view_samples`` accepted (``K² `` rays per view pixel).
+MAX_VIEW_SAMPLES = 16
+
+
+@dataclass(frozen=True)
+class PrintModel:
+    """How the print is modelled (see the module docstring).
+
+    Attributes
+    ----------
+    view_samples
+        ``K``: rays per view pixel along each axis (``K²`` per pixel), ≥ 1.
+    spread
+        The ink spread on the print raster: a function of an absorbance array
+        ``(N, H·m, W·m, C)`` returning the spread absorbance of the same shape (e.g.
+        :meth:`fab.psf.InkBlur.apply`); ``None``: no spread (exact squares).
+    oversample
+        ``m``: print raster pixels per layer pixel and axis (1 without ``spread``).
+    realised
+        Maps the requested transmittance ``(N, H, W, C)`` to the transmittance actually
+        printed (tone curve and 8-bit quantisation of the PDF); ``None``: printed as requested.
+    description
+        One line naming the parts of the model, for reports.
+    """
+
+    view_samples: int = DEFAULT_VIEW_SAMPLES
+    spread: Callable[[np.ndarray], np.ndarray] | None = None
+    oversample: int = 1
+    realised: Callable[[np.ndarray], np.ndarray] | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        require_int_at_least("view_samples", self.view_samples, 1)
+        if self.view_samples > MAX_VIEW_SAMPLES:
+            raise ValueError(f"view_samples must be at most {MAX_VIEW_SAMPLES} "
+                             f"({MAX_VIEW_SAMPLES}² rays per view pixel), got {self.view_samples}")
+        require_int_at_least("oversample", self.oversample, 1)
+        if self.spread is None and self.oversample != 1:
+            raise ValueError("oversample > 1 needs an ink spread (spread); without one the "
+                             "squares are read exactly at the layer resolution")
+
+    def summary(self) -> dict:
+        """JSON-ready description (``metrics.json`` → ``as_printed``)."""
+        k = self.view_samples
+        return {"view_samples": k, "rays_per_view_pixel": k * k, "sampling": "stratified",
+                "printed_pixels": "constant squares", "refraction": "exact (Snell)",
+                "ink_spread": self.spread is not None, "print_raster_oversample": self.oversample,
+                "tone_curve_quantised": self.realised is not None,
+                "description": self.description or self.default_description()}
+
+    def default_description(self) -> str:
+        """The model in words."""
+        k = self.view_samples
+        parts = [f"{k}×{k} stratified rays per view pixel", "printed squares",
+                 "exact refraction"]
+        if self.spread is not None:
+            parts.append(f"ink spread (print raster ×{self.oversample})")
+        if self.realised is not None:
+            parts.append("printed values through the tone curve")
+        return ", ".join(parts)
+
+
+@dataclass(frozen=True)
+class PrintedLayers:
+    """The printed masks as rays read them: absorbance on the print raster.
+
+    Attributes
+    ----------
+    display
+        The display of the print raster (the layers' display with ``m``× the rows and columns).
+    absorbance
+        ``(N, H·m, W·m, C)`` float32, ``-log`` of the printed transmittance.
+    interpolation
+        ``"nearest"`` (exact squares) or ``"bilinear"`` (spread, smooth field).
+    """
+
+    display: Display
+    absorbance: np.ndarray
+    interpolation: str
+
+
+def printed_layers(display: Display, transmittance: np.ndarray,
+                   model: PrintModel = PrintModel()) -> PrintedLayers:
+    """The printed field of the masks ``transmittance`` ``(N, H, W, C)`` on ``display``.
+
+    Raises
+    ------
+    ValueError
+        If the masks do not fit the display or are not finite values in ``(0, 1]``.
+    """
+    t = np.asarray(transmittance)
+    expected = (display.layers, display.rows, display.cols)
+    if t.ndim != 4 or t.shape[:3] != expected:
+        raise ValueError(f"transmittance must have shape {(*expected, 'C')}, got {t.shape}")
+    require_finite_array("transmittance", t)
+    if t.min() <= 0 or t.max() > 1 + 1e-6:
+        raise ValueError(f"transmittance must lie in (0, 1], found [{t.min()}, {t.max()}]")
+    if model.realised is not None:
+        t = np.asarray(model.realised(t))
+        require_finite_array("printed transmittance", t)
+        if t.shape[:3] != expected or t.min() <= 0:
+            raise ValueError("the printed transmittance (realised) must keep the layers' shape "
+                             f"and stay > 0, got shape {t.shape}, minimum {t.min()}")
+    a = -np.log(np.clip(t, 1e-30, 1.0).astype(np.float32))
+    m = model.oversample
+    if m > 1:
+        a = np.repeat(np.repeat(a, m, axis=1), m, axis=2)
+    if model.spread is not None:
+        a = np.asarray(model.spread(a), dtype=np.float32)
+        require_finite_array("spread absorbance", a)
+        a = np.maximum(a, 0.0)
+    fine = display if m == 1 else replace(display, rows=display.rows * m, cols=display.cols * m)
+    return PrintedLayers(fine, np.ascontiguousarray(a, dtype=np.float32),
+                         "nearest" if model.spread is None else "bilinear")
+
+
+def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[int, int],
+                     resolution: tuple[int, int], view_samples: int = DEFAULT_VIEW_SAMPLES,
+                     view_rows: list[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """Render the printed layers view row by view row: yields ``(i, (V, S, T, C) float32)``.
+
+    Every view pixel is the mean transmittance of ``view_samples²`` stratified rays over its
+    footprint, each traced exactly through the stack. One view at a time is traced (a projector
+    over that view's ``S·K × T·K`` rays), so memory stays that of one view's rays.
+    """
+    require_int_at_least("view_samples", view_samples, 1)
+    k = int(view_samples)
+    u_count, v_count = views
+    s_count, t_count = resolution
+    fine_res = (s_count * k, t_count * k)
+    chans = printed.absorbance.shape[3]
+    for i in (range(u_count) if view_rows is None else view_rows):
+        row = np.empty((v_count, s_count, t_count, chans), dtype=np.float32)
+        for j in range(v_count):
+            geo = select_views(geometry, [i], [j], views)
+            proj = make_projector(geo, printed.display, (1, 1), fine_res,
+                                  printed.interpolation, refraction="exact")  # type: ignore[arg-type]
+            q = proj.forward(printed.absorbance)[0, 0]  # (S·K, T·K, C)
+            np.negative(q, out=q)
+            np.exp(q, out=q)
+            if k > 1:
+                q = q.reshape(s_count, k, t_count, k, chans).mean(axis=(1, 3), dtype=np.float64)
+            row[j] = np.clip(q, 0.0, 1.0)
+        yield i, row
+
+
+def simulate_as_printed(display: Display, transmittance: np.ndarray, geometry: Geometry,
+                        views: tuple[int, int], resolution: tuple[int, int],
+                        model: PrintModel = PrintModel(), name: str = "as printed") -> LightField:
+    """The light field the printed, assembled display emits for ``views × resolution``.
+
+    Parameters
+    ----------
+    display
+        The display the masks were solved for (layer size, depths, stack).
+    transmittance
+        The masks to print, ``(N, H, W, C)`` in ``(0, 1]`` (``layers.npz``).
+    geometry
+        Which rays to render (the input's geometry, or new camera positions or angles).
+    views, resolution
+        ``(U, V)`` and ``(S, T)`` of the rendered light field.
+    model
+        The print model (view samples, ink spread, printed values).
+    name
+        Name of the returned light field.
+    """
+    printed = printed_layers(display, transmittance, model)
+    chans = printed.absorbance.shape[3]
+    out = np.empty((*views, *resolution, chans), dtype=np.float32)
+    for i, row in as_printed_views(printed, geometry, views, resolution, model.view_samples):
+        out[i] = row
+    return LightField(out, geometry, name=name)
