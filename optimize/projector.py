@@ -666,10 +666,18 @@ class ExactProjector(Projector):
             self._view_tables = ((rows.i0, rows.i1, rows.w0.astype(cast), rows.w1.astype(cast)),
                                  (cols.i0, cols.i1, cols.w0.astype(cast), cols.w1.astype(cast)))
             self._view_chunk_rows = kernels.chunk_rows(*self._view_tables[0], self.chunks)
-        else:  # perspective: the layer rows each chunk of image rows touches, from the crossings
-            self._chunk_rows = exact_kernels.chunk_rows(
-                rays.mode, layout.views, layout.resolution[0], *self._args[1:],
+        self._perspective_chunks: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def _chunk_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Perspective: the layer rows each chunk of image rows touches, from the crossings
+        (computed on first use: a forward projection alone does not need them)."""
+        if self._perspective_chunks is None:
+            layout = self.layout
+            self._perspective_chunks = exact_kernels.chunk_rows(
+                self.rays.mode, layout.views, layout.resolution[0], *self._args[1:],
                 layout.display.layers, self.chunks)
+        return self._perspective_chunks
 
     def _spread(self, chans: int) -> np.ndarray:
         """Scratch of the chunks' spread layer rows, ``(chunks, N, rows, W, C)``."""

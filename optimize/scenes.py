@@ -35,13 +35,18 @@ class Card:
 
 @dataclass(frozen=True)
 class SampleScene:
-    """A built-in scene: its light field and the display it was designed for."""
+    """A built-in scene: its light field and the display it was designed for.
+
+    ``layers`` holds the masks that show the scene exactly, for scenes rendered from known
+    masks (:func:`displayable_scene`); ``None`` otherwise.
+    """
 
     name: str
     light_field: LightField
     display: Display
     depths_mm: tuple[float, ...]
     description: str
+    layers: np.ndarray | None = None
 
 
 def _texture(card: Card, y: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -114,7 +119,8 @@ def _to_grey(rgb: np.ndarray) -> np.ndarray:
 
 
 #: Names accepted by :func:`sample_scene`.
-SCENE_NAMES = ("perspective-rgb", "perspective-grey", "oblique-rgb", "oblique-grey", "contrast")
+SCENE_NAMES = ("perspective-rgb", "perspective-grey", "oblique-rgb", "oblique-grey", "contrast",
+               "glass", "glass-oblique")
 
 
 def sample_scene(name: str = "perspective-rgb", views: tuple[int, int] = (7, 7),
@@ -138,6 +144,9 @@ def sample_scene(name: str = "perspective-rgb", views: tuple[int, int] = (7, 7),
         raise ValueError(f"unknown sample scene {name!r}; choose one of {', '.join(SCENE_NAMES)}")
     if name == "contrast":
         return contrast_scene(views, resolution)
+    if name in ("glass", "glass-oblique"):
+        return displayable_scene(views, resolution,
+                                 projection="oblique" if name == "glass-oblique" else "perspective")
     s_count, t_count = resolution
     if min(views) < 1 or min(resolution) < 4:
         raise ValueError(f"sample scene needs views >= 1 and resolution >= 4, got {views}, {resolution}")
@@ -209,3 +218,74 @@ def contrast_scene(views: tuple[int, int] = (7, 7), resolution: tuple[int, int] 
                        depths_mm=(display.image_plane_mm,),
                        description="contrast: frequency rising left to right, contrast rising "
                                    "bottom to top, constant in angle (on the image plane)")
+
+
+def smooth_layers(layers: int, rows: int, cols: int, channels: int = 1, *, seed: int = 0,
+                  period_px: float = 8.0, low: float = 0.2, high: float = 1.0) -> np.ndarray:
+    """Random masks with detail down to about ``period_px`` layer pixels: ``(N, H, W, C)``
+    float32 transmittance in ``[low, high]`` (sums of random sinusoids, per layer and channel)."""
+    rng = np.random.default_rng(seed)
+    y = np.arange(rows)[:, None]
+    x = np.arange(cols)[None, :]
+    out = np.empty((layers, rows, cols, channels), dtype=np.float32)
+    for n in range(layers):
+        for c in range(channels):
+            f = np.zeros((rows, cols))
+            for _ in range(6):
+                ang = rng.uniform(0, np.pi)
+                per = period_px * rng.uniform(1.0, 3.0)
+                f += np.sin(2 * np.pi * (np.cos(ang) * x + np.sin(ang) * y) / per
+                            + rng.uniform(0, 2 * np.pi))
+            f = (f - f.min()) / max(float(np.ptp(f)), 1e-12)
+            out[n, :, :, c] = low + (high - low) * f
+    return out
+
+
+def displayable_scene(views: tuple[int, int] = (7, 7), resolution: tuple[int, int] = (64, 64), *,
+                      projection: str = "perspective", layer_size_mm: float = 60.0,
+                      image_plane_mm: float | None = 0.0, view_samples: int | None = None,
+                      channels: int = 1, seed: int = 0, period_px: float = 8.0) -> SampleScene:
+    """A light field the display can show exactly: known masks seen through a glass stack.
+
+    The typical glass build: 5 layers with 4 mm glass gaps (n = 1.52) and a 2 mm glass cover
+    (16 mm between the back and front layers); perspective: 7×7 cameras 300 mm from the
+    image plane over a 160 mm baseline (views up to ±15°); oblique: ±15°. The masks
+    (:func:`smooth_layers`) are rendered with the as-printed model
+    (:mod:`optimize.as_printed`: printed squares, straight air rays refracted exactly at every
+    slab face, ``view_samples²`` rays averaged per view pixel), so the same masks seen as
+    printed reproduce the light field exactly. The image plane is at ``image_plane_mm`` in
+    air coordinates (default 0: the layers' physical mid-plane, so ``optimize`` must be told
+    ``--image-plane-mm 0``; ``None``: the stack's apparent mid-plane).
+    """
+    from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, simulate_as_printed
+    from optimize.stack import Slab, Stack
+
+    s_count, t_count = resolution
+    if min(views) < 1 or min(resolution) < 4:
+        raise ValueError(f"scene needs views >= 1 and resolution >= 4, got {views}, {resolution}")
+    stack = Stack.uniform(5, 4.0, "glass", cover=Slab(2.0, "glass"))
+    height = layer_size_mm * s_count / t_count
+    display = Display(layers=5, rows=s_count, cols=t_count, height_mm=height,
+                      width_mm=layer_size_mm, thickness_mm=stack.thickness_mm,
+                      min_transmission=0.01, image_plane_mm=image_plane_mm, stack=stack)
+    geometry: Geometry
+    if projection == "perspective":
+        geometry = PerspectiveGeometry(baseline_y_mm=160.0, baseline_x_mm=160.0,
+                                       camera_distance_mm=300.0)
+    elif projection == "oblique":
+        geometry = ObliqueGeometry(fov_y_deg=30.0, fov_x_deg=30.0)
+    else:
+        raise ValueError(f"projection must be 'perspective' or 'oblique', got {projection!r}")
+    masks = smooth_layers(5, s_count, t_count, channels, seed=seed, period_px=period_px)
+    k = DEFAULT_VIEW_SAMPLES if view_samples is None else view_samples
+    lf = simulate_as_printed(display, masks, geometry, views, resolution, PrintModel(k),
+                             name=f"sample:glass{'-oblique' if projection == 'oblique' else ''}")
+    where = ("the physical mid-plane (z = 0)" if image_plane_mm == 0.0 else
+             f"z = {display.image_plane_mm:+.3g} mm")
+    return SampleScene(
+        name="glass" if projection == "perspective" else "glass-oblique", light_field=lf,
+        display=display, depths_mm=tuple(display.optical_layer_z),
+        description=(f"known masks on 5 layers between glass (2 mm cover, 4 × 4 mm gaps, "
+                     f"n = 1.52) seen as printed ({k}×{k} rays per pixel); image plane at "
+                     f"{where}: the display can show it exactly"),
+        layers=masks)
