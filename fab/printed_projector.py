@@ -52,6 +52,9 @@ class PrintedProjector(Projector):
         a = self._check_layers(alpha)
         return self.inner.forward(self.blur.apply(a))
 
+    def emitted(self, alpha: np.ndarray) -> np.ndarray:
+        return self.inner.emitted(self.blur.apply(self._check_layers(alpha)))
+
     def missed_rays(self) -> int:
         return self.inner.missed_rays()
 

@@ -39,12 +39,15 @@ def plot_comparison(path: Path, results: dict[str, SolveResult], targets: list[f
 
 
 def table_csv(rows: list[dict], targets: list[float]) -> str:
-    """Time-to-target table as CSV: ``solver,final_psnr_db,final_seconds,...,t_<target>``."""
-    head = ["solver", "final_psnr_db", "final_seconds", "iterations", "stopped_by"]
+    """Time-to-target table as CSV: ``solver,final_psnr_model_db,final_psnr_as_printed_db,
+    final_seconds,...,seconds_to_<target>_db`` (targets in the solver model's PSNR)."""
+    head = ["solver", "final_psnr_model_db", "final_psnr_as_printed_db", "final_seconds",
+            "iterations", "stopped_by"]
     head += [f"seconds_to_{t:.2f}_db" for t in targets]
     lines = [",".join(head)]
     for r in rows:
-        cells = [r["solver"], f"{r['final_psnr_db']:.4f}", f"{r['final_seconds']:.4f}",
+        cells = [r["solver"], f"{r['final_psnr_model_db']:.4f}",
+                 f"{r['final_psnr_as_printed_db']:.4f}", f"{r['final_seconds']:.4f}",
                  str(r["iterations"]), r["stopped_by"]]
         for t in targets:
             hit = r["targets"][f"{t:.2f}"]
@@ -55,11 +58,12 @@ def table_csv(rows: list[dict], targets: list[float]) -> str:
 
 def table_text(rows: list[dict], targets: list[float]) -> str:
     """The time-to-target table as aligned text for the terminal."""
-    head = f"{'solver':<14}{'final dB':>9}{'seconds':>9}{'iter':>6}  " + "".join(
+    head = f"{'solver':<14}{'model dB':>9}{'printed':>9}{'seconds':>9}{'iter':>6}  " + "".join(
         f"{'to ' + format(t, '.2f') + ' dB':>16}" for t in targets)
     out = [head]
     for r in rows:
-        line = f"{r['solver']:<14}{r['final_psnr_db']:>9.2f}{r['final_seconds']:>9.2f}" \
+        line = f"{r['solver']:<14}{r['final_psnr_model_db']:>9.2f}" \
+               f"{r['final_psnr_as_printed_db']:>9.2f}{r['final_seconds']:>9.2f}" \
                f"{r['iterations']:>6}  "
         for t in targets:
             hit = r["targets"][f"{t:.2f}"]
@@ -81,7 +85,8 @@ def write_compare_report(out: Path, *, problem_desc: dict, rows: list[dict],
             "<td>not reached</td>" if r["targets"][f"{t:.2f}"] is None else
             f"<td>{r['targets'][f'{t:.2f}']['seconds']:.2f} s "
             f"(iteration {r['targets'][f'{t:.2f}']['iteration']})</td>" for t in targets)
-        body.append(f"<tr><td>{e(r['solver'])}</td><td>{r['final_psnr_db']:.2f}</td>"
+        body.append(f"<tr><td>{e(r['solver'])}</td><td>{r['final_psnr_model_db']:.2f}</td>"
+                    f"<td>{r['final_psnr_as_printed_db']:.2f}</td>"
                     f"<td>{r['final_seconds']:.2f}</td><td>{r['iterations']}</td>"
                     f"<td>{e(r['stopped_by'])}</td>{cells}</tr>")
     page = f"""<!doctype html>
@@ -94,7 +99,10 @@ td, th {{ padding: 3px 10px; text-align: right; }} td:first-child {{ text-align:
 <h2>PSNR against run time</h2>
 <img src="compare.png" style="max-width:800px">
 <h2>Time to reach a target PSNR</h2>
-<table><tr><th>solver</th><th>final PSNR (dB)</th><th>seconds</th><th>iterations</th>
+<p>PSNR of the solver's model (the curves and the targets) and, per solver, of its final
+layers as printed (printed squares, exact refraction, several rays per view pixel).</p>
+<table><tr><th>solver</th><th>final PSNR, solver model (dB)</th><th>final PSNR as printed (dB)</th>
+<th>seconds</th><th>iterations</th>
 <th>stopped by</th>{head}</tr>
 {''.join(body)}</table>
 <p>Files: <code>compare.csv</code> (every iteration of every solver),

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from fab.profile import PrinterProfile, load_profile
 from layered3d.errors import UserError
+from optimize.as_printed import DEFAULT_VIEW_SAMPLES
 from optimize.display import Display
 from optimize.formats import FORMATS, AxisRange, GeometryHint, LazyLightField, open_light_field
 from optimize.formats.arrays import ArraySource
@@ -208,6 +209,17 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
                         "paraxial (each slab an "
                         "air gap of d/n; as fast as air), or auto (default: exact where the "
                         "plan finds the paraxial error above 0.25 layer px)")
+    g.add_argument("--ray-samples", type=positive_int, default=1, metavar="K",
+                   help="solve with K×K rays per view pixel whose transmittances are averaged, as "
+                        "a camera pixel averages them (default 1: one ray through the pixel "
+                        "centre); with --interp nearest --refraction exact and K = --view-samples "
+                        "the solver's model is the as-printed model itself; costs ~2K² passes "
+                        "per iteration")
+    g.add_argument("--view-samples", type=positive_int, default=DEFAULT_VIEW_SAMPLES, metavar="K",
+                   help="rays per view pixel and axis of the as-printed simulation that the views, "
+                        "error maps and psnr_as_printed_db come from (default "
+                        f"{DEFAULT_VIEW_SAMPLES}: {DEFAULT_VIEW_SAMPLES}×{DEFAULT_VIEW_SAMPLES} "
+                        "rays)")
     g.add_argument("--time-budget", type=finite_float, metavar="S", help="stop after S seconds")
     g.add_argument("--target-psnr", type=finite_float, metavar="DB", help="stop at this PSNR")
 
@@ -445,6 +457,16 @@ def open_input(args: argparse.Namespace, printer: PrinterProfile | None = None) 
     thickness = args.thickness if args.thickness is not None else (
         base.thickness_mm if base else 12.0)
     stack = stack_from_args(args, layers, thickness)
+    image_plane = getattr(args, "image_plane_mm", None)
+    if stack is None and base is not None and base.stack is not None:
+        # a built-in scene rendered through its own stack: the stack and the light field's
+        # image plane belong to the scene
+        if layers != base.layers:
+            raise UserError(f"{args.input} is rendered through a {base.layers}-layer stack; "
+                            f"--layers {layers} needs a stack of its own (--spacer-mm/--stack)")
+        stack = base.stack
+        if image_plane is None:
+            image_plane = base.image_plane_mm
     if stack is not None:
         layers, thickness = stack.layers, stack.thickness_mm if stack.layers > 1 else thickness
     try:
@@ -454,7 +476,7 @@ def open_input(args: argparse.Namespace, printer: PrinterProfile | None = None) 
             thickness_mm=thickness,
             min_transmission=args.min_transmission if args.min_transmission is not None
             else default_t_min,
-            image_plane_mm=getattr(args, "image_plane_mm", None),
+            image_plane_mm=image_plane,
             stack=stack,
         )
     except ValueError as exc:

@@ -12,24 +12,29 @@ from pathlib import Path
 
 import numpy as np
 
+from fab.print_model import print_model as printer_print_model
 from fab.printed_projector import PrintedProjector
 from fab.profile import PrinterProfile
 from fab.psf import InkBlur
 from layered3d import images
 from layered3d.report import write_report
+from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, as_printed_views, printed_layers
 from optimize.atomic import write_json, write_text
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
 from optimize.plan import PARAXIAL_SAMPLE, Plan, choose_refraction, make_plan
 from optimize.problem import Problem, prepare_problem
-from optimize.projector import REFRACTION_MODELS, Projector, make_projector
+from optimize.projector import REFRACTION_MODELS, Projector
 from optimize.rays import Interpolation
 from optimize.refraction import paraxial_error
+from optimize.refraction_choice import measure_refraction_effect
 from optimize.resultdir import LAYERS_FILE, RESULT_FILE, write_layers, write_result_json
 from optimize.solvers.base import HistoryEntry, SolveResult, Step, StopRules
 from optimize.solvers.registry import SOLVER_NAMES, check_options, get_solver, run_solver
+from optimize.supersample import pixel_average_projector
 from optimize.tiling import solve_tiled
+from optimize.validation import require_int_at_least
 from optimize.windows import ArrayWindow
 
 SOLVERS = SOLVER_NAMES
@@ -42,7 +47,10 @@ class SolveSettings:
     ``relaxation`` ``None`` means the solver's default; ``options`` are solver-specific
     keyword options (see :data:`optimize.solvers.registry.SOLVERS`). ``refraction`` is the ray
     model asked for with a refracting stack: ``"exact"``, ``"paraxial"``, or ``None``/``"auto"``
-    (the plan chooses, :func:`optimize.plan.choose_refraction`).
+    (the plan chooses, :func:`optimize.plan.choose_refraction`). ``ray_samples`` ``K > 1`` solves
+    with ``K × K`` rays per view pixel whose transmittances are averaged
+    (:mod:`optimize.supersample`); with ``nearest`` weights and the exact ray model that is
+    the as-printed model itself.
     """
 
     solver: str = "sart"
@@ -55,8 +63,10 @@ class SolveSettings:
     tolerance: float | None = None
     options: dict = field(default_factory=dict)
     refraction: str | None = None
+    ray_samples: int = 1
 
     def __post_init__(self) -> None:
+        require_int_at_least("ray_samples", self.ray_samples, 1)
         if self.refraction not in (None, "auto", *REFRACTION_MODELS):
             raise ValueError(f"refraction must be auto, {' or '.join(REFRACTION_MODELS)}, "
                              f"got {self.refraction!r}")
@@ -81,9 +91,10 @@ def build_projector(lf: LightField, display: Display, settings: SolveSettings,
     spread folded in. ``refraction`` (the plan's model) overrides ``settings.refraction``;
     ``None`` and ``"auto"`` give :func:`optimize.projector.make_projector`'s default."""
     model = refraction or settings.refraction
-    proj: Projector = make_projector(lf.geometry, display, lf.views, lf.resolution,
-                                     settings.interpolation, settings.projector,
-                                     refraction=None if model == "auto" else model)
+    proj: Projector = pixel_average_projector(lf.geometry, display, lf.views, lf.resolution,
+                                              settings.ray_samples, settings.interpolation,
+                                              settings.projector,
+                                              refraction=None if model == "auto" else model)
     if printer is not None:
         blur = InkBlur.from_profile(printer, (display.height_mm, display.width_mm),
                                     (display.rows, display.cols))
@@ -94,12 +105,15 @@ def build_projector(lf: LightField, display: Display, settings: SolveSettings,
 def ray_model(lf: LightField, display: Display, settings: SolveSettings) -> tuple[str | None, str]:
     """The ray model a solve of ``lf`` on ``display`` uses and why: ``None`` in air, else
     ``settings.refraction`` when explicit, and for ``auto`` the plan's rule
-    (:func:`optimize.plan.choose_refraction` on the paraxial error of these rays)."""
+    (:func:`optimize.plan.choose_refraction` on the measured effect of the paraxial model on
+    these views)."""
     if not display.refracting:
         return None, "air: no refraction"
     requested = None if settings.refraction in (None, "auto") else settings.refraction
     err = paraxial_error(lf.geometry, display, lf.views, lf.resolution, sample=PARAXIAL_SAMPLE)
-    return choose_refraction(requested, err, lf.geometry.kind)
+    effect = None if requested is not None else measure_refraction_effect(
+        lf.geometry, display, lf.views, lf.resolution, lf.data, settings.interpolation)
+    return choose_refraction(requested, err, lf.geometry.kind, effect)
 
 
 def setup_problem(lf: LightField, display: Display, settings: SolveSettings,
@@ -133,7 +147,8 @@ def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
     return make_plan(lf.geometry, display, lf.views, lf.resolution, lf.channels, ArrayWindow(lf.data),
                      interpolation=settings.interpolation, iterations=settings.iterations,
                      memory_budget=memory_budget, resident_bytes=lf.nbytes, workers=workers,
-                     overlap=overlap, tile_px=tile_px, allow_tiling=printer is None,
+                     overlap=overlap, tile_px=tile_px,
+                     allow_tiling=printer is None and settings.ray_samples == 1,
                      baseline_scale=baseline_scale, baseline_reason=baseline_reason,
                      refraction_model=settings.refraction, projector=settings.projector)
 
@@ -157,26 +172,63 @@ def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,
         {"name": settings.solver, "relaxation": settings.relaxation, "tiled": True}, tiled.tiles
 
 
-def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray,
-                views_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Simulate every view, write it with its error map (and the input for the report's views),
-    and return per-view RMSE and PSNR ``(U, V)``.
+@dataclass(frozen=True)
+class ViewErrors:
+    """Per-view errors ``(U, V)`` of the simulated views against the input, two models.
 
-    One view row at a time (a projector restricted to it), so the simulated light field never
-    exists whole: peak memory stays that of the solve. ``alpha`` may hold one channel for a
-    grey light field; it is repeated to the light field's channels.
+    ``model_*``: the solver's own model (what it optimised); ``printed_*``: the as-printed
+    model (:mod:`optimize.as_printed`), what the printed, assembled display shows.
+    """
+
+    model_rmse: np.ndarray
+    model_psnr: np.ndarray
+    printed_rmse: np.ndarray
+    printed_psnr: np.ndarray
+
+    @staticmethod
+    def _total(rmse: np.ndarray) -> tuple[float, float]:
+        mse = float(np.mean(rmse**2))
+        return math.sqrt(mse), psnr_from_mse(mse)
+
+    @property
+    def model(self) -> tuple[float, float]:
+        """RMSE and PSNR (dB) of all views, solver model."""
+        return self._total(self.model_rmse)
+
+    @property
+    def printed(self) -> tuple[float, float]:
+        """RMSE and PSNR (dB) of all views, as printed."""
+        return self._total(self.printed_rmse)
+
+
+def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, views_dir: Path, *,
+                display: Display, geometry, transmittance: np.ndarray,
+                print_model: PrintModel) -> ViewErrors:
+    """Simulate every view as printed, write it with its error map (and the input for the
+    report's views), and return the per-view errors in the solver model and as printed.
+
+    One view row at a time (projectors restricted to it), so the simulated light field never
+    exists whole: peak memory stays that of the solve. ``alpha`` (the solver model's
+    absorbance) and ``transmittance`` (the masks to print) may hold one channel for a grey
+    light field; the views are repeated to the light field's channels.
     """
     u_count, v_count = light_field.shape[:2]
-    rmse = np.empty((u_count, v_count))
-    psnr = np.empty((u_count, v_count))
+    errors = [np.empty((u_count, v_count)) for _ in range(4)]
     shown_views = set(report_views((u_count, v_count)))
-    for i in range(u_count):
-        row = proj.restrict_views(np.array([i]), None).forward(alpha)[0]
-        np.negative(row, out=row)
-        np.exp(row, out=row)
-        if row.shape[3] != light_field.shape[4]:
-            row = np.repeat(row, light_field.shape[4], axis=3)
-        rmse[i], psnr[i] = (a[0] for a in per_view_metrics(row[None], light_field[i][None]))
+    printed = printed_layers(display, transmittance, print_model)
+    channels = light_field.shape[4]
+
+    def full(row: np.ndarray) -> np.ndarray:
+        return np.repeat(row, channels, axis=-1) if row.shape[-1] != channels else row
+
+    for i, row in as_printed_views(printed, geometry, light_field.shape[:2],
+                                   light_field.shape[2:4], print_model.view_samples):
+        model_row = full(proj.restrict_views(np.array([i]), None).emitted(alpha)[0])
+        row = full(row)
+        errors[0][i], errors[1][i] = (a[0] for a in per_view_metrics(model_row[None],
+                                                                     light_field[i][None]))
+        errors[2][i], errors[3][i] = (a[0] for a in per_view_metrics(row[None],
+                                                                     light_field[i][None]))
         jobs: list[tuple] = []
         for j in range(v_count):
             name = images.view_name(i, j)
@@ -186,7 +238,17 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray,
             if (i, j) in shown_views:
                 jobs.append((images.write_srgb_png, views_dir / f"input_{name}.png", light_field[i, j]))
         images.write_many(jobs)
-    return rmse, psnr
+    return ViewErrors(*errors)
+
+
+def model_description(settings: SolveSettings, model: str, printer: PrinterProfile | None) -> str:
+    """The solver's model in words (``metrics.json`` → ``solver_model``)."""
+    rays = (f"{settings.ray_samples}×{settings.ray_samples} rays per view pixel (averaged)"
+            if settings.ray_samples > 1 else "one ray per view pixel")
+    refraction = {"air": "no refraction (air)", "paraxial": "paraxial refraction (d/n)",
+                  "exact": "exact refraction (Snell)"}[model]
+    ink = ", ink spread P K" if printer is not None else ""
+    return f"{settings.interpolation} weights, {rays}, {refraction}{ink}"
 
 
 def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_dir: str | Path,
@@ -195,20 +257,24 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
                  on_stage: Callable[[str], None] | None = None,
                  printer: PrinterProfile | None = None, plan: Plan | None = None,
                  executor=None, workers: int = 1,
-                 on_tile: Callable[[int, int, object], object] | None = None) -> dict:
+                 on_tile: Callable[[int, int, object], object] | None = None,
+                 print_model: PrintModel | None = None) -> dict:
     """Solve for the layers of ``lf`` on ``display`` and write every output to ``out_dir``.
 
     Returns the metrics written to ``metrics.json``. ``on_step`` receives every solver step
     (progress bars, early stop); ``on_stage`` a short text when a new stage begins. With a
     ``printer`` profile the model includes its ink spread (``P K``): the layers written are
-    what to print, and the simulated views show the printed (blurred) masks.
+    what to print. The views written, their error maps and ``psnr_as_printed_db`` show the
+    masks as printed (:mod:`optimize.as_printed`); ``psnr_model_db`` is the solver model's.
 
     ``plan`` (default: :func:`plan_for` with its defaults) says what is solved: views dropped,
     one channel for a grey scene, 1-D row bands, tiles (run on ``executor`` if given, e.g. a
     process pool or a dask client's executor, with ``workers`` tiles in flight), the geometry
     (baseline scaled or not). It is written to ``plan.json``. ``input_options`` (format,
     grid, selection; see :func:`layered3d.options.input_options`) are stored in
-    ``result.json`` so that ``simulate`` can load the same input again.
+    ``result.json`` so that ``simulate`` can load the same input again. ``print_model`` is the
+    as-printed model of the views written and of ``psnr_as_printed_db`` (default: the
+    printer's, :func:`fab.print_model.print_model`, with the default view samples).
     """
     stage = on_stage or (lambda _text: None)
     t_start = time.perf_counter()
@@ -239,31 +305,38 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     write_layers(out / LAYERS_FILE, transmittance)
     images.write_many([(images.write_layer_png, out / f"layer_{n:02d}.png", transmittance[n])
                        for n in range(display.layers)])
-    # the simulated views show what the stack shows (the exact trace through refracting slabs),
-    # one view row at a time by matrix-free kernels (an explicit matrix would be rebuilt per row)
-    exact_views = display.refracting and proj.model != "exact"
-    if exact_views or (settings.projector == "explicit" and plan.grid is None):
+    # the solver-model views come from the solve's own model, one view row at a time by
+    # matrix-free kernels (an explicit matrix would be rebuilt per row; tiles have no projector
+    # of the whole); the views written and the as-printed numbers come from the print model
+    if settings.projector == "explicit" and plan.grid is None:
         out_proj = build_projector(lf, display, replace(settings, projector="matrix-free"), printer,
-                                   "exact" if display.refracting else None)
+                                   plan.refraction_model)
     else:
         out_proj = proj
-    view_rmse, view_psnr = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
-                                       images.ensure_dir(out / "views"))
-    mse_total = float(np.mean(view_rmse**2))
+    pm = print_model or printer_print_model(printer, display, DEFAULT_VIEW_SAMPLES)
+    errors = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
+                         images.ensure_dir(out / "views"), display=display, geometry=lf.geometry,
+                         transmittance=transmittance[..., :plan.channels_solved], print_model=pm)
+    model_rmse, model_psnr = errors.model
+    printed_rmse, printed_psnr = errors.printed
     if tiles:  # the tiled solve has no global iterations: record start and end
         clear = float(np.mean([np.mean((1.0 - lf.data[i].astype(np.float64)) ** 2)
                                for i in range(lf.views[0])]))
         h = history[-1]
         history = [HistoryEntry(0, 0.0, math.sqrt(clear), psnr_from_mse(clear)),
-                   HistoryEntry(h.iteration, h.seconds, math.sqrt(mse_total), psnr_from_mse(mse_total))]
+                   HistoryEntry(h.iteration, h.seconds, model_rmse, model_psnr)]
     missed = proj.missed_rays()
     write_text(out / "history.csv", SolveResult(transmittance, alpha, history, stopped_by,
                                                 solver_info).history_csv())
     total_seconds = time.perf_counter() - t_start
     final = history[-1]
     metrics = {
-        "psnr_db": psnr_from_mse(mse_total),
-        "rmse": float(np.sqrt(mse_total)),
+        "psnr_as_printed_db": printed_psnr,
+        "rmse_as_printed": printed_rmse,
+        "psnr_model_db": model_psnr,
+        "rmse_model": model_rmse,
+        "as_printed": pm.summary(),
+        "solver_model": model_description(settings, proj.model, printer),
         "seconds": final.seconds,
         "setup_seconds": setup_seconds,
         "total_seconds": total_seconds,
@@ -277,13 +350,16 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "channels": lf.channels,
         "solver": solver_info,
         "interpolation": settings.interpolation,
+        "ray_samples": settings.ray_samples,
         "projector": settings.projector,
         "unreached_pixels": plan.unreached_pixels,
         "missed_rays": missed,
         "channels_solved": plan.channels_solved,
         "tiles": tiles,
-        "per_view_psnr_db": np.round(view_psnr, 3).tolist(),
-        "per_view_rmse": np.round(view_rmse, 6).tolist(),
+        "per_view_psnr_as_printed_db": np.round(errors.printed_psnr, 3).tolist(),
+        "per_view_rmse_as_printed": np.round(errors.printed_rmse, 6).tolist(),
+        "per_view_psnr_model_db": np.round(errors.model_psnr, 3).tolist(),
+        "per_view_rmse_model": np.round(errors.model_rmse, 6).tolist(),
     }
     write_json(out / "metrics.json", metrics)
     meta = {
@@ -301,7 +377,11 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
             "name": printer.name, "source": printer.source, "dpi": printer.dpi,
             "calibrated": printer.calibrated, "psf": printer.psf.model,
             "layer_min_transmission": printer.layer_min_transmission},
-        "metrics": {k: metrics[k] for k in ("psnr_db", "rmse", "seconds", "iterations")},
+        "metrics": {k: metrics[k] for k in ("psnr_as_printed_db", "rmse_as_printed",
+                                            "psnr_model_db", "rmse_model", "seconds",
+                                            "iterations")},
+        "ray_samples": settings.ray_samples,
+        "view_samples": pm.view_samples,
         **({"input_options": input_options} if input_options else {}),
     }
     write_result_json(out / RESULT_FILE, meta)

@@ -14,7 +14,7 @@ from optimize.display import Display
 from optimize.solvers.base import HistoryEntry
 
 
-def _plot_history(path: Path, history: list[HistoryEntry]) -> None:
+def _plot_history(path: Path, history: list[HistoryEntry], as_printed_db: float | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -22,9 +22,13 @@ def _plot_history(path: Path, history: list[HistoryEntry]) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
     secs = [h.seconds for h in history]
-    ax.plot(secs, [h.psnr_db for h in history], marker=".", lw=1.2)
+    ax.plot(secs, [h.psnr_db for h in history], marker=".", lw=1.2, label="solver model")
+    if as_printed_db is not None:
+        ax.plot([secs[-1]], [as_printed_db], marker="*", ms=12, ls="none", color="tab:red",
+                label=f"as printed: {as_printed_db:.2f} dB")
+        ax.legend(loc="lower right", fontsize=8)
     ax.set_xlabel("wall time (s)")
-    ax.set_ylabel("PSNR (dB), displayed vs input")
+    ax.set_ylabel("PSNR (dB) vs input")
     ax.set_title("Error against run time")
     ax.grid(alpha=0.3)
     top = ax.secondary_xaxis("top", functions=(lambda s: np.interp(s, secs, [h.iteration for h in history]),
@@ -47,7 +51,7 @@ def _plot_view_psnr(path: Path, per_view: list[list[float]]) -> None:
     im = ax.imshow(a, cmap="viridis")
     ax.set_xlabel("view column j")
     ax.set_ylabel("view row i")
-    ax.set_title("PSNR per view (dB)")
+    ax.set_title("PSNR per view as printed (dB)")
     fig.colorbar(im, ax=ax)
     fig.tight_layout()
     with atomic_path(path) as tmp:
@@ -59,8 +63,8 @@ def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryE
                  views: list[tuple[int, int]], transmittance: np.ndarray) -> Path:
     """Write ``out/report.html`` (and its plots and layer previews) for a finished
     optimisation with layers ``transmittance`` ``(N, H, W, C)``; returns its path."""
-    _plot_history(out / "psnr_time.png", history)
-    _plot_view_psnr(out / "psnr_views.png", metrics["per_view_psnr_db"])
+    _plot_history(out / "psnr_time.png", history, metrics["psnr_as_printed_db"])
+    _plot_view_psnr(out / "psnr_views.png", metrics["per_view_psnr_as_printed_db"])
     images.write_many([(images.write_srgb_png, out / f"preview_layer_{n:02d}.png", transmittance[n])
                        for n in range(transmittance.shape[0])])
     d = meta["display"]
@@ -76,13 +80,17 @@ def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryE
         ("image plane", Display.from_dict(d).image_plane_description()),
         ("solver", f"{metrics['solver']}, {metrics['iterations']} iterations "
                    f"(stopped by {metrics['stopped_by']}), {metrics['interpolation']}, {metrics['projector']}"),
-        ("PSNR / RMSE", f"{metrics['psnr_db']:.2f} dB / {metrics['rmse']:.4f}"),
+        ("PSNR as printed", f"{metrics['psnr_as_printed_db']:.2f} dB (RMSE "
+                            f"{metrics['rmse_as_printed']:.4f}): what the printed, assembled "
+                            f"display shows ({metrics['as_printed']['description']})"),
+        ("PSNR, solver model", f"{metrics['psnr_model_db']:.2f} dB (RMSE {metrics['rmse_model']:.4f}): "
+                               f"what the solver optimised ({metrics['solver_model']})"),
         ("time", f"solve {metrics['seconds']:.2f} s, set-up {metrics['setup_seconds']:.2f} s"),
         ("left out", f"{metrics['unreached_pixels']} layer pixels no ray reaches (left clear), "
                      f"{metrics['missed_rays']} rays that cross no layer"),
     ]
     table = "\n".join(f"<tr><th>{e(k)}</th><td>{e(str(v))}</td></tr>" for k, v in rows)
-    per_view = metrics["per_view_psnr_db"]
+    per_view = metrics["per_view_psnr_as_printed_db"]
     cells = []
     for i, j in views:
         name = images.view_name(i, j)
@@ -106,8 +114,8 @@ figure {{ display: inline-block; margin: 0 8px 8px 0; width: 220px; }}
 <table class="info">{table}</table>
 <h2>Error against run time</h2>
 <img src="psnr_time.png" style="max-width:640px"> <img src="psnr_views.png" style="max-width:420px">
-<h2>Views: input, simulated display, error (per-pixel RMSE over channels, 0–{images.ERROR_MAP_MAX})</h2>
-<table class="views"><tr><th></th><th>input</th><th>simulated</th><th>error</th></tr>
+<h2>Views: input, the display as printed, error (per-pixel RMSE over channels, 0–{images.ERROR_MAP_MAX})</h2>
+<table class="views"><tr><th></th><th>input</th><th>as printed</th><th>error</th></tr>
 {''.join(cells)}</table>
 <h2>Layers (transmittance, back to front)</h2>
 {layer_cells}

@@ -22,6 +22,7 @@ from optimize.projector import REFRACTION_MODELS, layout_column_sums
 from optimize.projector_1d import decoupled_rows, transposed_layout
 from optimize.rays import RayLayout, ray_layout
 from optimize.refraction import ParaxialError, paraxial_error
+from optimize.refraction_choice import MARGIN_DB, RefractionEffect, measure_refraction_effect
 from optimize.tiling import TileGrid, tile_problem
 from optimize.windows import WindowReader
 
@@ -65,7 +66,8 @@ def solve_bytes(views: tuple[int, int], resolution: tuple[int, int], channels: i
     return 2 * rays * channels * 4 + rays * 4 + (7 + chunks) * layer
 
 
-#: Paraxial error (layer px) above which the auto refraction model is the exact one.
+#: Paraxial error (layer px) above which the auto refraction model is the exact one when the
+#: effect on the views cannot be measured (the light field is not in memory).
 EXACT_ABOVE_PX = 0.25
 
 #: Cost of an exact-model SART iteration relative to an air (or paraxial) one, per geometry,
@@ -74,21 +76,36 @@ EXACT_ABOVE_PX = 0.25
 EXACT_COST = {"perspective": 5.8, "oblique": 3.0}
 
 
-def choose_refraction(requested: str | None, err: ParaxialError,
-                      kind: str = "perspective") -> tuple[str, str]:
-    """The ray model of a refracting stack and why: ``requested`` if given, else ``"exact"``
-    where the paraxial error exceeds :data:`EXACT_ABOVE_PX` layer pixels (visible) and
-    ``"paraxial"`` (as fast as air) below. ``kind`` is the geometry's (for the cost quoted)."""
+def choose_refraction(requested: str | None, err: ParaxialError, kind: str = "perspective",
+                      effect: RefractionEffect | None = None) -> tuple[str, str]:
+    """The ray model of a refracting stack and why.
+
+    ``requested`` if given; else, with the measured ``effect`` on the views
+    (:func:`optimize.refraction_choice.measure_refraction_effect`), the exact model where the
+    two models' views differ visibly for what the solve reaches (:attr:`RefractionEffect.
+    exact_needed`); without a measurement, where the paraxial error exceeds
+    :data:`EXACT_ABOVE_PX` layer pixels. ``kind`` is the geometry's (for the cost quoted).
+    """
     where = (f"rays up to {err.max_angle_deg:.1f}° in air cross the layers within "
              f"{err.max_mm:.3g} mm ({err.max_px:.3g} layer px) of the exact Snell trace "
              "with the paraxial d/n model")
+    cost = f"about {EXACT_COST[kind]:.0f}× the iteration time of air"
     if requested is not None:
         return requested, f"asked for (--refraction {requested}); {where}"
+    if effect is not None:
+        seen = (f"{where}; on this scene the paraxial and exact views of a {effect.iterations}-"
+                f"iteration probe solve differ at {effect.models_psnr_db:.1f} dB PSNR, against "
+                f"the probe's {effect.probe_psnr_db:.1f} dB")
+        if effect.exact_needed:
+            return "exact", (f"{seen}: less than {MARGIN_DB:g} dB above what the solve reaches, "
+                             f"so the difference would show: the exact model ({cost})")
+        return "paraxial", (f"{seen}: more than {MARGIN_DB:g} dB above, so the difference "
+                            "is invisible: the paraxial model (as fast as air)")
     if err.max_px > EXACT_ABOVE_PX:
-        return "exact", (f"{where}: above {EXACT_ABOVE_PX} px, so the exact model (about "
-                         f"{EXACT_COST[kind]:.0f}× the iteration time of air)")
+        return "exact", (f"{where}: above {EXACT_ABOVE_PX} px, so the exact model ({cost}; "
+                         "the effect on the views was not measured)")
     return "paraxial", (f"{where}: at most {EXACT_ABOVE_PX} px, so the paraxial model "
-                        "(as fast as air)")
+                        "(as fast as air; the effect on the views was not measured)")
 
 
 def image_plane_facts(display: Display) -> dict:
@@ -292,10 +309,16 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     refraction = None
     if display.refracting:
         err = paraxial_error(geometry, display, kept_views, resolution, sample=PARAXIAL_SAMPLE)
-        model, why = choose_refraction(refraction_model, err, geometry.kind)
+        effect = None
+        if refraction_model is None and getattr(reader, "in_memory", False):
+            data = np.asarray(reader.data)[np.ix_(keep_rows, keep_cols)]  # type: ignore[attr-defined]
+            effect = measure_refraction_effect(geometry, display, kept_views, resolution, data,
+                                               interpolation)  # type: ignore[arg-type]
+        model, why = choose_refraction(refraction_model, err, geometry.kind, effect)
         refraction = {"model": model, "requested": refraction_model or "auto", "reason": why,
                       "optical_layer_z_mm": [float(z) for z in display.optical_layer_z],
-                      "paraxial_error": err.to_dict()}
+                      "paraxial_error": err.to_dict(),
+                      **({"effect": effect.to_dict()} if effect is not None else {})}
         label = ("exact Snell trace per ray" if model == "exact"
                  else "paraxial d/n model (separable tables)")
         decisions.append(Decision("refraction", label, why))

@@ -250,6 +250,14 @@ class Projector(ABC):
             curv = self.adjoint(e)
         return TransmittancePass(back, sq, curv)
 
+    def emitted(self, alpha: np.ndarray) -> np.ndarray:
+        """The light field this model says the layers show: ``exp(−P alpha)``, ``(U, V, S, T, C)``
+        in the projector's dtype (models with several rays per view pixel average them)."""
+        q = self.forward(alpha)
+        np.negative(q, out=q)
+        np.exp(q, out=q)
+        return q
+
     def as_linear_operator(self) -> LinearOperator:
         """Single-channel ``P`` as a ``scipy.sparse.linalg.LinearOperator`` (vectors in, out)."""
         n_rays, n_unknowns = self.shape

@@ -24,12 +24,18 @@ def test_demo_writes_masks_views_and_report(tmp_path, capsys):
     assert t.shape == (5, 128, 128, 3) and t.dtype == np.float32
     assert np.isfinite(t).all() and t.min() >= 0.01 and t.max() <= 1
     m = json.loads((out / "metrics.json").read_text())
-    for key in ("psnr_db", "rmse", "seconds", "iterations", "layers", "resolution"):
+    for key in ("psnr_as_printed_db", "rmse_as_printed", "psnr_model_db", "rmse_model", "seconds",
+                "iterations", "layers", "resolution", "as_printed", "solver_model"):
         assert key in m
+    # both numbers are named; the as-printed one is what the views show, and it differs from
+    # the solver model's (bilinear absorbance, one ray per pixel) on this scene
+    assert m["as_printed"]["rays_per_view_pixel"] == 9 and "bilinear" in m["solver_model"]
+    assert abs(m["psnr_as_printed_db"] - m["psnr_model_db"]) > 1e-3
     assert m["iterations"] == 8 and m["layers"] == 5 and m["resolution"] == [128, 128]
     rows = list(csv.DictReader((out / "history.csv").open()))
-    assert list(rows[0]) == ["iteration", "seconds", "rmse", "psnr_db"] and len(rows) == 9
-    assert float(rows[-1]["psnr_db"]) > float(rows[0]["psnr_db"]) + 5
+    assert list(rows[0]) == ["iteration", "seconds", "rmse_model", "psnr_model_db"] and len(rows) == 9
+    assert float(rows[-1]["psnr_model_db"]) > float(rows[0]["psnr_model_db"]) + 5
+    assert float(rows[-1]["psnr_model_db"]) == pytest.approx(m["psnr_model_db"], abs=1e-3)
     import cv2
 
     layer_png = cv2.imread(str(out / "layer_00.png"), cv2.IMREAD_UNCHANGED)
@@ -80,8 +86,8 @@ def test_optimize_folder_then_simulate_novel_views(tmp_path, capsys):
     assert main(["simulate", str(out), "--views", "1,1", "0,2", "--camera", "2.5,-3", "--out", str(sim)]) == 0
     summary = json.loads((sim / "simulate.json").read_text())
     assert summary["compared_with_input"] is True
-    ps = summary["views"]["1,1"]["psnr_db"]
-    per_view = json.loads((out / "metrics.json").read_text())["per_view_psnr_db"]
+    ps = summary["views"]["1,1"]["psnr_as_printed_db"]
+    per_view = json.loads((out / "metrics.json").read_text())["per_view_psnr_as_printed_db"]
     assert ps == pytest.approx(per_view[1][1], abs=0.01)
     assert (sim / "sim_r01_c01.png").is_file() and (sim / "camera_00.png").is_file()
     # the novel oblique view between grid angles looks like its neighbours, not like noise

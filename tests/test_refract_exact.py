@@ -188,7 +188,7 @@ def test_cli_refraction_option_reaches_plan_solve_and_simulation(tmp_path, capsy
     assert "exact Snell trace" in text.out
     for model in ("exact", "paraxial"):
         dest = tmp_path / f"sim_{model}"
-        assert main(["simulate", str(out), "--views", "0,0", "--refraction", model,
+        assert main(["simulate", str(out), "--views", "0,0", "--model", "--refraction", model,
                      "--out", str(dest)]) == 0
         summary = json.loads(next(dest.glob("*.json")).read_text())
         assert summary["refraction"] == model
@@ -196,10 +196,11 @@ def test_cli_refraction_option_reaches_plan_solve_and_simulation(tmp_path, capsy
     assert main(["plan", "sample:perspective-grey", "--grid", "3", "3", "--resolution", "16",
                  "--spacer-mm", "3", "--spacer-index", "glass", "--out", str(auto)]) == 0
     plan = json.loads((auto / "plan.json").read_text())
-    err = plan["refraction"]["paraxial_error"]["max_px"]
+    effect = plan["refraction"]["effect"]
     assert plan["refraction"]["requested"] == "auto"
-    assert plan["refraction"]["model"] == ("exact" if err > 0.25 else "paraxial")
-    assert "layer px" in plan["refraction"]["reason"]
+    assert plan["refraction"]["model"] == ("exact" if effect["exact_needed"] else "paraxial")
+    assert effect["exact_needed"] == (effect["models_psnr_db"] < effect["probe_psnr_db"] + 15.0)
+    assert "layer px" in plan["refraction"]["reason"] and "probe" in plan["refraction"]["reason"]
 
 
 def test_auto_refraction_picks_exact_only_where_the_paraxial_error_shows():
@@ -213,6 +214,37 @@ def test_auto_refraction_picks_exact_only_where_the_paraxial_error_shows():
     assert model == "exact" and "above" in why
     assert choose_refraction("paraxial", large)[0] == "paraxial"
     assert choose_refraction("exact", small)[0] == "exact"
+
+
+def test_auto_refraction_follows_the_measured_effect_on_the_views():
+    """The rule of issue 13: exact where the two models' views differ less than 15 dB above
+    what a probe solve reaches — whatever the geometric error says."""
+    from dataclasses import replace
+
+    from optimize.plan import choose_refraction
+    from optimize.refraction import ParaxialError
+    from optimize.refraction_choice import RefractionEffect, measure_refraction_effect
+    from optimize.scenes import displayable_scene, sample_scene
+
+    tiny = ParaxialError(0.005, 0.03, (0.005,), 10.0)
+    shows = RefractionEffect(38.0, 45.0, ((0,), (0,)), 5, 0.1)
+    hidden = RefractionEffect(21.0, 60.0, ((0,), (0,)), 5, 0.1)
+    model, why = choose_refraction(None, tiny, "perspective", shows)
+    assert model == "exact" and "45.0 dB" in why and "38.0 dB" in why
+    assert choose_refraction(None, tiny, "perspective", hidden)[0] == "paraxial"
+    assert choose_refraction("paraxial", tiny, "perspective", shows)[0] == "paraxial"
+    # measured: a scene the display shows exactly needs the exact model; the sample scene
+    # (depth beyond the depth of field) held in the same glass does not
+    glass = displayable_scene((5, 5), (64, 64))
+    lf = glass.light_field
+    e = measure_refraction_effect(lf.geometry, glass.display, lf.views, lf.resolution, lf.data)
+    assert e.exact_needed and e.views == ((0, 2, 4), (0, 2, 4))
+    sc = sample_scene("perspective-grey", (5, 5), (64, 64))
+    held = replace(sc.display, stack=glass.display.stack, depths_mm=None, thickness_mm=16.0,
+                   image_plane_mm=None)
+    lf = sc.light_field
+    e = measure_refraction_effect(lf.geometry, held, lf.views, lf.resolution, lf.data)
+    assert not e.exact_needed and e.models_psnr_db > e.probe_psnr_db + 15.0
 
 
 def test_compare_solvers_uses_the_asked_ray_model(tmp_path, capsys):

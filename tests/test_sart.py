@@ -66,7 +66,7 @@ def test_history_measures_against_the_input_itself():
     assert [h.iteration for h in result.history] == list(range(6))
     secs = [h.seconds for h in result.history]
     assert secs[0] == 0.0 and secs == sorted(secs)
-    assert result.history_csv().splitlines()[0] == "iteration,seconds,rmse,psnr_db"
+    assert result.history_csv().splitlines()[0] == "iteration,seconds,rmse_model,psnr_model_db"
 
 
 @pytest.mark.parametrize("lam", [0.0, 2.0, -1.0, float("nan"), 2.5])

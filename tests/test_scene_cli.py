@@ -40,8 +40,8 @@ def test_optimize_baseline_auto_scales_and_improves(tmp_path, capsys):
     assert "baseline: scaled by" in out
     plan = json.loads((tmp_path / "b" / "plan.json").read_text())
     assert plan["baseline_scale"] > 1
-    a = json.loads((tmp_path / "a" / "metrics.json").read_text())["psnr_db"]
-    b = json.loads((tmp_path / "b" / "metrics.json").read_text())["psnr_db"]
+    a = json.loads((tmp_path / "a" / "metrics.json").read_text())["psnr_as_printed_db"]
+    b = json.loads((tmp_path / "b" / "metrics.json").read_text())["psnr_as_printed_db"]
     assert b > a + 0.5
     res = json.loads((tmp_path / "b" / "result.json").read_text())
     assert res["geometry"]["baseline_mm"][1] == pytest.approx(50.0 * plan["baseline_scale"])
@@ -60,7 +60,8 @@ def test_optimize_tiles_on_a_dask_cluster(tmp_path, capsys):
     assert main(["optimize", *args[1:-4], "--tile", "20", "--out", str(tmp_path / "here")]) == 0
     m_dask = json.loads((tmp_path / "dask" / "metrics.json").read_text())
     m_here = json.loads((tmp_path / "here" / "metrics.json").read_text())
-    assert len(m_dask["tiles"]) == 9 and m_dask["psnr_db"] == pytest.approx(m_here["psnr_db"], abs=1e-4)
+    assert len(m_dask["tiles"]) == 9
+    assert m_dask["psnr_as_printed_db"] == pytest.approx(m_here["psnr_as_printed_db"], abs=1e-4)
 
 
 def test_bad_scheduler_is_one_clear_line(tmp_path, capsys):
@@ -77,6 +78,6 @@ def test_optimize_horizontal_only_solves_as_1d_with_the_2d_result(tmp_path, caps
     assert main([*common, "--projector", "matrix-free-2d", "--out", str(tmp_path / "general")]) == 0
     plan = json.loads((tmp_path / "rows" / "plan.json").read_text())
     assert plan["one_d"] == "rows"
-    a = json.loads((tmp_path / "rows" / "metrics.json").read_text())["psnr_db"]
-    b = json.loads((tmp_path / "general" / "metrics.json").read_text())["psnr_db"]
+    a = json.loads((tmp_path / "rows" / "metrics.json").read_text())["psnr_as_printed_db"]
+    b = json.loads((tmp_path / "general" / "metrics.json").read_text())["psnr_as_printed_db"]
     assert a == pytest.approx(b, abs=1e-3)

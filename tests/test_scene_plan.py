@@ -33,7 +33,8 @@ def test_grey_rgb_scene_solves_one_channel_with_the_same_result(tmp_path):
     m = run_optimize(grey3, sc.display, settings, tmp_path / "g", scene="s", input_desc="s", plan=plan)
     one = run_optimize(sc.light_field, sc.display, settings, tmp_path / "o", scene="s", input_desc="s")
     assert m["channels_solved"] == 1
-    assert m["psnr_db"] == pytest.approx(one["psnr_db"], abs=1e-3)
+    assert m["psnr_model_db"] == pytest.approx(one["psnr_model_db"], abs=1e-3)
+    assert m["psnr_as_printed_db"] == pytest.approx(one["psnr_as_printed_db"], abs=1e-3)
     with np.load(tmp_path / "g" / "layers.npz") as z:
         t = z["transmittance"]
     assert t.shape[3] == 3 and np.array_equal(t[..., 0], t[..., 2])

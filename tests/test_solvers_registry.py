@@ -159,7 +159,7 @@ def test_compare_solvers_command_writes_csv_plot_and_table(tmp_path, capsys):
                  "--subsets", "2", "--targets", "15", "--out", str(out)])
     assert code == 0
     rows = list(csv.DictReader((out / "compare.csv").open()))
-    assert list(rows[0]) == ["solver", "iteration", "seconds", "psnr_db", "rmse"]
+    assert list(rows[0]) == ["solver", "iteration", "seconds", "psnr_model_db", "rmse_model"]
     assert {r["solver"] for r in rows} == {"sart", "fista", "os-sart", "transmittance"}
     assert (out / "compare.png").stat().st_size > 1000
     summary = json.loads((out / "compare.json").read_text())
@@ -167,7 +167,9 @@ def test_compare_solvers_command_writes_csv_plot_and_table(tmp_path, capsys):
     assert summary["problem"]["solvers"]["os-sart"]["subsets"] == 2
     assert "time to" in (out / "report.html").read_text()
     assert "fista" in capsys.readouterr().out
-    assert (out / "time_to_target.csv").read_text().startswith("solver,final_psnr_db")
+    assert (out / "time_to_target.csv").read_text().startswith(
+        "solver,final_psnr_model_db,final_psnr_as_printed_db")
+    assert all(10 < r["final_psnr_as_printed_db"] < 60 for r in summary["table"])
 
 
 @pytest.mark.parametrize("argv,message", [

@@ -1,10 +1,11 @@
 """``layered3d compare-solvers INPUT --solvers a,b,c --time-budget S --out DIR``.
 
 Runs every listed solver on the same problem (same projector, same targets, compiled code
-warmed up first) and writes ``compare.csv`` (solver, iteration, seconds, psnr_db, rmse),
-``compare.png`` (PSNR against seconds, all solvers on one plot), ``time_to_target.csv``,
-``compare.json`` and ``report.html``. The time-to-target table uses the final PSNR of the
-first listed solver (the reference) and every ``--targets`` value.
+warmed up first) and writes ``compare.csv`` (solver, iteration, seconds, psnr_model_db,
+rmse_model: the solver model's error), ``compare.png`` (PSNR against seconds, all solvers on
+one plot), ``time_to_target.csv``, ``compare.json`` and ``report.html``. The time-to-target
+table uses the final PSNR of the first listed solver (the reference) and every ``--targets``
+value, and gives every solver's final layers' PSNR as printed.
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ import argparse
 import sys
 import time
 
+import numpy as np
+
+from fab.print_model import print_model as printer_print_model
 from layered3d import images
 from layered3d.compare_report import plot_comparison, table_csv, table_text, write_compare_report
 from layered3d.errors import UserError
@@ -27,7 +31,9 @@ from layered3d.options import (
 )
 from layered3d.pipeline import SolveSettings, ray_model, setup_problem
 from layered3d.progress import solver_progress
+from optimize.as_printed import simulate_as_printed
 from optimize.atomic import write_json, write_text
+from optimize.metrics import psnr
 from optimize.solvers.base import StopRules
 from optimize.solvers.compare import compare_solvers, comparison_csv, target_table
 from optimize.solvers.registry import SOLVER_NAMES
@@ -68,6 +74,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def printed_psnrs(results: dict, lf, display, model) -> dict[str, float]:
+    """Per solver, the PSNR of its final layers as printed (:mod:`optimize.as_printed`)."""
+    out = {}
+    for name, r in results.items():
+        t = r.transmittance
+        shown = simulate_as_printed(display, t, lf.geometry, lf.views, lf.resolution, model).data
+        if shown.shape[4] != lf.channels:
+            shown = np.repeat(shown, lf.channels, axis=4)
+        out[name] = psnr(shown, lf.data)
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``compare-solvers``."""
     if args.time_budget is None and args.iterations is None:
@@ -80,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
         rules = StopRules(iterations, args.time_budget, args.target_psnr, args.tolerance)
         settings = SolveSettings(solver=names[0], iterations=iterations,
                                  interpolation=args.interp, projector=args.projector,
-                                 refraction=getattr(args, "refraction", None))
+                                 refraction=getattr(args, "refraction", None),
+                                 ray_samples=args.ray_samples)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     options = solver_options_from_args(args, names)
@@ -111,12 +130,17 @@ def run(args: argparse.Namespace) -> int:
     reference = results[names[0]].final.psnr_db
     targets = [reference, *args.targets]
     rows = target_table(results, targets)
+    pm = printer_print_model(printer, display, args.view_samples)
+    printed = printed_psnrs(results, lf, display, pm)
+    for row in rows:
+        row["final_psnr_as_printed_db"] = printed[row["solver"]]
     write_text(out / "compare.csv", comparison_csv(results))
     write_text(out / "time_to_target.csv", table_csv(rows, targets))
     desc = {"input": args.input, "scene": scene, "views": list(lf.views),
             "resolution": list(lf.resolution), "channels": lf.channels,
             "display": display.to_dict(), "interpolation": args.interp,
-            "projector": args.projector, "ray_model": model or "air", "time_budget": args.time_budget,
+            "projector": args.projector, "ray_model": model or "air",
+            "as_printed": pm.summary(), "time_budget": args.time_budget,
             "iterations": args.iterations, "relaxation": args.relaxation,
             "solvers": {n: r.solver for n, r in results.items()}}
     write_json(out / "compare.json", {"problem": desc, "targets": targets, "table": rows})

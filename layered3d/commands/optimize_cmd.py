@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from fab.print_model import print_model as printer_print_model
 from layered3d.errors import UserError
 from layered3d.options import (
     add_display_options,
@@ -17,6 +18,7 @@ from layered3d.options import (
 from layered3d.pipeline import SolveSettings, plan_for, run_optimize
 from layered3d.planning import add_plan_options, build_plan, plan_text, tile_executor
 from layered3d.progress import solver_progress
+from optimize.as_printed import DEFAULT_VIEW_SAMPLES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,7 +43,8 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
                              relaxation=args.relaxation, interpolation=args.interp,
                              projector=args.projector, time_budget=args.time_budget,
                              target_psnr=args.target_psnr, tolerance=args.tolerance,
-                             options=options, refraction=getattr(args, "refraction", None))
+                             options=options, refraction=getattr(args, "refraction", None),
+                             ray_samples=getattr(args, "ray_samples", 1))
     except ValueError as exc:
         raise UserError(str(exc)) from None
 
@@ -49,7 +52,7 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
 def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str, input_desc: str,
                      printer=None, plan=None, executor=None, workers: int = 1, *,
                      input_options: dict | None = None, geometry_source: str | None = None,
-                     notes: tuple[str, ...] = ()) -> dict:
+                     notes: tuple[str, ...] = (), view_samples: int = DEFAULT_VIEW_SAMPLES) -> dict:
     """Print the plan, run the pipeline with progress, print the outcome; returns metrics."""
     if geometry_source:
         u, v = lf.views
@@ -60,8 +63,11 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str,
         print(f"note: {note}")
     plan = plan or plan_for(lf, display, settings, printer=printer)
     print(plan_text(plan))
-    print(f"solver: {settings.solver}, {settings.iterations} iterations, {settings.interpolation}, "
-          f"{settings.projector} projector")
+    print_model = printer_print_model(printer, display, view_samples)
+    rays = (f", {settings.ray_samples}×{settings.ray_samples} rays per view pixel"
+            if settings.ray_samples > 1 else "")
+    print(f"solver: {settings.solver}, {settings.iterations} iterations, {settings.interpolation}"
+          f"{rays}, {settings.projector} projector")
     if printer is not None:
         print(f"printer: {printer.name} ({printer.dpi:g} dpi, ink spread {printer.psf.model}"
               f"{'' if printer.calibrated else ', UNCALIBRATED'}): layers {display.rows}×{display.cols}, "
@@ -80,10 +86,12 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str,
                                input_options=input_options, on_step=on_step,
                                on_stage=lambda text: print(f"  {text} …", file=sys.stderr, flush=True),
                                printer=printer, plan=plan, executor=executor, workers=workers,
-                               on_tile=on_tile)
+                               on_tile=on_tile, print_model=print_model)
     finally:
         close()
-    print(f"done: {metrics['psnr_db']:.2f} dB PSNR (RMSE {metrics['rmse']:.4f}) after "
+    print(f"done: {metrics['psnr_as_printed_db']:.2f} dB PSNR as printed (RMSE "
+          f"{metrics['rmse_as_printed']:.4f}; {metrics['as_printed']['description']}); "
+          f"solver model {metrics['psnr_model_db']:.2f} dB ({metrics['solver_model']}); "
           f"{metrics['iterations']} iterations in {metrics['seconds']:.2f} s "
           f"(total {metrics['total_seconds']:.2f} s)")
     if metrics["unreached_pixels"]:
@@ -104,5 +112,6 @@ def run(args: argparse.Namespace) -> int:
         solve_and_report(lf, loaded.display, settings, args.out, loaded.scene, args.input, printer,
                          plan=plan, executor=executor if plan.grid is not None else None,
                          workers=in_flight, input_options=loaded.options,
-                         geometry_source=loaded.geometry_source, notes=loaded.notes)
+                         geometry_source=loaded.geometry_source, notes=loaded.notes,
+                         view_samples=args.view_samples)
     return 0

@@ -1,9 +1,16 @@
-"""``layered3d simulate DIR --out DIR2``: render what the optimised layers show, for any view.
+"""``layered3d simulate DIR --out DIR2``: render what the printed layers show, for any view.
 
 Views are named ``I,J`` (view row, view column of the input grid), ``all`` (the whole input
 grid, the default) or given as new camera positions with ``--camera Y,X`` — millimetres on
 the camera plane for perspective light fields, degrees for oblique ones. Grid views are
 compared with the input light field when it can be loaded again.
+
+By default the views are rendered **as printed** (printed squares, the printer's ink spread
+and tone curve when the result was solved with one, rays straight in air and refracted exactly
+at every slab face, ``--view-samples``² rays averaged per view pixel). ``--model`` renders the
+solver's own model instead (its interpolation, one ray per pixel, ``--refraction``).
+``--spacer-mm``/``--spacer-index``/``--stack`` show the masks through another physical stack
+than the one they were solved for (the light field's image plane stays where it is).
 """
 
 from __future__ import annotations
@@ -14,14 +21,17 @@ from pathlib import Path
 
 import numpy as np
 
+from fab.print_model import print_model as printer_print_model
 from fab.profile import load_profile
 from fab.psf import InkBlur
 from layered3d import images
 from layered3d.errors import UserError
-from layered3d.options import open_lazy
+from layered3d.options import finite_float, open_lazy, positive_int, stack_from_args
+from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, simulate_as_printed
 from optimize.atomic import write_json
+from optimize.display import Display
 from optimize.lightfield import Geometry, LightField, ObliqueGeometry, PerspectiveGeometry
-from optimize.metrics import error_map, per_view_metrics
+from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
 from optimize.resultdir import read_result
 from optimize.scenes import sample_scene
 from optimize.simulate import simulate
@@ -37,9 +47,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", nargs="+", default=[], metavar="Y,X",
                    help="extra viewpoints: camera position in mm (perspective) or view angles "
                         "in degrees (oblique), vertical first")
+    p.add_argument("--view-samples", type=positive_int, default=DEFAULT_VIEW_SAMPLES, metavar="K",
+                   help=f"rays per view pixel and axis, as printed (default {DEFAULT_VIEW_SAMPLES})")
+    p.add_argument("--model", action="store_true",
+                   help="render the solver's model (its interpolation, one ray per pixel) instead "
+                        "of the print")
     p.add_argument("--refraction", choices=("exact", "paraxial"), default="exact",
-                   help="ray model of a refracting stack: exact (default: Snell's law per ray, "
-                        "what the stack shows) or paraxial (what a paraxial solve assumed)")
+                   help="with --model: ray model of a refracting stack, exact (default) or "
+                        "paraxial (what a paraxial solve assumed); the print is always exact")
+    g = p.add_argument_group("another physical stack (default: the one solved for)")
+    g.add_argument("--spacer-mm", type=finite_float, metavar="MM",
+                   help="thickness of every spacer between consecutive layers")
+    g.add_argument("--spacer-index", metavar="N|MATERIAL",
+                   help="refractive index of the spacers: air, glass, pmma or a number >= 1")
+    g.add_argument("--stack", metavar="FILE.toml", help="stack file (see README)")
     p.add_argument("--out", required=True, metavar="DIR2", help="output directory")
     p.set_defaults(func=run)
 
@@ -90,30 +111,51 @@ def _reload_input(meta: dict, geometry: Geometry):
     return None
 
 
-def _printed_layers(stored) -> tuple[np.ndarray, str | None]:
-    """The layers as printed: a ``--printer`` solve stored what to *print*; the display shows
-    it spread by the ink (``K``), as ``optimize`` simulated it. Returns the layers and a note
-    saying what was done (``None`` without a printer)."""
+def _print_model(stored, display: Display, view_samples: int) -> tuple[PrintModel, str | None]:
+    """The print model of a result: with the printer profile it was solved with (ink spread,
+    tone curve) when it can be found. Returns the model and a note (``None`` without a printer)."""
     printer = stored.meta.get("printer")
     if not printer:
-        return stored.transmittance, None
-    d = stored.display
+        return printer_print_model(None, display, view_samples), None
     for source in (printer.get("source"), printer.get("name")):
         try:
             profile = load_profile(source)
         except (OSError, ValueError):
             continue
-        blur = InkBlur.from_profile(profile, (d.height_mm, d.width_mm), (d.rows, d.cols))
-        printed = np.clip(blur.simulate_print(stored.transmittance), d.min_transmission, 1.0)
-        return printed, f"masks shown as printed with {profile.name}'s ink spread"
-    return stored.transmittance, (f"printer profile {printer.get('name')!r} not found: masks shown "
-                                  "without its ink spread")
+        return (printer_print_model(profile, display, view_samples),
+                f"masks shown as printed by {profile.name} (ink spread, tone curve)")
+    return (printer_print_model(None, display, view_samples),
+            f"printer profile {printer.get('name')!r} not found: masks shown without its ink spread")
+
+
+def _display_for(args: argparse.Namespace, display: Display) -> Display:
+    """The result's display, or the same layers held in the stack of the options."""
+    ns = argparse.Namespace(spacer_mm=args.spacer_mm, spacer_index=args.spacer_index,
+                            stack=args.stack, layers=display.layers, thickness=None)
+    stack = stack_from_args(ns, display.layers, display.thickness_mm)
+    if stack is None:
+        return display
+    try:
+        return replace(display, stack=stack, depths_mm=None,
+                       thickness_mm=stack.thickness_mm if stack.layers > 1 else display.thickness_mm)
+    except ValueError as exc:
+        raise UserError(f"--stack/--spacer-*: {exc}") from None
+
+
+def _render(args: argparse.Namespace, display: Display, layers: np.ndarray, geometry: Geometry,
+            views: tuple[int, int], res: tuple[int, int], interp: str,
+            model: PrintModel) -> np.ndarray:
+    if args.model:
+        return simulate(display, layers, geometry, views, res, interp,
+                        refraction=args.refraction).data
+    return simulate_as_printed(display, layers, geometry, views, res, model).data
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``simulate``."""
     stored = read_result(args.result)
     meta = stored.meta
+    display = _display_for(args, stored.display)
     out = images.ensure_dir(args.out)
     u_count, v_count = meta["views"]
     interp = meta.get("interpolation", "bilinear")
@@ -126,19 +168,32 @@ def run(args: argparse.Namespace) -> int:
             if not (0 <= i < u_count and 0 <= j < v_count):
                 raise UserError(f"view {i},{j} is outside the {u_count}×{v_count} grid")
     novel = _parse_pairs(args.camera, "--camera", float)
-    summary: dict = {"views": {}, "cameras": {},
-                     "refraction": args.refraction if stored.display.refracting else "air"}
-    layers, note = _printed_layers(stored)
+    model, note = _print_model(stored, display, args.view_samples)
+    what = (f"solver model ({interp}, one ray per pixel, "
+            f"{args.refraction if display.refracting else 'air'})" if args.model
+            else f"as printed ({model.description or model.default_description()})")
+    key = "psnr_model_db" if args.model else "psnr_as_printed_db"
+    summary: dict = {"views": {}, "cameras": {}, "rendered": what,
+                     "refraction": (args.refraction if args.model else "exact")
+                     if display.refracting else "air",
+                     "display": display.to_dict()}
+    layers = stored.transmittance
+    if args.model and meta.get("printer"):  # the solver's model of a --printer solve: P K
+        layers, _ = _blurred(stored, display)
     summary["printed"] = note
-    if note:
+    if display is not stored.display:
+        print(f"note: masks shown through another stack: {display.image_plane_description()}")
+    if note and not args.model:
         print(f"note: {note}")
     jobs: list[tuple] = []
     if grid:
-        shown = simulate(stored.display, layers, stored.geometry,
-                         (u_count, v_count), res, interp, refraction=args.refraction).data
+        shown = _render(args, display, layers, stored.geometry, (u_count, v_count), res, interp,
+                        model)
         reference = _reload_input(meta, stored.geometry)
-        if reference is not None and reference.data.shape != shown.shape:
+        if reference is not None and reference.data.shape[:4] != shown.shape[:4]:
             reference = None
+        if reference is not None and shown.shape[4] != reference.data.shape[4]:
+            shown = np.repeat(shown, reference.data.shape[4], axis=4)
         if reference is not None:
             rmse, psnr = per_view_metrics(shown, reference.data)
         for i, j in grid:
@@ -146,18 +201,20 @@ def run(args: argparse.Namespace) -> int:
             jobs.append((images.write_srgb_png, out / f"sim_{name}.png", shown[i, j]))
             entry: dict = {"file": f"sim_{name}.png"}
             if reference is not None:
-                entry.update(psnr_db=round(float(psnr[i, j]), 3), rmse=round(float(rmse[i, j]), 6))
+                entry[key] = round(float(psnr[i, j]), 3)
+                entry["rmse"] = round(float(rmse[i, j]), 6)
                 jobs.append((images.write_error_png, out / f"error_{name}.png",
                              error_map(shown[i, j], reference.data[i, j])))
             summary["views"][f"{i},{j}"] = entry
         summary["compared_with_input"] = reference is not None
+        if reference is not None:
+            summary[key] = float(psnr_from_mse(float(np.mean(rmse**2))))
     for n, (y, x) in enumerate(novel):
         try:
             geometry = _novel_geometry(stored.geometry, y, x)
         except ValueError as exc:
             raise UserError(f"--camera {y},{x}: {exc}") from None
-        view = simulate(stored.display, layers, geometry, (1, 1), res, interp,
-                        refraction=args.refraction).data
+        view = _render(args, display, layers, geometry, (1, 1), res, interp, model)
         fname = f"camera_{n:02d}.png"
         jobs.append((images.write_srgb_png, out / fname, view[0, 0]))
         summary["cameras"][fname] = {"y": y, "x": x,
@@ -165,9 +222,25 @@ def run(args: argparse.Namespace) -> int:
     images.write_many(jobs)
     write_json(out / "simulate.json", summary)
     n_files = len(grid) + len(novel)
-    msg = f"wrote {n_files} simulated view(s) to {out}"
+    msg = f"wrote {n_files} view(s) rendered {what} to {out}"
     if grid and summary.get("compared_with_input"):
-        ps = [v["psnr_db"] for v in summary["views"].values()]
-        msg += f"; PSNR against the input {min(ps):.2f}–{max(ps):.2f} dB (mean {np.mean(ps):.2f})"
+        ps = [v[key] for v in summary["views"].values()]
+        msg += (f"; PSNR against the input {summary[key]:.2f} dB "
+                f"(views {min(ps):.2f}–{max(ps):.2f})")
     print(msg)
     return 0
+
+
+def _blurred(stored, display: Display) -> tuple[np.ndarray, str | None]:
+    """The solver model's layers of a ``--printer`` solve: the masks spread by the ink on the
+    layer grid (``K``), as the solver saw them."""
+    printer = stored.meta.get("printer") or {}
+    for source in (printer.get("source"), printer.get("name")):
+        try:
+            profile = load_profile(source)
+        except (OSError, ValueError):
+            continue
+        blur = InkBlur.from_profile(profile, (display.height_mm, display.width_mm),
+                                    (display.rows, display.cols))
+        return np.clip(blur.simulate_print(stored.transmittance), display.min_transmission, 1.0), None
+    return stored.transmittance, "printer profile not found"

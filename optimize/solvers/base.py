@@ -112,10 +112,11 @@ class SolveResult:
         return self.history[-1]
 
     def history_csv(self) -> str:
-        """The history as CSV text with columns ``iteration,seconds,rmse,psnr_db``."""
+        """The history as CSV text with columns ``iteration,seconds,rmse_model,psnr_model_db``
+        (the error of the solver's own model of the display against the input)."""
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
-        w.writerow(["iteration", "seconds", "rmse", "psnr_db"])
+        w.writerow(["iteration", "seconds", "rmse_model", "psnr_model_db"])
         for h in self.history:
             w.writerow([h.iteration, f"{h.seconds:.6f}", f"{h.rmse:.8g}", f"{h.psnr_db:.6f}"])
         return buf.getvalue()

@@ -82,10 +82,11 @@ def compare_solvers(problem: Problem, names: Sequence[str], rules: StopRules, *,
 
 
 def comparison_csv(results: dict[str, SolveResult]) -> str:
-    """CSV text with columns ``solver,iteration,seconds,psnr_db,rmse``."""
+    """CSV text with columns ``solver,iteration,seconds,psnr_model_db,rmse_model`` (the solver
+    model's error)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["solver", "iteration", "seconds", "psnr_db", "rmse"])
+    w.writerow(["solver", "iteration", "seconds", "psnr_model_db", "rmse_model"])
     for name, r in results.items():
         for h in r.history:
             w.writerow([name, h.iteration, f"{h.seconds:.6f}", f"{h.psnr_db:.6f}", f"{h.rmse:.8g}"])
@@ -96,7 +97,7 @@ def target_table(results: dict[str, SolveResult], targets: Sequence[float]) -> l
     """Per solver: final PSNR and seconds, and per target the seconds/iteration reaching it."""
     rows = []
     for name, r in results.items():
-        row: dict = {"solver": name, "final_psnr_db": r.final.psnr_db,
+        row: dict = {"solver": name, "final_psnr_model_db": r.final.psnr_db,
                      "final_seconds": r.final.seconds, "iterations": r.final.iteration,
                      "stopped_by": r.stopped_by, "targets": {}}
         for t in targets:

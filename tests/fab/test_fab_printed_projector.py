@@ -107,9 +107,9 @@ def test_simulate_shows_the_masks_as_printed(tmp_path):
                  "--layer-size", "1.5", "--printer", "generic-inkjet", "--iterations", "5",
                  "--out", str(out)]) == 0
     assert main(["simulate", str(out), "--out", str(sim)]) == 0
-    per_view = json.loads((out / "metrics.json").read_text())["per_view_psnr_db"]
+    per_view = json.loads((out / "metrics.json").read_text())["per_view_psnr_as_printed_db"]
     summary = json.loads((sim / "simulate.json").read_text())
     assert "ink spread" in summary["printed"]
     for key, entry in summary["views"].items():
         i, j = (int(v) for v in key.split(","))
-        assert entry["psnr_db"] == pytest.approx(per_view[i][j], abs=0.01)
+        assert entry["psnr_as_printed_db"] == pytest.approx(per_view[i][j], abs=0.01)
