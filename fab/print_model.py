@@ -82,7 +82,7 @@ def print_model(profile: PrinterProfile | None, display: Display,
         blur = InkBlur.from_profile(profile, (display.height_mm, display.width_mm),
                                     (display.rows * m, display.cols * m))
         spread = blur.apply
-    desc = (f"{view_samples}×{view_samples} stratified rays per view pixel, printed squares, "
+    desc = (f"{view_samples * view_samples} rays per view pixel (stratified N-rooks), printed squares, "
             f"exact refraction, printer {profile.name}"
             + (f" ink spread σ = {sigma:.3g} layer px (print raster ×{m})" if spread else
                " (no ink spread)")

@@ -150,7 +150,8 @@ def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
                      overlap=overlap, tile_px=tile_px,
                      allow_tiling=printer is None and settings.ray_samples == 1,
                      baseline_scale=baseline_scale, baseline_reason=baseline_reason,
-                     refraction_model=settings.refraction, projector=settings.projector)
+                     refraction_model=settings.refraction, projector=settings.projector,
+                     ray_samples=settings.ray_samples)
 
 
 def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,

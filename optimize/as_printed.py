@@ -11,19 +11,25 @@ print itself:
   tone curve and the 8-bit PDF can print (``realised``);
 * rays are **straight in air and refract exactly** at every slab face (Snell's law,
   :mod:`optimize.refraction`), whatever model the solver used;
-* a **view pixel averages a bundle of rays** over its footprint: ``K × K`` rays per view pixel
-  (``view_samples``), stratified over the pixel's square on the image plane (the pixel's
-  cell split into ``K × K`` equal cells, one ray through each centre), from the view's camera
-  point (perspective) or along its direction (oblique); their transmittances (the product of
-  the layers' along each ray) are averaged.
+* a **view pixel averages a bundle of rays** over its footprint: ``K²`` rays per view pixel
+  (``view_samples = K``) through points of the pixel's square on the image plane, from the
+  view's camera point (perspective) or along its direction (oblique); their transmittances
+  (the product of the layers' along each ray) are averaged.
+
+The ``K²`` points (:func:`sample_offsets`) are stratified *and* N-rooks: one in each cell of a
+``K × K`` split of the pixel, and no two at the same row or column height —
+``((i·K + j + ½) / K², (j·K + i + ½) / K²)`` of the pixel for ``i, j < K``. Layer pixel edges
+are lines of constant row or column, so an edge crossing the footprint is resolved to
+``1/K²`` of the pixel, where a plain ``K × K`` grid (``K`` distinct heights) resolves it to
+``1/K`` and aliases with the printed grid.
 
 Without a printer profile the squares are exact: a ray reads its square directly (nearest,
 exact for constant squares). With an ink spread the printed absorbance is built on a raster
 ``oversample`` times finer than the layers (squares repeated, then blurred) and read with
 bilinear interpolation, which is accurate because the spread field is smooth.
 
-The averaging over ``K × K`` stratified rays is the midpoint rule of the pixel's integral; its
-error falls as ``1 / K`` at the edges of printed squares. :data:`DEFAULT_VIEW_SAMPLES` is chosen
+Every sub-pixel point is rendered as a light field of the same rays shifted by that point's
+offset (``Geometry.image_shift_mm``), one view at a time. :data:`DEFAULT_VIEW_SAMPLES` is chosen
 from the measured convergence (``bench/bench_as_printed.py``).
 """
 
@@ -35,7 +41,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from optimize.display import Display
-from optimize.lightfield import Geometry, LightField, select_views
+from optimize.lightfield import Geometry, LightField, image_plane_size, select_views
 from optimize.projector import make_projector
 from optimize.validation import require_finite_array, require_int_at_least
 
@@ -85,7 +91,7 @@ class PrintModel:
     def summary(self) -> dict:
         """JSON-ready description (``metrics.json`` → ``as_printed``)."""
         k = self.view_samples
-        return {"view_samples": k, "rays_per_view_pixel": k * k, "sampling": "stratified",
+        return {"view_samples": k, "rays_per_view_pixel": k * k, "sampling": "stratified N-rooks",
                 "printed_pixels": "constant squares", "refraction": "exact (Snell)",
                 "ink_spread": self.spread is not None, "print_raster_oversample": self.oversample,
                 "tone_curve_quantised": self.realised is not None,
@@ -94,7 +100,7 @@ class PrintModel:
     def default_description(self) -> str:
         """The model in words."""
         k = self.view_samples
-        parts = [f"{k}×{k} stratified rays per view pixel", "printed squares",
+        parts = [f"{k * k} rays per view pixel (stratified N-rooks)", "printed squares",
                  "exact refraction"]
         if self.spread is not None:
             parts.append(f"ink spread (print raster ×{self.oversample})")
@@ -157,34 +163,49 @@ def printed_layers(display: Display, transmittance: np.ndarray,
                          "nearest" if model.spread is None else "bilinear")
 
 
+def sample_offsets(view_samples: int) -> np.ndarray:
+    """The ``K²`` sub-pixel points of a view pixel, ``(K², 2)`` as ``(dy, dx)`` fractions of
+    the pixel pitch from its centre, in ``(-½, ½)``: stratified N-rooks (module docstring)."""
+    require_int_at_least("view_samples", view_samples, 1)
+    k = int(view_samples)
+    i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+    y = (i * k + j + 0.5) / (k * k) - 0.5
+    x = (j * k + i + 0.5) / (k * k) - 0.5
+    return np.stack([y.ravel(), x.ravel()], axis=1)
+
+
+def sample_geometries(geometry: Geometry, display: Display, resolution: tuple[int, int],
+                      view_samples: int) -> list[Geometry]:
+    """``geometry`` once per sub-pixel point: its pixel grid shifted by the point's offset."""
+    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
+    pitch_y, pitch_x = img_h / resolution[0], img_w / resolution[1]
+    base_y, base_x = geometry.image_shift_mm
+    return [replace(geometry, image_shift_mm=(base_y + dy * pitch_y, base_x + dx * pitch_x))
+            for dy, dx in sample_offsets(view_samples)]
+
+
 def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[int, int],
                      resolution: tuple[int, int], view_samples: int = DEFAULT_VIEW_SAMPLES,
                      view_rows: list[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """Render the printed layers view row by view row: yields ``(i, (V, S, T, C) float32)``.
 
-    Every view pixel is the mean transmittance of ``view_samples²`` stratified rays over its
-    footprint, each traced exactly through the stack. One view at a time is traced (a projector
-    over that view's ``S·K × T·K`` rays), so memory stays that of one view's rays.
+    Every view pixel is the mean transmittance of its ``view_samples²`` rays, each traced
+    exactly through the stack. One view and sub-pixel point at a time is traced, so memory
+    stays that of one view's pixels.
     """
-    require_int_at_least("view_samples", view_samples, 1)
-    k = int(view_samples)
     u_count, v_count = views
-    s_count, t_count = resolution
-    fine_res = (s_count * k, t_count * k)
     chans = printed.absorbance.shape[3]
+    subs = sample_geometries(geometry, printed.display, resolution, view_samples)
+    cols = list(range(v_count))
     for i in (range(u_count) if view_rows is None else view_rows):
-        row = np.empty((v_count, s_count, t_count, chans), dtype=np.float32)
-        for j in range(v_count):
-            geo = select_views(geometry, [i], [j], views)
-            proj = make_projector(geo, printed.display, (1, 1), fine_res,
-                                  printed.interpolation, refraction="exact")  # type: ignore[arg-type]
-            q = proj.forward(printed.absorbance)[0, 0]  # (S·K, T·K, C)
-            np.negative(q, out=q)
-            np.exp(q, out=q)
-            if k > 1:
-                q = q.reshape(s_count, k, t_count, k, chans).mean(axis=(1, 3), dtype=np.float64)
-            row[j] = np.clip(q, 0.0, 1.0)
-        yield i, row
+        row = np.zeros((v_count, *resolution, chans), dtype=np.float64)
+        for geo in subs:  # one view row of one sub-pixel point per kernel call
+            proj = make_projector(select_views(geo, [i], cols, views), printed.display,
+                                  (1, v_count), resolution, printed.interpolation,  # type: ignore[arg-type]
+                                  refraction="exact")
+            row += proj.emitted(printed.absorbance)[0]
+        row /= len(subs)
+        yield i, np.clip(row, 0.0, 1.0).astype(np.float32)
 
 
 def simulate_as_printed(display: Display, transmittance: np.ndarray, geometry: Geometry,

@@ -11,7 +11,7 @@ Coordinates follow :class:`optimize.display.Display`: millimetres, ``x`` right, 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -33,6 +33,17 @@ def _optional_size(name: str, size: tuple[float, float] | None) -> tuple[float, 
     return (require_positive(f"{name} height", size[0]), require_positive(f"{name} width", size[1]))
 
 
+def _shift(value: tuple[float, float]) -> tuple[float, float]:
+    if len(value) != 2:
+        raise ValueError(f"image_shift_mm must be (dy_mm, dx_mm), got {value!r}")
+    return (require_finite("image_shift_mm", float(value[0])),
+            require_finite("image_shift_mm", float(value[1])))
+
+
+def _shift_dict(shift: tuple[float, float]) -> dict:
+    return {"image_shift_mm": list(shift)} if shift != (0.0, 0.0) else {}
+
+
 @dataclass(frozen=True)
 class PerspectiveGeometry:
     """Pinhole cameras on a plane parallel to the display, looking along ``-z``.
@@ -50,6 +61,10 @@ class PerspectiveGeometry:
     camera_y_mm, camera_x_mm
         Explicit camera positions per view row / column (override the baselines); used to
         simulate views that were not in the input.
+    image_shift_mm
+        ``(dy, dx)``: the image plane's pixel grid shifted by this much (mm) from the layers'
+        centre; ``(0, 0)`` by default. The as-printed model renders each of its sub-pixel rays
+        as a light field shifted by the ray's offset within the pixel.
     """
 
     baseline_y_mm: float
@@ -58,6 +73,7 @@ class PerspectiveGeometry:
     image_size_mm: tuple[float, float] | None = None
     camera_y_mm: tuple[float, ...] | None = None
     camera_x_mm: tuple[float, ...] | None = None
+    image_shift_mm: tuple[float, float] = (0.0, 0.0)
 
     kind = "perspective"
 
@@ -68,6 +84,7 @@ class PerspectiveGeometry:
                 raise ValueError(f"{name} must be >= 0, got {v!r}")
         require_positive("camera_distance_mm", self.camera_distance_mm)
         object.__setattr__(self, "image_size_mm", _optional_size("image_size_mm", self.image_size_mm))
+        object.__setattr__(self, "image_shift_mm", _shift(self.image_shift_mm))
         for name in ("camera_y_mm", "camera_x_mm"):
             pos = getattr(self, name)
             if pos is not None:
@@ -98,6 +115,7 @@ class PerspectiveGeometry:
             "image_size_mm": list(self.image_size_mm) if self.image_size_mm else None,
             "camera_y_mm": list(self.camera_y_mm) if self.camera_y_mm else None,
             "camera_x_mm": list(self.camera_x_mm) if self.camera_x_mm else None,
+            **_shift_dict(self.image_shift_mm),
         }
 
 
@@ -118,6 +136,8 @@ class ObliqueGeometry:
         As for :class:`PerspectiveGeometry`.
     angle_y_deg, angle_x_deg
         Explicit view angles (override the fields of view).
+    image_shift_mm
+        As for :class:`PerspectiveGeometry`.
     """
 
     fov_y_deg: float
@@ -125,6 +145,7 @@ class ObliqueGeometry:
     image_size_mm: tuple[float, float] | None = None
     angle_y_deg: tuple[float, ...] | None = None
     angle_x_deg: tuple[float, ...] | None = None
+    image_shift_mm: tuple[float, float] = (0.0, 0.0)
 
     kind = "oblique"
 
@@ -134,6 +155,7 @@ class ObliqueGeometry:
             if not 0 <= v < 170:
                 raise ValueError(f"{name} must lie in [0, 170) degrees, got {v!r}")
         object.__setattr__(self, "image_size_mm", _optional_size("image_size_mm", self.image_size_mm))
+        object.__setattr__(self, "image_shift_mm", _shift(self.image_shift_mm))
         for name in ("angle_y_deg", "angle_x_deg"):
             ang = getattr(self, name)
             if ang is not None:
@@ -163,6 +185,7 @@ class ObliqueGeometry:
             "image_size_mm": list(self.image_size_mm) if self.image_size_mm else None,
             "angle_y_deg": list(self.angle_y_deg) if self.angle_y_deg else None,
             "angle_x_deg": list(self.angle_x_deg) if self.angle_x_deg else None,
+            **_shift_dict(self.image_shift_mm),
         }
 
 
@@ -179,6 +202,7 @@ def geometry_from_dict(d: dict) -> Geometry:
             camera_distance_mm=float(d["camera_distance_mm"]), image_size_mm=size,
             camera_y_mm=tuple(d["camera_y_mm"]) if d.get("camera_y_mm") else None,
             camera_x_mm=tuple(d["camera_x_mm"]) if d.get("camera_x_mm") else None,
+            image_shift_mm=tuple(d.get("image_shift_mm", (0.0, 0.0))),
         )
     if d["projection"] == "oblique":
         fy, fx = d["fov_deg"]
@@ -186,6 +210,7 @@ def geometry_from_dict(d: dict) -> Geometry:
             fov_y_deg=float(fy), fov_x_deg=float(fx), image_size_mm=size,
             angle_y_deg=tuple(d["angle_y_deg"]) if d.get("angle_y_deg") else None,
             angle_x_deg=tuple(d["angle_x_deg"]) if d.get("angle_x_deg") else None,
+            image_shift_mm=tuple(d.get("image_shift_mm", (0.0, 0.0))),
         )
     raise ValueError(f"unknown projection {d['projection']!r} (expected perspective or oblique)")
 
@@ -255,15 +280,13 @@ def select_views(geometry: Geometry, rows: list[int], cols: list[int], views: tu
         return geometry
     if isinstance(geometry, PerspectiveGeometry):
         cy, cx = geometry.positions(*views)
-        return PerspectiveGeometry(geometry.baseline_y_mm, geometry.baseline_x_mm,
-                                   geometry.camera_distance_mm, geometry.image_size_mm,
-                                   tuple(float(cy[i]) for i in rows), tuple(float(cx[j]) for j in cols))
+        return replace(geometry, camera_y_mm=tuple(float(cy[i]) for i in rows),
+                       camera_x_mm=tuple(float(cx[j]) for j in cols))
     ty, tx = geometry.tangents(*views)
     if not isinstance(geometry, ObliqueGeometry):
         raise ValueError(f"unsupported geometry {geometry!r}")
-    return ObliqueGeometry(geometry.fov_y_deg, geometry.fov_x_deg, geometry.image_size_mm,
-                           tuple(math.degrees(math.atan(ty[i])) for i in rows),
-                           tuple(math.degrees(math.atan(tx[j])) for j in cols))
+    return replace(geometry, angle_y_deg=tuple(math.degrees(math.atan(ty[i])) for i in rows),
+                   angle_x_deg=tuple(math.degrees(math.atan(tx[j])) for j in cols))
 
 
 def image_plane_size(geometry: Geometry, display_height: float, display_width: float) -> tuple[float, float]:

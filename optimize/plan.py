@@ -36,6 +36,9 @@ ONE_D_TIME_FACTOR = 0.8
 #: Time of an explicit (CSR) SART iteration relative to the matrix-free kernels
 #: (``python bench/bench_core.py``, bench/RESULTS.md: 8.2 s against 0.174 s at 9×9×512² RGB).
 EXPLICIT_TIME_FACTOR = 47.0
+#: Time of a pass with several rays per view pixel relative to a fused pass over the same rays
+#: (a forward and an adjoint projection with array work between them, not one fused kernel).
+RAY_SAMPLES_PASS_FACTOR = 2.0
 #: Light field bytes per 1-D band when a 1-D problem must be split for memory.
 BAND_BYTES = 4 * 2**20
 #: Image rows and columns sampled (edges included) for the paraxial refraction error.
@@ -237,7 +240,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
               memory_budget: int | None = None, resident_bytes: int = 0, workers: int = 1,
               overlap: float = 0.5, tile_px: int | None = None, allow_tiling: bool = True,
               baseline_scale: float = 1.0, baseline_reason: str = "baseline as given",
-              refraction_model: str | None = None, projector: str = "matrix-free") -> Plan:
+              refraction_model: str | None = None, projector: str = "matrix-free",
+              ray_samples: int = 1) -> Plan:
     """Decide how to solve; see the module docstring.
 
     Parameters
@@ -269,6 +273,9 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     projector
         The projector kind of the solve (:data:`optimize.projector.PROJECTOR_KINDS`): the 1-D
         row kernels run only for ``"matrix-free"`` and the separable ray models.
+    ray_samples
+        ``K``: rays per view pixel and axis of the solve (:mod:`optimize.supersample`); ``K > 1``
+        costs ``K²`` rays, passes that are not fused, and is not tiled.
     """
     if refraction_model not in (None, "auto", *REFRACTION_MODELS):
         raise ValueError(f"refraction must be auto, {' or '.join(REFRACTION_MODELS)}, "
@@ -438,6 +445,15 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
                         f"(error up to {refraction['paraxial_error']['max_px']:.2g} layer px)")
     if refraction is not None and refraction["model"] == "exact":
         crossings = int(crossings * EXACT_COST[geometry.kind])
+    if ray_samples > 1:
+        decisions.append(Decision(
+            "rays per view pixel", f"{ray_samples}×{ray_samples}, averaged in transmittance",
+            "asked for (--ray-samples): every view pixel is the mean of its rays' transmittances, "
+            "as a camera pixel averages them (with nearest weights and the exact ray model the "
+            "solver's model is the print)"))
+        crossings *= ray_samples * ray_samples * RAY_SAMPLES_PASS_FACTOR
+        fine = kept_views[0] * kept_views[1] * resolution[0] * resolution[1] * solved_c * 4
+        peak += 3 * min(fine * ray_samples * ray_samples, 3 * 256 * 2**20)
     decisions.append(Decision("baseline", "scaled by " + f"{baseline_scale:.3g}"
                               if baseline_scale != 1.0 else "not scaled", baseline_reason))
     seconds = iterations * crossings * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)

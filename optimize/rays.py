@@ -28,6 +28,15 @@ def pixel_centres(count: int, size_mm: float) -> np.ndarray:
     return (np.arange(count, dtype=np.float64) + 0.5) * (size_mm / count) - size_mm / 2.0
 
 
+def image_coordinates(geometry: Geometry, display: Display,
+                      resolution: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Image-plane coordinates (mm) of the pixel centres: rows ``(S,)`` and columns ``(T,)``,
+    centred on the layers and shifted by the geometry's ``image_shift_mm``."""
+    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
+    dy, dx = geometry.image_shift_mm
+    return pixel_centres(resolution[0], img_h) + dy, pixel_centres(resolution[1], img_w) + dx
+
+
 def crossing_perspective(camera: np.ndarray, s: np.ndarray, z: np.ndarray,
                          z_s: float, z_u: float) -> np.ndarray:
     """Lateral position where the ray from ``camera`` (at ``z_u``) through ``s`` (at ``z_s``)
@@ -135,10 +144,7 @@ def crossings(geometry: Geometry, display: Display, views: tuple[int, int],
     and the exact projectors use that (``make_projector(refraction="exact")``).
     """
     u_count, v_count = views
-    s_count, t_count = resolution
-    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
-    ys = pixel_centres(s_count, img_h)
-    xs = pixel_centres(t_count, img_w)
+    ys, xs = image_coordinates(geometry, display, resolution)
     # Paraxial refraction: optical depths of the layers (identity without a stack). The image
     # plane and the camera plane are air coordinates already: a straight air line keeps them.
     z = display.optical_layer_z

@@ -46,8 +46,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from optimize.display import Display
-from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry, image_plane_size
-from optimize.rays import Interpolation, axis_tables, crossings, pixel_centres
+from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry
+from optimize.rays import Interpolation, axis_tables, crossings, image_coordinates
 
 
 def refracted_tangent(tangent: np.ndarray | float, index: np.ndarray | float) -> np.ndarray:
@@ -184,10 +184,7 @@ def exact_crossings(geometry: Geometry, display: Display, views: tuple[int, int]
     layers (physical depths), e.g. the image plane.
     """
     u_count, v_count = views
-    s_count, t_count = resolution
-    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
-    ys = pixel_centres(s_count, img_h)
-    xs = pixel_centres(t_count, img_w)
+    ys, xs = image_coordinates(geometry, display, resolution)
     if pixels is not None:
         ys, xs = ys[np.asarray(pixels[0])], xs[np.asarray(pixels[1])]
     if isinstance(geometry, PerspectiveGeometry):
@@ -311,9 +308,8 @@ def _max_air_tangent(geometry: Geometry, display: Display, views: tuple[int, int
         ty, tx = geometry.tangents(*views)
         return float(np.max(np.hypot(ty[row], tx)))
     cy, cx = geometry.positions(*views)
-    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
-    ys = pixel_centres(resolution[0], img_h)[np.asarray(pixels[0])]
-    xs = pixel_centres(resolution[1], img_w)[np.asarray(pixels[1])]
+    ys, xs = image_coordinates(geometry, display, resolution)
+    ys, xs = ys[np.asarray(pixels[0])], xs[np.asarray(pixels[1])]
     dy = np.max(np.abs(ys - cy[row]))
     dx = np.max(np.abs(xs[:, None] - cx[None, :]))
     return float(np.hypot(dy, dx) / geometry.camera_distance_mm)
@@ -441,9 +437,7 @@ def exact_rays(geometry: Geometry, display: Display, views: tuple[int, int],
     if interpolation not in ("nearest", "bilinear"):
         raise ValueError(f"interpolation must be 'nearest' or 'bilinear', got {interpolation!r}")
     u_count, v_count = views
-    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
-    ys = pixel_centres(resolution[0], img_h)
-    xs = pixel_centres(resolution[1], img_w)
+    ys, xs = image_coordinates(geometry, display, resolution)
     axes = np.asarray([display.height_mm / 2.0, display.rows / display.height_mm, display.rows,
                        display.width_mm / 2.0, display.cols / display.width_mm, display.cols],
                       dtype=np.float64)

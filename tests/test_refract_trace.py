@@ -135,6 +135,8 @@ def test_worked_example_through_cover_and_gaps():
     apparent = np.array([6.0 - 10 / 1.52, 6.0 - 6 / 1.52, 6.0 - 2 / 1.52])
     np.testing.assert_allclose(disp.optical_layer_z, apparent, atol=1e-12)
     assert disp.apparent_mid_plane_mm == pytest.approx(6.0 - 6 / 1.52)
+    paraxial = 30.0 * (300.0 - apparent) / 300.0  # the README's paraxial crossings
+    np.testing.assert_allclose(paraxial, [30.05789, 29.79474, 29.53158], atol=1e-5)
     # a one-pixel image has its pixel centre at s = 0: the camera at x = −30 mm makes the ray
     geo = PerspectiveGeometry(0.0, 0.0, 300.0, camera_y_mm=(0.0,), camera_x_mm=(-30.0,))
     _py, px = crossings(geo, disp, (1, 1), (1, 1))

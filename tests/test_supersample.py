@@ -52,15 +52,15 @@ def test_the_linear_part_is_adjoint_and_the_mean_of_the_bundle():
     lhs = np.vdot(proj.forward(x), y)
     rhs = np.vdot(x, proj.adjoint(y))
     assert abs(lhs - rhs) <= 1e-10 * abs(lhs)
-    fine = proj.fine.forward(x)
-    np.testing.assert_allclose(proj.forward(x), fine.reshape(2, 2, 7, 2, 8, 2, 2).mean(axis=(3, 5)),
+    assert proj.rays_per_pixel == 4
+    np.testing.assert_allclose(proj.forward(x), np.mean([p.forward(x) for p in proj.samples], axis=0),
                                rtol=1e-12)
     np.testing.assert_allclose(proj.row_sums(), proj.forward(np.ones((3, 14, 16, 1)))[..., 0],
                                rtol=1e-12)
     np.testing.assert_allclose(proj.column_sums(), proj.adjoint(np.ones((2, 2, 7, 8, 1)))[..., 0],
                                rtol=1e-12)
     sub = proj.restrict_views(np.array([1]), None)
-    np.testing.assert_allclose(sub.forward(x), proj.forward(x)[1:2], rtol=1e-12)
+    np.testing.assert_allclose(sub.forward(x), proj.forward(x)[1:2], rtol=1e-7)  # exact tables: 1e-7 px
 
 
 @pytest.mark.parametrize("weighted", [False, True])

@@ -141,10 +141,11 @@ def scale_geometry(geometry: Geometry, factor: float) -> Geometry:
         raise ValueError(f"geometry scale must be > 0, got {factor!r}")
     size = None if geometry.image_size_mm is None else (
         geometry.image_size_mm[0] * factor, geometry.image_size_mm[1] * factor)
+    shift = (geometry.image_shift_mm[0] * factor, geometry.image_shift_mm[1] * factor)
     if isinstance(geometry, ObliqueGeometry):
-        return replace(geometry, image_size_mm=size)
+        return replace(geometry, image_size_mm=size, image_shift_mm=shift)
     return replace(
-        geometry, baseline_y_mm=geometry.baseline_y_mm * factor,
+        geometry, image_shift_mm=shift, baseline_y_mm=geometry.baseline_y_mm * factor,
         baseline_x_mm=geometry.baseline_x_mm * factor,
         camera_distance_mm=geometry.camera_distance_mm * factor, image_size_mm=size,
         camera_y_mm=None if geometry.camera_y_mm is None else tuple(
