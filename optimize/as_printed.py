@@ -46,7 +46,7 @@ from optimize.projector import make_projector
 from optimize.validation import require_finite_array, require_int_at_least
 
 #: Rays per view pixel and axis of the as-printed model (``--view-samples``).
-DEFAULT_VIEW_SAMPLES = 3
+DEFAULT_VIEW_SAMPLES = 4
 #: Largest ``view_samples`` accepted (``K² `` rays per view pixel).
 MAX_VIEW_SAMPLES = 16
 

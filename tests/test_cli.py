@@ -11,6 +11,7 @@ from PIL import Image
 
 from layered3d.cli import main
 from layered3d.pipeline import SolveSettings, run_optimize
+from optimize.as_printed import DEFAULT_VIEW_SAMPLES
 from optimize.atomic import atomic_path
 from optimize.resultdir import read_result
 from optimize.scenes import sample_scene
@@ -29,7 +30,8 @@ def test_demo_writes_masks_views_and_report(tmp_path, capsys):
         assert key in m
     # both numbers are named; the as-printed one is what the views show, and it differs from
     # the solver model's (bilinear absorbance, one ray per pixel) on this scene
-    assert m["as_printed"]["rays_per_view_pixel"] == 9 and "bilinear" in m["solver_model"]
+    assert m["as_printed"]["rays_per_view_pixel"] == DEFAULT_VIEW_SAMPLES**2
+    assert "bilinear" in m["solver_model"]
     assert abs(m["psnr_as_printed_db"] - m["psnr_model_db"]) > 1e-3
     assert m["iterations"] == 8 and m["layers"] == 5 and m["resolution"] == [128, 128]
     rows = list(csv.DictReader((out / "history.csv").open()))

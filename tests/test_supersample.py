@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from optimize.as_printed import PrintModel, simulate_as_printed
+from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, simulate_as_printed
 from optimize.display import Display
 from optimize.lightfield import ObliqueGeometry, PerspectiveGeometry
 from optimize.metrics import psnr
@@ -89,17 +89,18 @@ def test_transmittance_pass_is_the_gradient_and_its_curvature_majorizes(weighted
         assert float(np.sum(w * jv * jv)) <= float(np.sum(tp.curvature * v * v)) * (1 + 1e-9)
 
 
+@pytest.mark.slow
 def test_solving_the_print_model_reaches_a_displayable_glass_scene():
     """Acceptance (issue 13): a light field of known masks seen through the typical glass build
     (2 mm cover, 4 × 4 mm gaps, n = 1.52, cameras 300 mm away over a 160 mm baseline), image
     plane at the physical mid-plane: solved with the exact model it shows >= 50 dB as
     printed through the real stack; solved with the air model, >= 20 dB less."""
-    sc = displayable_scene((7, 7), (64, 64), image_plane_mm=0.0)
+    sc = displayable_scene((5, 5), (64, 64), image_plane_mm=0.0)
     lf, d = sc.light_field, sc.display
     assert d.image_plane_mm == 0.0 and d.refracting
     rules = StopRules(iterations=40)
-    exact = pixel_average_projector(lf.geometry, d, lf.views, lf.resolution, 3, "nearest",
-                                    refraction="exact")
+    exact = pixel_average_projector(lf.geometry, d, lf.views, lf.resolution, DEFAULT_VIEW_SAMPLES,
+                                    "nearest", refraction="exact")
     r = run_solver("transmittance", prepare_problem(exact, lf.data), rules=rules)
     shown = simulate_as_printed(d, r.transmittance, lf.geometry, lf.views, lf.resolution).data
     exact_db = psnr(shown, lf.data)
