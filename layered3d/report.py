@@ -68,6 +68,7 @@ def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryE
     images.write_many([(images.write_srgb_png, out / f"preview_layer_{n:02d}.png", transmittance[n])
                        for n in range(transmittance.shape[0])])
     d = meta["display"]
+    display = Display.from_dict(d)
     e = html.escape
     rows = [
         ("scene", meta["scene"]), ("input", meta["input"]),
@@ -77,7 +78,8 @@ def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryE
         ("display", f"{d['layers']} layers, {d['resolution_px'][0]}×{d['resolution_px'][1]} px, "
                     f"{d['layer_size_mm'][0]:.1f}×{d['layer_size_mm'][1]:.1f} mm, "
                     f"{d['thickness_mm']} mm thick, t_min {d['min_transmission']}"),
-        ("image plane", Display.from_dict(d).image_plane_description()),
+        ("stack", display.stack.description() if display.stack is not None else "air (no stack)"),
+        ("image plane", display.image_plane_description()),
         ("solver", f"{metrics['solver']}, {metrics['iterations']} iterations "
                    f"(stopped by {metrics['stopped_by']}), {metrics['interpolation']}, {metrics['projector']}"),
         ("PSNR as printed", f"{metrics['psnr_as_printed_db']:.2f} dB (RMSE "

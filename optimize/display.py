@@ -156,22 +156,25 @@ class Display:
         """``True`` if the image plane is the apparent mid-plane (the default)."""
         return abs(self.image_plane_mm - self.apparent_mid_plane_mm) <= 1e-9
 
+    def image_plane_reason(self) -> str:
+        """Why the image plane lies where it does, in words (without its ``z``)."""
+        if not self.refracting:
+            return ("the display's mid-plane (default)" if self.image_plane_is_default
+                    else "given (the display's mid-plane is z = 0)")
+        app = self.apparent_mid_plane_mm
+        rays = (f"the light field's rays are straight in air to the front surface "
+                f"(z = {self.front_surface_mm:+.4g} mm), then refract")
+        if self.image_plane_is_default:
+            return (f"the stack's apparent mid-plane (default), where the glass makes the "
+                    f"layers' physical mid-plane appear; {rays}")
+        side = "behind" if self.image_plane_mm < app else "in front of"
+        return (f"given, {abs(self.image_plane_mm - app):.4g} mm {side} the stack's apparent "
+                f"mid-plane (z = {app:+.4g} mm); {rays}")
+
     def image_plane_description(self) -> str:
         """Where the light field's image plane lies and why, in one sentence."""
-        z = self.image_plane_mm
-        where = f"z = {z:+.4g} mm in air coordinates (0 = the layers' physical mid-plane)"
-        if not self.refracting:
-            why = ("the display's mid-plane (default)" if self.image_plane_is_default
-                   else "given (the display's mid-plane is z = 0)")
-            return f"{where}: {why}"
-        app = self.apparent_mid_plane_mm
-        if self.image_plane_is_default:
-            return (f"{where}: the stack's apparent mid-plane (default), where the glass makes "
-                    f"the physical mid-plane appear; rays are straight in air to the front "
-                    f"surface (z = {self.front_surface_mm:+.4g} mm), then refract")
-        return (f"{where}: given; the stack's apparent mid-plane is z = {app:+.4g} mm "
-                f"({z - app:+.4g} mm from it); rays are straight in air to the front surface "
-                f"(z = {self.front_surface_mm:+.4g} mm), then refract")
+        return (f"z = {self.image_plane_mm:+.4g} mm in air coordinates (from the layers' physical "
+                f"mid-plane): {self.image_plane_reason()}")
 
     @property
     def front_surface_mm(self) -> float:

@@ -311,8 +311,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         decisions.append(Decision("views", "all kept", "every view row and column reaches the display"))
     kept_views = (len(keep_rows), len(keep_cols))
     image_plane = image_plane_facts(display)
-    decisions.append(Decision("image plane", f"z = {display.image_plane_mm:+.4g} mm (air)",
-                              image_plane["reason"]))
+    decisions.append(Decision("image plane", f"z = {display.image_plane_mm:+.4g} mm (air coordinates)",
+                              display.image_plane_reason()))
     refraction = None
     if display.refracting:
         err = paraxial_error(geometry, display, kept_views, resolution, sample=PARAXIAL_SAMPLE)

@@ -189,6 +189,21 @@ class Stack:
         return {"cover": self.cover.to_dict(), "gap": [g.to_dict() for g in self.gaps],
                 "back": self.back.to_dict()}
 
+    def description(self) -> str:
+        """The slabs in words, viewer side first (for reports)."""
+        def slab(x: Slab) -> str:
+            return f"{x.thickness_mm:g} mm n = {x.index:g}"
+
+        gaps = self.gaps
+        if gaps and all(g == gaps[0] for g in gaps):
+            gap_text = f"{len(gaps)} × {slab(gaps[0])} gaps"
+        else:
+            gap_text = "gaps " + ", ".join(slab(g) for g in reversed(gaps)) + " (front to back)"
+        parts = ([f"cover {slab(self.cover)}"] if self.cover.thickness_mm > 0 else [])
+        parts += [gap_text] if gaps else []
+        parts += [f"back {slab(self.back)}"] if self.back.thickness_mm > 0 else []
+        return ", ".join(parts) or "no slabs"
+
     # ------------------------------------------------------------------ geometry
     @property
     def layers(self) -> int:

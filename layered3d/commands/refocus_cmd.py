@@ -43,13 +43,18 @@ def run(args: argparse.Namespace) -> int:
         sugg = suggest_baseline(depth, geometry, display, lf.resolution)
         geometry = scale_baseline(geometry, sugg.scale, lf.views)
         print(f"baseline ×{sugg.scale:.3g}: {sugg.reason}")
-    proj = make_projector(geometry, display, lf.views, lf.resolution, args.interp)
+    proj = make_projector(geometry, display, lf.views, lf.resolution, args.interp,
+                          refraction="exact" if display.refracting else None)
     refocused, unreached = back_project(proj, lf.data)
     out = images.ensure_dir(args.out)
     jobs = [(images.write_srgb_png, out / f"refocus_{n:02d}.png", refocused[n])
             for n in range(display.layers)]
     images.write_many(jobs)
-    labels = [f"layer {n} (z = {z:+.1f} mm)" for n, z in enumerate(display.depths_mm)]
+    if display.refracting:  # physical depth, and where the glass makes the layer appear
+        labels = [f"layer {n} (z = {z:+.1f} mm, appears at {za:+.1f})" for n, (z, za) in
+                  enumerate(zip(display.depths_mm, display.optical_layer_z))]
+    else:
+        labels = [f"layer {n} (z = {z:+.1f} mm)" for n, z in enumerate(display.depths_mm)]
     contact_sheet(out / "contact.png", refocused, labels)
     with atomic_path(out / "refocus.npz") as tmp, open(tmp, "wb") as f:
         np.savez_compressed(f, images=refocused)
