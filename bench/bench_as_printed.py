@@ -8,7 +8,8 @@
 * ``glass``: the acceptance scene: known masks on the typical glass build (2 mm cover,
   4 × 4 mm gaps, n = 1.52; 7×7 cameras 300 mm away over a 160 mm baseline), image plane at
   the physical mid-plane (``--image-plane-mm 0``), rendered as printed. Solved with the exact
-  print model (nearest, 3×3 rays per pixel, exact refraction, transmittance solver), with
+  print model (nearest, K×K rays per pixel at the default K, exact refraction, transmittance
+  solver), with
   bilinear one-ray models (exact / paraxial refraction) and with the air model; every result
   seen as printed through the real stack, and the refraction rule's decision on it.
 
@@ -30,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.bench_core import machine  # noqa: E402
-from optimize.as_printed import PrintModel, simulate_as_printed  # noqa: E402
+from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, simulate_as_printed  # noqa: E402
 from optimize.metrics import psnr  # noqa: E402
 from optimize.problem import prepare_problem  # noqa: E402
 from optimize.projector import make_projector  # noqa: E402
@@ -76,7 +77,8 @@ def glass(size: int, iterations: int) -> dict:
     sc = displayable_scene((7, 7), (size, size), image_plane_mm=0.0)
     lf, d = sc.light_field, sc.display
     air = replace(d, stack=None)
-    runs = (("exact print model (nearest, 3×3 rays, exact)", d, "nearest", 3, "exact"),
+    k = DEFAULT_VIEW_SAMPLES
+    runs = ((f"exact print model (nearest, {k}×{k} rays, exact)", d, "nearest", k, "exact"),
             ("bilinear, 1 ray, exact", d, "bilinear", 1, "exact"),
             ("bilinear, 1 ray, paraxial", d, "bilinear", 1, "paraxial"),
             ("air model (bilinear, 1 ray)", air, "bilinear", 1, None))
@@ -89,7 +91,7 @@ def glass(size: int, iterations: int) -> dict:
         r = run_solver("transmittance", prepare_problem(proj, lf.data),
                        rules=StopRules(iterations=iterations))
         secs = time.perf_counter() - t0
-        p, _ = _printed(d, r.transmittance, lf, 3)
+        p, _ = _printed(d, r.transmittance, lf, DEFAULT_VIEW_SAMPLES)
         out["models"][name] = {"model_psnr_db": round(r.final.psnr_db, 2),
                                "psnr_as_printed_db": round(p, 2), "seconds": round(secs, 1)}
     e = measure_refraction_effect(lf.geometry, d, lf.views, lf.resolution, lf.data)
