@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -16,6 +17,7 @@ import numpy as np
 
 from calibration.camera import CameraModel, pinhole
 from calibration.geometry import Misalignment, Pose
+from calibration.printed import PrintedStack
 from calibration.render import (
     PlaneTexture,
     add_marker_coverage,
@@ -83,7 +85,8 @@ def orbit_poses(layout: StackLayout, distance_mm: float,
     return poses
 
 
-def stack_photo(layout: StackLayout, masks: np.ndarray | None, camera: CameraModel, pose: Pose,
+def stack_photo(layout: StackLayout, masks: np.ndarray | PrintedStack | None,
+                camera: CameraModel, pose: Pose,
                 misalignments: dict[int, Misalignment] | None, rng: np.random.Generator,
                 *, supersample: int = 2, occlude_sheets: Sequence[int] = (),
                 **effects: float | str) -> np.ndarray:
@@ -91,22 +94,29 @@ def stack_photo(layout: StackLayout, masks: np.ndarray | None, camera: CameraMod
 
     Parameters
     ----------
+    masks
+        The sheets: a :class:`~calibration.printed.PrintedStack` (every sheet as printed,
+        rasterised from the mask PDF: labels, crosses and scale bar included), or the layers'
+        transmittances ``(N, H, W, C)`` drawn with the sidecar's markers only, or ``None``
+        (clear masks, markers only).
     occlude_sheets
         Sheets whose markers are covered (rendered without markers): a layer that cannot be
         found.
+    effects
+        Passed to :func:`calibration.render.camera_effects` (``blur_px``, ``noise``, ...).
 
     The photo is rendered through the layout's stack (:attr:`StackLayout.refraction`): with
     glass spacers every pixel's ray is refracted on its way to each sheet.
-    effects
-        Passed to :func:`calibration.render.camera_effects` (``blur_px``, ``noise``, ...).
     """
-    ppm = texture_resolution(camera, pose, supersample, tuple(layout.mask_centre_mm))
-    planes = stack_textures(layout, masks, ppm, misalignments)
-    if occlude_sheets:
-        from dataclasses import replace
-
-        bare = replace(layout, sheets=tuple(replace(s, markers={}) if s.sheet in occlude_sheets
-                                            else s for s in layout.sheets))
+    if isinstance(masks, PrintedStack):
+        planes = masks.textures(layout, misalignments, tuple(occlude_sheets))
+    else:
+        ppm = texture_resolution(camera, pose, supersample, tuple(layout.mask_centre_mm))
+        bare = layout
+        if occlude_sheets:
+            bare = replace(layout, sheets=tuple(replace(s, markers={})
+                                                if s.sheet in occlude_sheets else s
+                                                for s in layout.sheets))
         planes = stack_textures(bare, masks, ppm, misalignments)
     linear = render_view(camera, pose, planes, supersample=supersample,
                          refraction=layout.refraction)
