@@ -61,7 +61,14 @@ class SheetMarkers:
 
 @dataclass(frozen=True)
 class StackLayout:
-    """Every sheet of a stack with its fiducials, and the display's stack (``None``: air)."""
+    """Every sheet of a stack with its fiducials, and the display's stack (``None``: air).
+
+    ``keep_out_deg`` and ``margin_mm`` come from the sidecar's ``keep_out`` (see
+    ``fab/README.md``): the print keeps its labels, crosses and scale bar out of every other
+    sheet's marker zones for lines of sight up to ``keep_out_deg``, with a detection margin of
+    ``margin_mm`` around each marker. ``None``: an older sidecar (no such promise; margin one
+    marker cell).
+    """
 
     sheets: tuple[SheetMarkers, ...]
     layer_size_mm: tuple[float, float]
@@ -69,10 +76,17 @@ class StackLayout:
     source: str
     dictionary: str = DICTIONARY_NAME
     stack: Stack | None = None
+    keep_out_deg: float | None = None
+    margin_mm: float | None = None
 
     def __post_init__(self) -> None:
         if self.stack is not None:
             check_stack(self, self.stack, self.source)
+
+    @property
+    def detection_margin_mm(self) -> float:
+        """Clear margin a marker needs around it to be detected unbiased (mm)."""
+        return self.margin_mm if self.margin_mm is not None else self.marker_size_mm / 6.0
 
     @property
     def layer_depths_mm(self) -> tuple[float, ...]:
@@ -145,6 +159,9 @@ def parse_layout(data: object, source: str = "<memory>") -> StackLayout:
         raw = data["sheets"]
     except (KeyError, TypeError, ValueError) as exc:
         raise _fail(source, f"missing or malformed key {exc}") from None
+    if not all(np.isfinite(v) and v > 0 for v in (h, w, msize)):
+        raise _fail(source, f"layer_size_mm {[h, w]} and marker_size_mm {msize:g} must be "
+                            "finite and > 0")
     sheets = []
     seen: set[int] = set()
     for k, s in enumerate(raw):
@@ -176,7 +193,20 @@ def parse_layout(data: object, source: str = "<memory>") -> StackLayout:
             stack = Stack.from_dict(data["stack"])
         except ValueError as exc:
             raise _fail(source, f"stack: {exc}") from None
-    return StackLayout(tuple(sheets), (h, w), msize, source, stack=stack)
+    keep_deg = margin = None
+    if data.get("keep_out") is not None:
+        try:
+            keep = data["keep_out"]
+            keep_deg = float(keep["view_angle_deg"])
+            margin = float(keep["detection_margin_mm"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise _fail(source, f"keep_out: missing or malformed key {exc}") from None
+        if not (np.isfinite(keep_deg) and 0 <= keep_deg < 90 and np.isfinite(margin)
+                and margin >= 0):
+            raise _fail(source, f"keep_out: view_angle_deg must be in [0, 90) and "
+                                f"detection_margin_mm >= 0, got {keep_deg:g} and {margin:g}")
+    return StackLayout(tuple(sheets), (h, w), msize, source, stack=stack, keep_out_deg=keep_deg,
+                       margin_mm=margin)
 
 
 def load_layout(path: str | os.PathLike[str]) -> StackLayout:

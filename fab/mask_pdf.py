@@ -14,19 +14,22 @@ import datetime as _dt
 import json
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from reportlab.pdfbase.pdfmetrics import stringWidth
 
-from fab.errors import FabricationError
+from fab.errors import FabricationError, LayoutError
 from fab.fiducials import DICTIONARY_NAME, FiducialLayout, fiducial_layout, marker_cell_rects
+from fab.keepout import DEFAULT_VIEW_ANGLE_DEG, KeepOut
 from fab.pdf_tools import PageCanvas, finish_pdf
 from fab.profile import PrinterProfile
 from fab.result_dir import OptimizedLayers
 from fab.sheet import Placement, Sheet, pack, parse_sheet
 from optimize.atomic import write_bytes
+from optimize.stack import Stack
 
 SIDECAR_FORMAT = "layered3d-fiducials"
 TOP_ZONE_MM = 9.0
@@ -43,7 +46,13 @@ def sidecar_path_for(pdf_path: str | os.PathLike[str]) -> Path:
 
 @dataclass(frozen=True)
 class BlockGeometry:
-    """Block size and the mask's top-left inside the block (mm)."""
+    """Block size and the mask's top-left inside the block (mm).
+
+    ``fiducials`` holds the marker slots and the corner crosses (placed clear of every marker
+    zone); ``keep_out`` the zones (:class:`fab.keepout.KeepOut`); ``clear_extent`` the layer-frame
+    box ``(x0, y0, x1, y1)`` of the zones and crosses: labels, the orientation mark, the scale
+    bar and the caption are drawn outside it.
+    """
 
     width_mm: float
     height_mm: float
@@ -52,6 +61,8 @@ class BlockGeometry:
     mask_w_mm: float
     mask_h_mm: float
     fiducials: FiducialLayout
+    keep_out: KeepOut
+    clear_extent: tuple[float, float, float, float]
 
 
 def _ceil_to(x: float, pitch: float) -> float:
@@ -62,19 +73,87 @@ def _snap(x: float, pitch: float) -> float:
     return round(x / pitch) * pitch
 
 
+#: Line width of the corner crosses (mm).
+CROSS_LINE_MM = 0.1
+
+
+def cross_box(x: float, y: float, arm_mm: float) -> tuple[float, float, float, float]:
+    """Layer-frame box ``(x0, y0, x1, y1)`` a corner cross centred at ``(x, y)`` inks."""
+    r = arm_mm + CROSS_LINE_MM / 2
+    return (x - r, y - r, x + r, y + r)
+
+
+def _place_crosses(fid: FiducialLayout, keep: KeepOut, w: float, h: float,
+                   pitch: float) -> tuple[tuple[float, float], ...]:
+    """The four corner crosses, clear of every marker zone (the same on every sheet).
+
+    The crosses sit at ``(-cx, -cy)``, ``(w + cx, -cy)``, ``(w + cx, h + cy)``, ``(-cx, h + cy)``
+    (symmetric about the mask); of the offsets (on the printer grid) that keep all four clear,
+    the one that grows the block least is taken, then the one nearest the mask.
+    """
+    c0 = -fid.crosses[0][0]  # ring 1's corner squares
+    r = fid.cross_arm_mm + CROSS_LINE_MM / 2
+    zx0, zy0, zx1, zy1 = keep.extent()
+    ex0, ey0, ex1, ey1 = fid.extent
+    reach = max(-zx0, -zy0, zx1 - w, zy1 - h) + 2 * r  # beyond every zone: always clear
+    step = max(pitch, _ceil_to(0.2, pitch))
+    offs = _snap(c0, pitch) + step * np.arange(math.ceil(max(reach - c0, 0) / step) + 2)
+    cx, cy = np.meshgrid(offs, offs, indexing="ij")
+    ok = np.ones(cx.shape, bool)
+    slots = np.asarray([sl[:4] for sl in keep.slots], np.float64).reshape(-1, 4)
+    radius = np.asarray([keep.slot_radius(o) for *_, o in keep.slots])
+    for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+        x = (0.0 if sx < 0 else w) + sx * cx
+        y = (0.0 if sy < 0 else h) + sy * cy
+        for (x0, y0, x1, y1), rad in zip(slots, radius):
+            dx = np.maximum(0.0, np.maximum((x - r) - x1, x0 - (x + r)))
+            dy = np.maximum(0.0, np.maximum((y - r) - y1, y0 - (y + r)))
+            ok &= np.hypot(dx, dy) >= rad + 1e-9
+    if not ok.any():
+        raise LayoutError("no place for the corner crosses clear of the marker zones")
+    # the block: the box around zones, rings and crosses, plus the label zones
+    bw = np.maximum(np.maximum(w + 2 * (cx + r), max(zx1 - zx0, ex1 - ex0)),
+                    SCALE_BAR_MM + 6.0) + 2 * SIDE_MM
+    bh = np.maximum(h + 2 * (cy + r), max(zy1 - zy0, ey1 - ey0)) + TOP_ZONE_MM + BOTTOM_ZONE_MM
+    cost = np.where(ok, bw * bh, np.inf)
+    best = np.flatnonzero(cost <= cost.min() + 1e-9)
+    k = best[np.argmin((cx + cy).ravel()[best])]
+    a, b = float(cx.ravel()[k]), float(cy.ravel()[k])
+    return ((-a, -b), (w + a, -b), (w + a, h + b), (-a, h + b))
+
+
 def block_geometry(
-    mask_w_mm: float, mask_h_mm: float, n_sheets: int, pitch_mm: float,
-    marker_mm: float = 8.0, gap_mm: float = 2.0,
+    mask_w_mm: float, mask_h_mm: float, sheet_layers: list[int], layer_z_mm: list[float],
+    stack: Stack | None, pitch_mm: float, marker_mm: float = 8.0, gap_mm: float = 2.0,
+    view_angle_deg: float = DEFAULT_VIEW_ANGLE_DEG,
 ) -> BlockGeometry:
-    """Size of one sheet's block and where its mask sits (everything on the printer grid)."""
-    fid = fiducial_layout(mask_w_mm, mask_h_mm, n_sheets, pitch_mm, marker_mm=marker_mm,
-                          gap_mm=gap_mm)
-    x0, y0, x1, y1 = fid.extent
-    width = _ceil_to(max(x1 - x0, SCALE_BAR_MM + 6.0) + 2 * SIDE_MM, pitch_mm)
-    mx = _snap((width - mask_w_mm) / 2, pitch_mm)
+    """Size of one sheet's block and where its mask sits (everything on the printer grid).
+
+    Parameters
+    ----------
+    sheet_layers
+        The layer of every printed sheet (two sheets per layer with double printing).
+    layer_z_mm, stack
+        Layer depths and the slabs between them (``None``: air): the parallax of the marker
+        zones (:mod:`fab.keepout`).
+    view_angle_deg
+        Steepest line of sight (air, from the normal) kept clear of the markers.
+    """
+    fid = fiducial_layout(mask_w_mm, mask_h_mm, len(sheet_layers), pitch_mm,
+                          marker_mm=marker_mm, gap_mm=gap_mm)
+    keep = KeepOut.build(fid, sheet_layers, layer_z_mm, stack, view_angle_deg)
+    crosses = _place_crosses(fid, keep, mask_w_mm, mask_h_mm, pitch_mm)
+    fid = replace(fid, crosses=crosses)
+    boxes = [keep.extent(), fid.extent, *(cross_box(x, y, fid.cross_arm_mm) for x, y in crosses)]
+    x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+    x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
+    inner = max(x1 - x0, SCALE_BAR_MM + 6.0)
+    width = _ceil_to(inner + 2 * SIDE_MM, pitch_mm)
+    mx = _snap(SIDE_MM + (width - 2 * SIDE_MM - (x1 - x0)) / 2 - x0, pitch_mm)
     my = _snap(TOP_ZONE_MM - y0, pitch_mm)
     height = _ceil_to(my + y1 + BOTTOM_ZONE_MM, pitch_mm)
-    return BlockGeometry(width, height, mx, my, mask_w_mm, mask_h_mm, fid)
+    return BlockGeometry(width, height, mx, my, mask_w_mm, mask_h_mm, fid, keep,
+                         (x0, y0, x1, y1))
 
 
 class _BlockFrame:
@@ -121,6 +200,7 @@ def write_mask_pdf(
     spacing_mm: float = 4.0,
     sidecar_path: str | os.PathLike[str] | None = None,
     date: str | None = None,
+    view_angle_deg: float = DEFAULT_VIEW_ANGLE_DEG,
 ) -> dict[str, Any]:
     """Write the masks of ``layers`` as a PDF for ``profile`` and a JSON fiducial sidecar.
 
@@ -144,6 +224,11 @@ def write_mask_pdf(
         Where the JSON fiducial layout goes (default: ``<out>.fiducials.json``).
     date
         Date for the caption (default: today).
+    view_angle_deg
+        Steepest line of sight (degrees from the normal, in air, any azimuth) for which
+        everything printed besides masks and markers stays out of every other sheet's marker
+        zones, with the parallax of the display's stack (layer depths, spacer indices; see
+        :mod:`fab.keepout`).
 
     Returns
     -------
@@ -153,7 +238,8 @@ def write_mask_pdf(
     Raises
     ------
     FabricationError
-        When masks and marks do not fit the sheet, or a value is invalid.
+        When masks and marks do not fit the sheet, or a value is invalid
+        (:class:`~fab.errors.LayoutError` for the sheet: it names the size needed).
     """
     sh = parse_sheet(sheet) if isinstance(sheet, str) else sheet
     t = layers.transmittance
@@ -164,11 +250,16 @@ def write_mask_pdf(
     pitch = profile.pixel_mm
     copies = profile.sheets_per_layer
     n_sheets = n * copies
-    geom = block_geometry(w_mm, h_mm, n_sheets, pitch, marker_mm, gap_mm)
+    sheet_layers = [s // copies for s in range(n_sheets)]
+    geom = block_geometry(w_mm, h_mm, sheet_layers, list(layers.layer_z_mm), layers.stack,
+                          pitch, marker_mm, gap_mm, view_angle_deg)
+    keep = geom.keep_out
     page_sheet, places = pack(
         n_sheets, geom.width_mm, geom.height_mm, sh, margin_mm=margin_mm, spacing_mm=spacing_mm,
         per_page=per_page, pitch_mm=pitch,
-        what=f"a {w_mm:g} x {h_mm:g} mm layer (display.layer_size_mm) with its marks, a block",
+        what=f"a {w_mm:g} x {h_mm:g} mm layer (display.layer_size_mm) with its marks, kept "
+             f"clear of the other layers' markers for views up to {keep.view_angle_deg:g}° "
+             f"({float(keep.parallax_mm.max()):.1f} mm of parallax across the stack), a block",
     )
     pixels = profile.tone_map(profile.sheet_transmittance(t))  # (N, H, W, C) uint8
     date = date or _dt.date.today().isoformat()
@@ -200,8 +291,11 @@ def write_mask_pdf(
             })
         doc.rects(cells)
         for cx, cy in fid.crosses:
-            doc.cross(frame.x(cx), frame.y(cy), fid.cross_arm_mm)
-        _draw_labels(doc, frame, geom, profile, layers, layer, copy, date)
+            doc.cross(frame.x(cx), frame.y(cy), fid.cross_arm_mm, CROSS_LINE_MM)
+        drawn = _draw_labels(doc, frame, geom, profile, layers, layer, copy, date)
+        for what, box in drawn:
+            if keep.clearance(box, s) < -1e-9:  # a guard on the layout above, never expected
+                raise LayoutError(f"sheet {s + 1}: the {what} would cross a marker zone")
         sheets_meta.append({
             "sheet": s,
             "layer": layer,
@@ -213,6 +307,7 @@ def write_mask_pdf(
             "block_mm": [_r(place.x_mm), _r(place.y_mm), _r(geom.width_mm), _r(geom.height_mm)],
             "mask_page_mm": [_r(mx), _r(my), _r(w_mm), _r(h_mm)],
             "mirrored": profile.mirror,
+            "marker_keep_out_mm": _r(keep.slot_radius(s)),
             "markers": markers,
         })
     meta: dict[str, Any] = {
@@ -239,6 +334,7 @@ def write_mask_pdf(
         "scene": layers.scene,
         "created": layers.created,
         "crosses_mm": [[_r(x), _r(y)] for x, y in fid.crosses],
+        "keep_out": keep.to_dict(sheet_layers),
         "sheets": sheets_meta,
     }
     if layers.stack is not None:
@@ -250,15 +346,28 @@ def write_mask_pdf(
     return meta
 
 
+def _text_box(xc: float, baseline: float, text: str, size_pt: float,
+              bold: bool = False) -> tuple[float, float, float, float]:
+    """Layer-frame box of centred text (Helvetica: ascender 0.8, descender 0.25 of the size)."""
+    w = stringWidth(text, "Helvetica-Bold" if bold else "Helvetica", size_pt) / 72 * 25.4
+    pt = 25.4 / 72
+    return (xc - w / 2, baseline - 0.8 * size_pt * pt, xc + w / 2, baseline + 0.25 * size_pt * pt)
+
+
 def _draw_labels(
     doc: PageCanvas, frame: _BlockFrame, geom: BlockGeometry, profile: PrinterProfile,
     layers: OptimizedLayers, layer: int, copy: int, date: str,
-) -> None:
-    """Orientation mark, layer number, scale bar and caption, outside the fiducial rings."""
+) -> list[tuple[str, tuple[float, float, float, float]]]:
+    """Orientation mark, layer number, scale bar and caption, outside every marker zone.
+
+    Returns what was drawn, with its layer-frame box ``(x0, y0, x1, y1)``, corner crosses
+    included (for the zone check of the caller).
+    """
     fid = geom.fiducials
-    x0, y0, _, y1 = fid.extent
+    x0, y0, _, y1 = geom.clear_extent
     n = layers.n_layers
-    top = frame.y(y0) - TOP_ZONE_MM  # top of the block
+    drawn: list[tuple[str, tuple[float, float, float, float]]] = [
+        ("corner cross", cross_box(x, y, fid.cross_arm_mm)) for x, y in fid.crosses]
     # orientation mark: an L in the viewer's top-left corner with an arrow pointing up
     ox, oy = x0, y0 - 1.5
     cells = [frame.rect(ox, oy - 0.6, 6.0, 0.6), frame.rect(ox, oy - 6.0, 0.6, 6.0)]
@@ -267,14 +376,22 @@ def _draw_labels(
     doc.line(ax, frame.y(oy - 1.5), ax, frame.y(oy - 6.5), 0.3)
     doc.line(ax, frame.y(oy - 6.5), ax - 1.0, frame.y(oy - 5.0), 0.3)
     doc.line(ax, frame.y(oy - 6.5), ax + 1.0, frame.y(oy - 5.0), 0.3)
+    drawn.append(("orientation mark", (ox, oy - 6.65, ox + 6.0, oy)))
     cx = frame.centre_x()
+    xc = geom.width_mm / 2 - geom.mask_x_mm  # the block's centre in the layer frame
     width = geom.width_mm - 2 * SIDE_MM - 16.0
     label = f"LAYER {layer + 1}/{n}"
     if profile.double_print:
         label += f"  sheet {'ab'[copy]} of 2"
-    doc.text(cx, top + 6.5, label, _fit_size(label, 11, width, True), "center", bold=True)
-    by = frame.y(y1) + 1.5
-    doc.scale_bar(cx - SCALE_BAR_MM / 2, by, SCALE_BAR_MM)
+    size = _fit_size(label, 11, width, True)
+    base = y0 - TOP_ZONE_MM + 6.5
+    doc.text(cx, frame.y(base), label, size, "center", bold=True)
+    drawn.append(("layer label", _text_box(xc, base, label, size, True)))
+    by = y1 + 1.5
+    doc.scale_bar(cx - SCALE_BAR_MM / 2, frame.y(by), SCALE_BAR_MM)
+    bar_text = _text_box(xc, by + 4.5, f"{SCALE_BAR_MM:g} mm", 6)
+    drawn.append(("scale bar", (xc - SCALE_BAR_MM / 2 - 0.1, by, xc + SCALE_BAR_MM / 2 + 0.1,
+                                bar_text[3])))
     calib = "" if profile.calibrated else " UNCALIBRATED"
     side = ("MIRRORED: ink side toward the backlight" if profile.mirror
             else "ink side toward the viewer")
@@ -287,4 +404,7 @@ def _draw_labels(
     ]
     full = geom.width_mm - 2 * SIDE_MM
     for i, s in enumerate(lines):
-        doc.text(cx, by + 8.0 + 2.6 * i, s, _fit_size(s, 6.0, full), "center")
+        size = _fit_size(s, 6.0, full)
+        doc.text(cx, frame.y(by + 8.0 + 2.6 * i), s, size, "center")
+        drawn.append(("caption", _text_box(xc, by + 8.0 + 2.6 * i, s, size)))
+    return drawn
