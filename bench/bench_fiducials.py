@@ -103,7 +103,7 @@ def run_stack(root, name, size, thickness, stack, dist, views, ppm, seed):
         print(f"aligned stack, {what}: worst offset per photo alone "
               f"{', '.join(f'{w:.4f}' for w in worst)} mm; all photos together "
               f"{offsets(joint, {})[0]:.4f} mm (rms {joint.fit.rms_px:.3f} px, "
-              f"{len(joint.fit.rejected)} markers left out)")
+              f"{len(joint.fit.left_out)} markers left out)")
     shifted = [(f"{v}", stack_photo(layout, printed, cam, p, TRUE, rng))
                for v, p in zip(views[:3], poses[:3])]
     rep = check_alignment(shifted, cam, layout)

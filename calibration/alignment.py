@@ -280,9 +280,11 @@ def check_alignment(
     fit_sheets = [s for s, n in distinct.items() if s != ref and n >= MIN_MARKERS]
     say(f"fitting {len(fit_sheets)} sheets over {len(used)} photos")
     fit = fit_misalignments(camera, layout, used, ref, fit_sheets)
-    for photo, sheet, mid, err in fit.rejected:
-        notes.append(f"{photo}: marker {mid} of {layout.sheet(sheet).name} left out (a corner "
-                     f"off by {err:.1f} px: partly covered or mis-detected)")
+    for lo in fit.left_out:
+        what = ("occluded" if lo.reason == "occluded" else "an outlier, partly covered or "
+                "mis-detected")
+        notes.append(f"{lo.photo}: marker {lo.marker} of {layout.sheet(lo.sheet).name} left out "
+                     f"({what}: {lo.detail})")
     per_photo: list[JointFit | None] = []
     for o in observations:
         own = [s for s in fit_sheets if o.count(s) >= MIN_MARKERS]

@@ -3,12 +3,18 @@
 For every photo the camera pose comes from the reference sheet's markers (``solvePnP``, IPPE
 then Levenberg–Marquardt; through a refracting stack, refined on the reprojection error of the
 refraction model, see :func:`initial_pose`). Then one least-squares problem holds every photo's pose and every
-other sheet's misalignment (offset, rotation, scale, shared by all photos); the residuals are
-detected minus predicted marker corners (:func:`calibration.geometry.predict_fiducials`, which
+other sheet's misalignment (offset, rotation, scale, shared by all photos) and, per photo, the
+detector's corner bias (sub-pixel corners of a blurred marker land a fraction of a pixel outward
+or inward of the true corner, the same for every marker); the residuals are detected minus
+predicted marker corners (:func:`calibration.geometry.predict_fiducials`, which
 knows each sheet's depth, so parallax is modelled, not mistaken for misalignment; with a
 refracting stack in the layout it traces every ray through the cover and spacers). The
 reference sheet is fixed (misalignment zero): the others are measured relative to it.
 Uncertainties come from the Jacobian at the solution, scaled by the residual variance.
+
+Markers another sheet's mask or markers lie across in a photo (:mod:`calibration.occlusion`,
+traced from the fitted pose) and outliers (robust sigma, worst first) are left out and the fit
+redone; :attr:`JointFit.left_out` says which and why.
 """
 
 from __future__ import annotations
@@ -23,17 +29,21 @@ from scipy.optimize import least_squares
 from calibration.camera import CameraModel
 from calibration.errors import FiducialError
 from calibration.geometry import Misalignment, Pose, predict_fiducials, world_points
+from calibration.occlusion import occluded_markers
 from calibration.stack_layout import StackLayout
 
 #: Each sheet needs this many distinct markers to fit its offset, rotation and scale.
 MIN_MARKERS = 2
-#: A marker whose worst corner misses the fit by more than this many pixels, and by more than
-#: :data:`OUTLIER_FACTOR` times the median marker's, is mis-detected (partly covered by
-#: another layer's mask or marker, seen through the parallax): it is left out and the fit redone.
-OUTLIER_MIN_PX = 2.0
-OUTLIER_FACTOR = 6.0
-#: At most this many markers are left out per fit.
-MAX_REJECTED = 5
+#: A marker whose worst corner misses the fit by more than ``OUTLIER_SIGMAS`` robust standard
+#: deviations of the corner residuals (1.4826 × their median absolute value), and by more than
+#: :data:`OUTLIER_MIN_PX`, is mis-detected: it is left out and the fit redone, worst first.
+OUTLIER_SIGMAS = 5.0
+OUTLIER_MIN_PX = 0.5
+#: At most this fraction of the markers (and at least 5) are left out as outliers per fit.
+MAX_OUTLIER_FRACTION = 0.2
+#: Lines of sight through a marker grown by this fraction of a marker cell that meet another
+#: sheet's mask or markers make the marker *occluded*: it is left out of the fit.
+OCCLUSION_MARGIN_CELLS = 0.25
 
 
 @dataclass(frozen=True)
@@ -136,6 +146,31 @@ def initial_pose(camera: CameraModel, layout: StackLayout, obs: PhotoObservation
 
 
 @dataclass(frozen=True)
+class LeftOut:
+    """A detected marker the fit did not use.
+
+    Attributes
+    ----------
+    photo, sheet, marker
+        Where (photo name), whose (sheet index) and which (id).
+    reason
+        ``"occluded"`` (another sheet's mask or markers lie across its lines of sight) or
+        ``"outlier"`` (its corners miss the fit by many robust sigmas).
+    detail
+        In words: what hides it, or by how much it missed.
+    residual_px
+        Its worst corner's residual in the fit that left it out (px).
+    """
+
+    photo: str
+    sheet: int
+    marker: int
+    reason: str
+    detail: str
+    residual_px: float
+
+
+@dataclass(frozen=True)
 class JointFit:
     """Result of :func:`fit_misalignments`.
 
@@ -146,12 +181,16 @@ class JointFit:
     misalignment, sigma
         ``sheet -> Misalignment`` and its standard errors (the reference sheet: zeros).
     rms_px
-        RMS of the corner residuals; per photo in ``photo_rms_px``.
+        RMS of the corner residuals (2-D distance); per photo in ``photo_rms_px``, per sheet in
+        ``sheet_rms_px``.
+    corner_bias_px
+        Per photo, the detector's corner bias (px, positive outward from the marker centre).
     residuals_px
         ``(photo, sheet, id) -> (4, 2)`` residual (detected − predicted).
-    rejected
-        Markers left out as mis-detected: ``(photo name, sheet, id, worst corner residual px
-        in the fit that found it)``.
+    left_out
+        Markers the fit did not use (occluded, outliers).
+    noise_px
+        Robust standard deviation of one residual component (px).
     """
 
     reference: int
@@ -163,20 +202,53 @@ class JointFit:
     photo_rms_px: tuple[float, ...]
     corners: dict[int, int]
     residuals_px: dict[tuple[int, int, int], np.ndarray] = field(repr=False)
-    rejected: tuple[tuple[str, int, int, float], ...] = ()
+    left_out: tuple[LeftOut, ...] = ()
+    corner_bias_px: tuple[float, ...] = ()
+    sheet_rms_px: dict[int, float] = field(default_factory=dict)
+    noise_px: float = 0.0
+
+
+def _without(o: PhotoObservation, sheet: int, mid: int) -> PhotoObservation:
+    kept = {sh: dict(v) for sh, v in o.by_sheet.items()}
+    del kept[sheet][mid]
+    return PhotoObservation(o.name, {sh: v for sh, v in kept.items() if v}, o.unknown_ids)
+
+
+def _can_drop(obs: Sequence[PhotoObservation], k: int, sheet: int, mid: int,
+              reference: int) -> bool:
+    """Whether leaving marker ``mid`` of ``sheet`` out of photo ``k`` keeps the fit possible:
+    the reference keeps :data:`MIN_MARKERS` in that photo, another sheet over all photos."""
+    if sheet == reference:
+        return obs[k].count(sheet) > MIN_MARKERS
+    others = {m for j, o in enumerate(obs) for m in o.by_sheet.get(sheet, {})
+              if not (j == k and m == mid)}
+    return len(others) >= MIN_MARKERS
+
+
+def robust_sigma(residuals: Sequence[np.ndarray]) -> float:
+    """1.4826 × the median absolute residual component: the standard deviation of Gaussian
+    corner noise, unmoved by a few outliers."""
+    r = np.concatenate([np.abs(np.ravel(v)) for v in residuals]) if residuals else np.zeros(1)
+    return float(1.4826 * np.median(r))
 
 
 def fit_misalignments(camera: CameraModel, layout: StackLayout,
                       observations: Sequence[PhotoObservation], reference: int,
                       sheets: Sequence[int]) -> JointFit:
-    """Fit every photo's pose and every sheet's misalignment jointly, leaving out outliers.
+    """Fit every photo's pose and every sheet's misalignment jointly, leaving out occluded
+    and outlier markers.
 
-    After each fit the marker with the worst corner residual is left out and the fit redone
-    when it misses by more than :data:`OUTLIER_MIN_PX` and :data:`OUTLIER_FACTOR` times the
-    median marker's worst corner (a marker partly covered by another layer's mask or marker
-    is found, but with a corner off by pixels), as long as its sheet keeps
-    :data:`MIN_MARKERS` markers (the reference: in that photo) and at most
-    :data:`MAX_REJECTED` markers are left out.
+    1. One fit with every detected marker.
+    2. *Occluded* markers — those whose lines of sight (the marker grown by
+       :data:`OCCLUSION_MARGIN_CELLS` of a cell) meet another sheet's mask or markers, traced
+       from the fitted pose with the fitted misalignments — are left out and the fit redone.
+    3. *Outliers*: while the worst marker's worst corner misses by more than
+       :data:`OUTLIER_SIGMAS` robust sigmas (:func:`robust_sigma`) and
+       :data:`OUTLIER_MIN_PX`, it is left out and the fit redone (at most
+       :data:`MAX_OUTLIER_FRACTION` of the markers).
+
+    A marker is only left out while its sheet keeps :data:`MIN_MARKERS` markers (the reference:
+    in that photo).
 
     Parameters
     ----------
@@ -192,36 +264,47 @@ def fit_misalignments(camera: CameraModel, layout: StackLayout,
         The other sheets to fit (each with enough markers over all photos).
     """
     obs = list(observations)
-    rejected: list[tuple[str, int, int, float]] = []
-    while True:
+    left: list[LeftOut] = []
+    fit = _fit_once(camera, layout, obs, reference, sheets)
+    margin = OCCLUSION_MARGIN_CELLS * layout.marker_size_mm / 6.0
+    dropped = False
+    for k in range(len(obs)):
+        hidden = occluded_markers(fit.poses[k].centre_stack(), layout, fit.misalignment, margin)
+        for (sheet, mid), why in sorted(hidden.items()):
+            if mid not in obs[k].by_sheet.get(sheet, {}) or not _can_drop(obs, k, sheet, mid,
+                                                                          reference):
+                continue
+            r = fit.residuals_px[(k, sheet, mid)]
+            left.append(LeftOut(obs[k].name, sheet, mid, "occluded", f"behind {why}",
+                                float(np.max(np.hypot(r[:, 0], r[:, 1])))))
+            obs[k] = _without(obs[k], sheet, mid)
+            dropped = True
+    if dropped:
         fit = _fit_once(camera, layout, obs, reference, sheets)
-        if len(rejected) >= MAX_REJECTED:
-            break
+    budget = max(5, int(MAX_OUTLIER_FRACTION * len(fit.residuals_px)))
+    outliers = 0
+    while outliers < budget:
+        sigma = robust_sigma(list(fit.residuals_px.values()))
+        limit = max(OUTLIER_MIN_PX, OUTLIER_SIGMAS * sigma)
         worst = {key: float(np.max(np.hypot(r[:, 0], r[:, 1])))
                  for key, r in fit.residuals_px.items()}
-        limit = max(OUTLIER_MIN_PX, OUTLIER_FACTOR * float(np.median(list(worst.values()))))
         bad = None
         for key in sorted(worst, key=worst.__getitem__, reverse=True):
             if worst[key] <= limit:
                 break
-            k, sheet, mid = key
-            if sheet == reference:
-                keeps = obs[k].count(sheet) > MIN_MARKERS
-            else:
-                keeps = len({m for o in obs for m in o.by_sheet.get(sheet, {}) if m != mid}) \
-                    >= MIN_MARKERS
-            if keeps:
+            if _can_drop(obs, *key, reference):
                 bad = key
                 break
         if bad is None:
             break
         k, sheet, mid = bad
-        rejected.append((obs[k].name, sheet, mid, worst[bad]))
-        kept = {sh: dict(v) for sh, v in obs[k].by_sheet.items()}
-        del kept[sheet][mid]
-        obs[k] = PhotoObservation(obs[k].name, {sh: v for sh, v in kept.items() if v},
-                                  obs[k].unknown_ids)
-    return replace(fit, rejected=tuple(rejected))
+        left.append(LeftOut(obs[k].name, sheet, mid, "outlier",
+                            f"a corner off by {worst[bad]:.2f} px ({worst[bad] / sigma:.0f} "
+                            f"robust sigmas of {sigma:.2f} px)", worst[bad]))
+        obs[k] = _without(obs[k], sheet, mid)
+        outliers += 1
+        fit = _fit_once(camera, layout, obs, reference, sheets)
+    return replace(fit, left_out=tuple(left))
 
 
 def _fit_once(camera: CameraModel, layout: StackLayout,
@@ -232,22 +315,25 @@ def _fit_once(camera: CameraModel, layout: StackLayout,
     refraction = layout.refraction
     poses0 = [initial_pose(camera, layout, o, reference) for o in observations]
     free = [s for s in sheets if s != reference]
-    n_p = 6 * len(observations)
+    n_obs = len(observations)
+    n_p = 7 * n_obs  # pose (6) and corner bias (1) per photo
     # every (photo, sheet, id) term
     terms = [(k, s, mid) for k, o in enumerate(observations) for s in [reference, *free]
              for mid in sorted(o.by_sheet.get(s, {}))]
     obs_px = np.concatenate([observations[k].by_sheet[s][mid].ravel() for k, s, mid in terms])
-    x0 = np.concatenate([np.concatenate([p.vector() for p in poses0]), np.zeros(4 * len(free))])
+    x0 = np.concatenate([np.concatenate([np.append(p.vector(), 0.0) for p in poses0]),
+                         np.zeros(4 * len(free))])
     # rotation in degrees and scale as a fraction are badly scaled against mm: fit in units
     # of 0.01 deg and 1e-4 (these scales only condition the problem)
     unit = np.concatenate([np.ones(n_p), np.tile([1.0, 1.0, 0.01, 1e-4], len(free))])
 
-    def unpack(x: np.ndarray) -> tuple[list[Pose], dict[int, Misalignment]]:
+    def unpack(x: np.ndarray) -> tuple[list[Pose], np.ndarray, dict[int, Misalignment]]:
         v = x * unit
-        poses = [Pose.from_vector(v[6 * k:6 * k + 6]) for k in range(len(observations))]
+        poses = [Pose.from_vector(v[7 * k:7 * k + 6]) for k in range(n_obs)]
+        bias = v[6:n_p:7]
         mis = {s: Misalignment.from_vector(v[n_p + 4 * j:n_p + 4 * j + 4])
                for j, s in enumerate(free)}
-        return poses, mis
+        return poses, bias, mis
 
     # group the terms by (photo, sheet), in order, for one projectPoints call each; the points
     # do not depend on the unknowns, so they are gathered once
@@ -261,18 +347,23 @@ def _fit_once(camera: CameraModel, layout: StackLayout,
                     for k, s, mids in groups]
 
     def residuals(x: np.ndarray) -> np.ndarray:
-        poses, mis = unpack(x)
+        poses, bias, mis = unpack(x)
         out = np.empty_like(obs_px)
         pos = 0
         for k, s, z_mm, pts in group_points:
-            pred = predict_fiducials(camera, poses[k], pts, z_mm, mis.get(s), centre, refraction)
+            pred = predict_fiducials(camera, poses[k], pts, z_mm, mis.get(s), centre,
+                                     refraction).reshape(-1, 4, 2)
+            # the detector's corner bias: along each corner's direction from the marker centre
+            out_dir = pred - pred.mean(axis=1, keepdims=True)
+            out_dir /= np.maximum(np.linalg.norm(out_dir, axis=2, keepdims=True), 1e-12)
+            pred = pred + bias[k] * out_dir
             out[pos:pos + pred.size] = pred.ravel()
             pos += pred.size
         return out - obs_px
 
     sol = least_squares(residuals, x0 / unit, method="lm", x_scale=1.0)
     r = sol.fun
-    poses, mis = unpack(sol.x)
+    poses, bias, mis = unpack(sol.x)
     dof = max(1, r.size - sol.x.size)
     s2 = float(r @ r) / dof
     jtj = sol.jac.T @ sol.jac
@@ -287,10 +378,13 @@ def _fit_once(camera: CameraModel, layout: StackLayout,
     sigma[reference] = Misalignment()
     res_terms: dict[tuple[int, int, int], np.ndarray] = {}
     per_photo: list[list[float]] = [[] for _ in observations]
+    per_sheet: dict[int, list[float]] = {}
     for n, key in enumerate(terms):
         rr = r[8 * n:8 * n + 8].reshape(4, 2)
         res_terms[key] = rr
-        per_photo[key[0]].extend((rr ** 2).sum(axis=1).tolist())
+        sq = (rr ** 2).sum(axis=1).tolist()
+        per_photo[key[0]].extend(sq)
+        per_sheet.setdefault(key[1], []).extend(sq)
     corners = {s: sum(1 for t in terms if t[1] == s) * 4 for s in [reference, *free]}
     return JointFit(
         reference=reference,
@@ -302,4 +396,7 @@ def _fit_once(camera: CameraModel, layout: StackLayout,
         photo_rms_px=tuple(float(np.sqrt(np.mean(v))) if v else 0.0 for v in per_photo),
         corners=corners,
         residuals_px=res_terms,
+        corner_bias_px=tuple(float(b) for b in bias),
+        sheet_rms_px={s: float(np.sqrt(np.mean(v))) for s, v in per_sheet.items()},
+        noise_px=robust_sigma(list(res_terms.values())),
     )
