@@ -11,8 +11,9 @@ others still get results.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,8 @@ from calibration.alignment_fit import (
     PhotoObservation,
     assign_markers,
     fit_misalignments,
+    fit_once,
+    without_left_out,
 )
 from calibration.camera import CameraModel
 from calibration.errors import FiducialError
@@ -30,7 +33,7 @@ from calibration.geometry import Misalignment
 from calibration.markers import detect_markers
 from calibration.photo import decode
 from calibration.stack_layout import StackLayout
-from optimize.stack import Stack
+from optimize.stack import Slab, Stack
 
 
 @dataclass(frozen=True)
@@ -52,7 +55,9 @@ class Tolerance:
 class SheetResult:
     """What the check says about one sheet.
 
-    ``status`` is ``"reference"``, ``"ok"``, ``"out of tolerance"`` or ``"not found"``.
+    ``status`` is ``"reference"``, ``"ok"``, ``"out of tolerance"``, ``"not found"`` or
+    ``"unreliable"`` (the stack model does not fit the photos: see
+    :attr:`AlignmentReport.quality`).
     """
 
     sheet: int
@@ -64,6 +69,57 @@ class SheetResult:
     markers_found: int
     markers_total: int
     advice: str
+
+
+#: The corner residuals of a good fit are about the detection noise; a fit whose RMS is more
+#: than ``BAD_FIT_RATIO`` times the noise (never below ``NOISE_FLOOR_PX``) is not trusted.
+BAD_FIT_RATIO = 4.0
+NOISE_FLOOR_PX = 0.3
+#: Index tried for the spacers when the photos fit an air stack badly.
+GLASS_INDEX = 1.52
+
+
+@dataclass(frozen=True)
+class FitQuality:
+    """How well the stack model fits the photos.
+
+    Attributes
+    ----------
+    rms_px
+        RMS corner residual of the joint fit (px).
+    noise_px
+        Detection noise: the RMS corner residual of the reference sheet fitted alone (its pose
+        only) in each photo, median over the photos (px).
+    limit_px
+        ``BAD_FIT_RATIO × max(noise_px, NOISE_FLOOR_PX)``: above it the fit is not trusted.
+    sheet_rms_px
+        RMS corner residual per sheet.
+    warning
+        ``None`` for a good fit; else what is wrong and its likely causes, in words.
+    alternative
+        When the fit is bad: the stack tried instead (description) and its RMS, if tried.
+    """
+
+    rms_px: float
+    noise_px: float
+    limit_px: float
+    sheet_rms_px: dict[int, float]
+    warning: str | None = None
+    alternative: tuple[str, float] | None = None
+
+    @property
+    def ok(self) -> bool:
+        """``True`` when the model fits the photos to about the detection noise."""
+        return self.warning is None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return {"ok": self.ok, "rms_px": _r(self.rms_px), "noise_px": _r(self.noise_px),
+                "limit_px": _r(self.limit_px),
+                "sheet_rms_px": {str(k): _r(v) for k, v in self.sheet_rms_px.items()},
+                "warning": self.warning,
+                "alternative": None if self.alternative is None else
+                {"stack": self.alternative[0], "rms_px": _r(self.alternative[1])}}
 
 
 @dataclass(frozen=True)
@@ -81,6 +137,12 @@ class AlignmentReport:
     camera: CameraModel
     detections: tuple[dict[int, np.ndarray], ...] = field(repr=False)
     stack: Stack | None = None
+    quality: FitQuality | None = None
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """Warnings to show before the numbers (a stack model that does not fit)."""
+        return () if self.quality is None or self.quality.ok else (self.quality.warning or "",)
 
     def corrections(self) -> list[str]:
         """One line per sheet in plain words."""
@@ -117,6 +179,12 @@ class AlignmentReport:
             if obs is not None:
                 entry["markers_found"] = {str(s): len(v) for s, v in obs.by_sheet.items()}
                 entry["unknown_ids"] = list(obs.unknown_ids)
+            if name in self.fit.photos:
+                j = self.fit.photos.index(name)
+                entry["corner_bias_px"] = _r(self.fit.corner_bias_px[j])
+                entry["left_out"] = [{"sheet": lo.sheet, "id": lo.marker, "reason": lo.reason,
+                                      "detail": lo.detail} for lo in self.fit.left_out
+                                     if lo.photo == name]
             photos.append(entry)
         return {
             "format": "layered3d-alignment", "version": 1,
@@ -130,6 +198,8 @@ class AlignmentReport:
             "camera": {"source": self.camera.source, "approximate": self.camera.approximate,
                        "image_size_px": list(self.camera.image_size)},
             "rms_px": _r(self.fit.rms_px),
+            "fit_quality": None if self.quality is None else self.quality.to_dict(),
+            "warnings": list(self.warnings),
             "stack": None if self.stack is None else self.stack.to_dict(),
             "refraction": self.stack is not None and not self.stack.is_air,
             "sheets": [{
@@ -287,9 +357,15 @@ def check_alignment(
                      f"({what}: {lo.detail})")
     per_photo: list[JointFit | None] = []
     for o in observations:
-        own = [s for s in fit_sheets if o.count(s) >= MIN_MARKERS]
-        per_photo.append(fit_misalignments(camera, layout, [o], ref, own)
-                         if o in used and len(used) > 1 else None)
+        single = None
+        if o in used and len(used) > 1:  # each photo alone, without what the joint fit left out
+            kept = without_left_out(o, fit.left_out)
+            own = [s for s in fit_sheets if kept.count(s) >= MIN_MARKERS]
+            if kept.count(ref) >= MIN_MARKERS:
+                single = fit_once(camera, layout, [kept], ref, own)
+        per_photo.append(single)
+    say("checking how well the stack model fits")
+    quality = assess_fit(camera, layout, used, ref, fit_sheets, fit)
     sheets = []
     for s in layout.sheets:
         total = len(s.markers)
@@ -313,9 +389,109 @@ def check_alignment(
         if len(singles) >= 2:
             spread = Misalignment.from_vector(np.std([v.vector() for v in singles], axis=0,
                                                      ddof=1))
+        if not quality.ok:
+            sheets.append(SheetResult(
+                s.sheet, s.name, "unreliable", m, sd, spread, found, total,
+                f"{s.name}: not measured reliably: the stack model does not fit the photos "
+                f"(corner rms {quality.rms_px:.2f} px against {quality.noise_px:.2f} px of "
+                "detection noise; see the warning), so its offset, rotation and scale are not "
+                "reported as corrections"))
+            continue
         ok = within(m, tol)
         sheets.append(SheetResult(s.sheet, s.name, "ok" if ok else "out of tolerance", m, sd,
                                   spread, found, total, plain_words(s.name, m, tol, sd)))
+    if quality.ok and any(s.status == "out of tolerance" and s.misalignment is not None
+                          and abs(100 * s.misalignment.scale) >= tol.scale_pct
+                          for s in sheets) and _viewpoint_spread_deg(fit, layout) < 10.0:
+        notes.append("a scale error seen from one viewpoint can also be a wrong stack (spacer "
+                     "index or thickness, layer depths): add photos from 15–25° to the side "
+                     "to tell them apart")
     return AlignmentReport(ref, tuple(sheets), fit, tuple(per_photo), tuple(observations),
                            tuple(n for n, _ in photos), tuple(notes), tol, camera,
-                           tuple(detections), layout.stack)
+                           tuple(detections), layout.stack, quality)
+
+
+def _viewpoint_spread_deg(fit: JointFit, layout: StackLayout) -> float:
+    """Largest angle between the directions from the mask centre to the photos' cameras."""
+    c = np.array([*layout.mask_centre_mm, 0.0])
+    dirs = [(p.centre_stack() - c) / np.linalg.norm(p.centre_stack() - c) for p in fit.poses]
+    worst = 0.0
+    for a in dirs:
+        for b in dirs:
+            worst = max(worst, float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0)))))
+    return worst
+
+
+def _describe_gaps(stack: Stack | None) -> str:
+    if stack is None or all(g.index == 1.0 for g in stack.gaps):
+        return "spacers of air"
+    indices = sorted({g.index for g in stack.gaps})
+    return "spacers of index " + ", ".join(f"{n:g}" for n in indices)
+
+
+def _swapped_gaps(layout: StackLayout) -> StackLayout | None:
+    """The layout with its spacers in glass if they are air, in air if they refract."""
+    depths = layout.layer_depths_mm
+    if len(depths) < 2:
+        return None
+    base = layout.stack
+    if base is None:
+        base = Stack(tuple(Slab(float(b - a)) for a, b in itertools.pairwise(depths)))
+    air = all(g.index == 1.0 for g in base.gaps)
+    gaps = tuple(replace(g, index=GLASS_INDEX if air else 1.0) for g in base.gaps)
+    return layout.with_stack(replace(base, gaps=gaps))
+
+
+def assess_fit(camera: CameraModel, layout: StackLayout,
+               observations: Sequence[PhotoObservation], reference: int,
+               sheets: Sequence[int], fit: JointFit) -> FitQuality:
+    """Compare the joint fit's corner residual with the detection noise; name likely causes.
+
+    The noise is the RMS corner residual of the reference sheet fitted alone (its pose and the
+    detector's corner bias, without the markers the joint fit left out) in each photo, median
+    over the photos. A joint fit whose RMS exceeds :data:`BAD_FIT_RATIO` times that (at
+    least :data:`NOISE_FLOOR_PX`) means the model of the stack does not describe the photos;
+    the spacers are then tried in the other medium (glass for air, air for glass) to say
+    whether a wrong stack is the likely cause.
+    """
+    # the reference alone (poses and corner biases), without the markers the fit left out
+    kept = [PhotoObservation(o.name, {reference: without_left_out(o, fit.left_out)
+                                      .by_sheet.get(reference, {})}) for o in observations]
+    try:
+        own = fit_once(camera, layout, kept, reference, [])
+        noise = float(np.median([v for v in own.photo_rms_px]))
+    except (FiducialError, ValueError, np.linalg.LinAlgError):
+        noise = NOISE_FLOOR_PX
+    limit = BAD_FIT_RATIO * max(noise, NOISE_FLOOR_PX)
+    if fit.rms_px <= limit or not sheets:
+        return FitQuality(fit.rms_px, noise, limit, dict(fit.sheet_rms_px))
+    names = {s.sheet: s.name for s in layout.sheets}
+    bad = [s for s in sheets if fit.sheet_rms_px.get(s, 0.0) > limit]
+    causes = []
+    alternative = None
+    swapped = _swapped_gaps(layout)
+    if swapped is not None:
+        try:
+            alt = fit_misalignments(camera, swapped, observations, reference, sheets)
+            alternative = (_describe_gaps(swapped.stack), alt.rms_px)
+        except (FiducialError, ValueError, np.linalg.LinAlgError):
+            alt = None
+        if alt is not None and alt.rms_px <= limit and alt.rms_px < 0.5 * fit.rms_px:
+            causes.append(f"the stack: the photos fit {_describe_gaps(swapped.stack)} to "
+                          f"{alt.rms_px:.2f} px (assumed: {_describe_gaps(layout.stack)}); "
+                          "check --spacer-index / --stack / --spacer-mm against the build")
+    if not causes:
+        causes.append(f"the stack: air vs glass, the spacers' index or thickness (assumed: "
+                      f"{_describe_gaps(layout.stack)})")
+    causes.append("the camera intrinsics (calibrated for another camera, zoom, focus or image "
+                  "size, or only approximate from EXIF)")
+    if bad and len(bad) < len(sheets):
+        causes.append(", ".join(names[s] for s in bad) + " not flat (bent or lifted) or not at "
+                      "its depth")
+    else:
+        causes.append("a sheet bent or lifted off its spacer")
+    warning = (f"the stack model does not fit the photos: corner rms {fit.rms_px:.2f} px against "
+               f"{noise:.2f} px of detection noise (limit {limit:.2f} px), so the offsets, "
+               "rotations and scale errors it gives are not trustworthy. Likely causes: "
+               + "; ".join(causes))
+    return FitQuality(fit.rms_px, noise, limit, dict(fit.sheet_rms_px), warning, alternative)

@@ -29,7 +29,7 @@ from scipy.optimize import least_squares
 from calibration.camera import CameraModel
 from calibration.errors import FiducialError
 from calibration.geometry import Misalignment, Pose, predict_fiducials, world_points
-from calibration.occlusion import occluded_markers
+from calibration.occlusion import occluded_markers, occlusion_margin_mm
 from calibration.stack_layout import StackLayout
 
 #: Each sheet needs this many distinct markers to fit its offset, rotation and scale.
@@ -41,9 +41,6 @@ OUTLIER_SIGMAS = 5.0
 OUTLIER_MIN_PX = 0.5
 #: At most this fraction of the markers (and at least 5) are left out as outliers per fit.
 MAX_OUTLIER_FRACTION = 0.2
-#: Lines of sight through a marker grown by this fraction of a marker cell that meet another
-#: sheet's mask or markers make the marker *occluded*: it is left out of the fit.
-OCCLUSION_MARGIN_CELLS = 0.25
 
 
 @dataclass(frozen=True)
@@ -214,6 +211,14 @@ def _without(o: PhotoObservation, sheet: int, mid: int) -> PhotoObservation:
     return PhotoObservation(o.name, {sh: v for sh, v in kept.items() if v}, o.unknown_ids)
 
 
+def without_left_out(o: PhotoObservation, left_out: Sequence[LeftOut]) -> PhotoObservation:
+    """``o`` without the markers ``left_out`` lists for its photo."""
+    gone = {(lo.sheet, lo.marker) for lo in left_out if lo.photo == o.name}
+    kept = {sh: {m: c for m, c in v.items() if (sh, m) not in gone}
+            for sh, v in o.by_sheet.items()}
+    return PhotoObservation(o.name, {sh: v for sh, v in kept.items() if v}, o.unknown_ids)
+
+
 def _can_drop(obs: Sequence[PhotoObservation], k: int, sheet: int, mid: int,
               reference: int) -> bool:
     """Whether leaving marker ``mid`` of ``sheet`` out of photo ``k`` keeps the fit possible:
@@ -240,8 +245,9 @@ def fit_misalignments(camera: CameraModel, layout: StackLayout,
 
     1. One fit with every detected marker.
     2. *Occluded* markers — those whose lines of sight (the marker grown by
-       :data:`OCCLUSION_MARGIN_CELLS` of a cell) meet another sheet's mask or markers, traced
-       from the fitted pose with the fitted misalignments — are left out and the fit redone.
+       :data:`calibration.occlusion.OCCLUSION_MARGIN_CELLS` of a cell) meet another sheet's
+       mask or markers, traced from the fitted pose with the fitted misalignments — are left
+       out and the fit redone.
     3. *Outliers*: while the worst marker's worst corner misses by more than
        :data:`OUTLIER_SIGMAS` robust sigmas (:func:`robust_sigma`) and
        :data:`OUTLIER_MIN_PX`, it is left out and the fit redone (at most
@@ -265,22 +271,22 @@ def fit_misalignments(camera: CameraModel, layout: StackLayout,
     """
     obs = list(observations)
     left: list[LeftOut] = []
-    fit = _fit_once(camera, layout, obs, reference, sheets)
-    margin = OCCLUSION_MARGIN_CELLS * layout.marker_size_mm / 6.0
+    fit = fit_once(camera, layout, obs, reference, sheets)
+    margin = occlusion_margin_mm(layout)
     dropped = False
     for k in range(len(obs)):
         hidden = occluded_markers(fit.poses[k].centre_stack(), layout, fit.misalignment, margin)
         for (sheet, mid), why in sorted(hidden.items()):
-            if mid not in obs[k].by_sheet.get(sheet, {}) or not _can_drop(obs, k, sheet, mid,
-                                                                          reference):
-                continue
+            if (k, sheet, mid) not in fit.residuals_px or not _can_drop(obs, k, sheet, mid,
+                                                                        reference):
+                continue  # not in this fit, or needed
             r = fit.residuals_px[(k, sheet, mid)]
             left.append(LeftOut(obs[k].name, sheet, mid, "occluded", f"behind {why}",
                                 float(np.max(np.hypot(r[:, 0], r[:, 1])))))
             obs[k] = _without(obs[k], sheet, mid)
             dropped = True
     if dropped:
-        fit = _fit_once(camera, layout, obs, reference, sheets)
+        fit = fit_once(camera, layout, obs, reference, sheets)
     budget = max(5, int(MAX_OUTLIER_FRACTION * len(fit.residuals_px)))
     outliers = 0
     while outliers < budget:
@@ -303,14 +309,15 @@ def fit_misalignments(camera: CameraModel, layout: StackLayout,
                             f"robust sigmas of {sigma:.2f} px)", worst[bad]))
         obs[k] = _without(obs[k], sheet, mid)
         outliers += 1
-        fit = _fit_once(camera, layout, obs, reference, sheets)
+        fit = fit_once(camera, layout, obs, reference, sheets)
     return replace(fit, left_out=tuple(left))
 
 
-def _fit_once(camera: CameraModel, layout: StackLayout,
+def fit_once(camera: CameraModel, layout: StackLayout,
               observations: Sequence[PhotoObservation], reference: int,
               sheets: Sequence[int]) -> JointFit:
-    """One joint least-squares fit of :func:`fit_misalignments` (every marker used)."""
+    """One joint least-squares fit of :func:`fit_misalignments`: every marker of
+    ``observations`` used, none left out."""
     centre = layout.mask_centre_mm
     refraction = layout.refraction
     poses0 = [initial_pose(camera, layout, o, reference) for o in observations]

@@ -3,10 +3,13 @@
 The simulated view renders the optimised layers (and their printed fiducials) with each
 sheet's fitted misalignment for the camera pose the alignment check estimated
 (:func:`calibration.render.render_view`). The photo is registered to it in two steps: a
-homography from the markers both show (detector biases cancel: the same detector runs on both),
-then ECC refinement *started from that homography* (ECC from the identity can converge to a
-wrong answer without complaint); an ECC result that moves the markers by more than
-``max_ecc_shift_px`` away from where the markers put them is rejected. Exposure and vignetting
+homography from the markers both show (detector biases cancel: the same detector runs on both)
+— markers found in only one of the two, markers another sheet's mask or markers lie across
+(:func:`calibration.occlusion.occluded_markers`) and outliers (a corner more than 5 robust
+sigmas off, worst first) are left out and listed — then ECC refinement *started from that
+homography* (ECC from the identity can converge to a wrong answer without complaint); an ECC
+result that moves the markers by more than ``max_ecc_shift_px`` away from where the markers put
+them is rejected. Exposure and vignetting
 are normalised by a smooth (quadratic) gain field fitted over the display area; PSNR and SSIM
 are measured there, and a per-pixel difference map is returned.
 """
@@ -23,6 +26,7 @@ from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
 from calibration.geometry import Misalignment, Pose, plane_homography, predict_fiducials
 from calibration.markers import detect_markers
+from calibration.occlusion import occluded_markers, occlusion_margin_mm
 from calibration.render import render_view, stack_textures, texture_resolution
 from calibration.stack_layout import StackLayout
 from optimize.metrics import error_map, psnr
@@ -46,6 +50,7 @@ class Comparison:
     gain_mean: float
     notes: tuple[str, ...] = ()
     homography: np.ndarray = field(default_factory=lambda: np.eye(3), repr=False)
+    markers_left_out: tuple[tuple[int, str], ...] = ()
 
     def summary(self) -> dict[str, object]:
         """JSON-ready numbers."""
@@ -59,6 +64,7 @@ class Comparison:
             "ecc_shift_px": None if self.ecc_shift_px is None else round(self.ecc_shift_px, 4),
             "exposure_gain": round(self.gain_mean, 5),
             "homography_sim_to_photo": [[float(v) for v in row] for row in self.homography],
+            "markers_left_out": [{"id": i, "reason": why} for i, why in self.markers_left_out],
             "notes": list(self.notes),
         }
 
@@ -190,7 +196,7 @@ def compare_with_simulation(
     Raises
     ------
     CalibrationError
-        When fewer than 4 markers are seen in both images (no homography).
+        When fewer than 2 usable markers are seen in both images (no homography).
     """
     notes: list[str] = []
     camera.check_image(photo_linear.shape, "photo")
@@ -204,16 +210,9 @@ def compare_with_simulation(
     top = float(np.percentile(photo, 99.5)) or 1.0
     det_p = detect_markers(photo / top)
     det_s = detect_markers(sim)
-    common = sorted(set(det_p) & set(det_s))
-    if len(common) < 1 or 4 * len(common) < 8:
-        raise CalibrationError(
-            f"only {len(common)} markers seen in both the photo and the simulated view; "
-            "cannot register them (is the pose from the alignment check for this photo?)")
+    hom, common, left_out = register_markers(det_s, det_p, layout, pose, misalignments)
     src = np.concatenate([det_s[i] for i in common])
     dst = np.concatenate([det_p[i] for i in common])
-    hom, _ = cv2.findHomography(src, dst, cv2.RANSAC, 2.0)
-    if hom is None:
-        raise CalibrationError("the marker homography between photo and simulation failed")
     proj = cv2.perspectiveTransform(src.reshape(-1, 1, 2), hom).reshape(-1, 2)
     marker_rms = float(np.sqrt(np.mean(np.sum((proj - dst) ** 2, axis=1))))
     region = display_region(camera, pose, layout, misalignments)
@@ -251,4 +250,74 @@ def compare_with_simulation(
     return Comparison(simc, norm, diff.astype(np.float32), region, value_psnr, value_ssim,
                       len(common), marker_rms, ecc_used,
                       None if rho is None else float(rho), shift, float(gain[region].mean()),
-                      tuple(notes), np.asarray(warp, np.float64))
+                      tuple(notes), np.asarray(warp, np.float64), left_out)
+
+
+#: A marker whose worst corner misses the marker homography by more than this many robust
+#: sigmas (and :data:`REGISTRATION_MIN_PX`) is left out of the registration.
+REGISTRATION_SIGMAS = 5.0
+REGISTRATION_MIN_PX = 0.5
+
+
+def register_markers(det_sim: Mapping[int, np.ndarray], det_photo: Mapping[int, np.ndarray],
+                     layout: StackLayout, pose: Pose,
+                     misalignments: Mapping[int, Misalignment] | None = None,
+                     ) -> tuple[np.ndarray, list[int], tuple[tuple[int, str], ...]]:
+    """Homography simulation → photo from the markers both show, occluded and outlier markers
+    left out.
+
+    Returns
+    -------
+    homography, used, left_out
+        The ``(3, 3)`` homography, the marker ids it uses and ``(id, reason)`` of every marker
+        of the stack that it does not use (not detected in the photo or the simulation,
+        occluded by another sheet, or an outlier).
+
+    Raises
+    ------
+    CalibrationError
+        When fewer than 2 markers remain (no homography).
+    """
+    owner = layout.owner_of()
+    left: list[tuple[int, str]] = []
+    for i in sorted(set(det_sim) - set(det_photo)):
+        if i in owner:
+            left.append((i, "not detected in the photo (covered, out of frame or unreadable)"))
+    for i in sorted(set(det_photo) - set(det_sim)):
+        if i in owner:
+            left.append((i, "not detected in the simulated view"))
+    hidden = occluded_markers(pose.centre_stack(), layout, misalignments,
+                              occlusion_margin_mm(layout))
+    hidden_ids = {mid: why for (_, mid), why in hidden.items()}
+    common = sorted(i for i in set(det_sim) & set(det_photo) if i in owner)
+    if len(common) - len(set(common) & set(hidden_ids)) >= 4:  # enough left without them
+        for i in common:
+            if i in hidden_ids:
+                left.append((i, f"occluded: behind {hidden_ids[i]}"))
+        common = [i for i in common if i not in hidden_ids]
+    if len(common) < 2:
+        raise CalibrationError(
+            f"only {len(common)} markers seen in both the photo and the simulated view; "
+            "cannot register them (is the pose from the alignment check for this photo?)")
+
+    def fit(ids: list[int]) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+        src = np.concatenate([det_sim[i] for i in ids])
+        dst = np.concatenate([det_photo[i] for i in ids])
+        h, _ = cv2.findHomography(src, dst, 0)
+        if h is None:
+            raise CalibrationError("the marker homography between photo and simulation failed")
+        return h, {i: cv2.perspectiveTransform(det_sim[i].reshape(-1, 1, 2), h).reshape(-1, 2)
+                   - det_photo[i] for i in ids}
+
+    hom, res = fit(common)
+    while len(common) > 4:
+        sigma = float(1.4826 * np.median(np.abs(np.concatenate([r.ravel()
+                                                                for r in res.values()]))))
+        worst = {i: float(np.max(np.hypot(r[:, 0], r[:, 1]))) for i, r in res.items()}
+        bad = max(worst, key=worst.__getitem__)
+        if worst[bad] <= max(REGISTRATION_MIN_PX, REGISTRATION_SIGMAS * sigma):
+            break
+        left.append((bad, f"outlier: a corner off by {worst[bad]:.2f} px"))
+        common = [i for i in common if i != bad]
+        hom, res = fit(common)
+    return hom, common, tuple(sorted(left))

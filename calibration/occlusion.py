@@ -21,6 +21,17 @@ import numpy as np
 from calibration.geometry import Misalignment
 from calibration.stack_layout import StackLayout
 
+#: Lines of sight through a marker grown by this fraction of a marker cell that meet another
+#: sheet's mask or markers make the marker *occluded*: the fit and the registration leave it
+#: out (a mask edge that close moves the sub-pixel corners; measured on synthetic photos, a
+#: quarter cell leaves out what biases the fit and keeps the rest).
+OCCLUSION_MARGIN_CELLS = 0.25
+
+
+def occlusion_margin_mm(layout: StackLayout) -> float:
+    """:data:`OCCLUSION_MARGIN_CELLS` of the layout's marker cell, in mm."""
+    return OCCLUSION_MARGIN_CELLS * layout.marker_size_mm / 6.0
+
 
 def _crossings(camera: np.ndarray, points: np.ndarray, z_from: float, z_to: float,
                layout: StackLayout) -> np.ndarray:

@@ -79,7 +79,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _check_layout(layout: StackLayout, layer_z: np.ndarray, result: str) -> None:
+#: Largest difference between the result's and the sidecar's layer size (mm) that is accepted.
+SIZE_TOLERANCE_MM = 0.01
+
+
+def _check_layout(layout: StackLayout, layer_z: np.ndarray, result: str,
+                  layer_size_mm: tuple[float, float]) -> None:
+    """Refuse a sidecar that does not belong to the result (layers, depths, layer size)."""
+    h, w = (float(v) for v in layer_size_mm)
+    sh, sw = (float(v) for v in layout.layer_size_mm)
+    if max(abs(h - sh), abs(w - sw)) > SIZE_TOLERANCE_MM:
+        raise UserError(f"{layout.source} describes {sw:g} x {sh:g} mm layers (width x height) "
+                        f"but {Path(result) / 'result.json'} has {w:g} x {h:g} mm "
+                        "(display.layer_size_mm); sidecar and result do not belong together: "
+                        "pass the sidecar of the PDF printed from this result (--fiducials)")
     layers = {s.layer for s in layout.sheets}
     if layers != set(range(len(layer_z))):
         raise UserError(f"{layout.source}: describes layers {sorted(i + 1 for i in layers)} "
@@ -152,7 +165,8 @@ def run(args: argparse.Namespace) -> int:
     stored = read_result(args.result)
     side = Path(args.fiducials) if args.fiducials else find_sidecar(args.result)
     layout = load_layout(side)
-    _check_layout(layout, stored.display.layer_z, args.result)
+    _check_layout(layout, stored.display.layer_z, args.result,
+                  (stored.display.height_mm, stored.display.width_mm))
     layout, stack_source = _resolve_stack(args, layout, stored.display.stack,
                                           stored.display.layers, stored.display.thickness_mm)
     if stack_source != "none":
@@ -206,11 +220,18 @@ def run(args: argparse.Namespace) -> int:
     data["comparison"] = comparisons
     write_json(out / "alignment.json", data, indent=1)
     used = len(report.fit.photos)
+    for w in report.warnings:
+        print(f"warning: {w}")
+    q = report.quality
+    noise = "" if q is None else f" (detection noise {q.noise_px:.2f} px)"
     print(f"alignment of {len(layout.sheets)} sheets from {used} of {len(photos)} photo(s), "
           f"reference {layout.sheet(report.reference).name}, corner rms "
-          f"{report.fit.rms_px:.2f} px:")
+          f"{report.fit.rms_px:.2f} px{noise}, {len(report.fit.left_out)} marker(s) left out:")
     for s in report.sheets:
-        if s.misalignment is not None and s.status != "reference":
+        if s.misalignment is not None and s.status == "unreliable":
+            print(f"  {s.name}: not reported (the fit does not describe the photos; see the "
+                  "warning)")
+        elif s.misalignment is not None and s.status != "reference":
             m, sd = s.misalignment, s.sigma
             print(f"  {s.name}: x {m.dx_mm:+.3f} ± {sd.dx_mm:.3f} mm, y {m.dy_mm:+.3f} ± "
                   f"{sd.dy_mm:.3f} mm, rotation {m.rotation_deg:+.3f} ± {sd.rotation_deg:.3f}°, "
@@ -220,8 +241,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {line}")
     for c in comparisons:
         print(f"  {c['photo']}: photo vs simulation PSNR {c['psnr_db']:.2f} dB, SSIM "
-              f"{c['ssim']:.3f} ({'ECC' if c['ecc_used'] else 'markers only'})")
+              f"{c['ssim']:.3f} ({'ECC' if c['ecc_used'] else 'markers only'}; registered on "
+              f"{c['markers_matched']} markers, {len(c['markers_left_out'])} left out)")
     for n in report.notes:
         print(f"note: {n}")
+    if report.warnings:  # a reminder after the numbers
+        print("warning: the stack model does not fit the photos; no correction above is "
+              "trustworthy (see the first warning)")
     print(f"wrote {out / 'alignment.json'}")
     return 0
