@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -17,7 +17,7 @@ import numpy as np
 
 from calibration.camera import CameraModel, pinhole
 from calibration.geometry import Misalignment, Pose
-from calibration.printed import PrintedStack
+from calibration.printed import PrintedStack, rasterise_mask_pdf
 from calibration.render import (
     PlaneTexture,
     add_marker_coverage,
@@ -26,7 +26,10 @@ from calibration.render import (
     stack_textures,
     texture_resolution,
 )
-from calibration.stack_layout import StackLayout
+from calibration.stack_layout import StackLayout, load_layout
+from fab.mask_pdf import write_mask_pdf
+from fab.profile import load_profile
+from fab.result_dir import load_result
 from optimize.display import Display
 from optimize.lightfield import PerspectiveGeometry
 from optimize.resultdir import write_layers, write_result_json
@@ -64,6 +67,38 @@ def write_stack_result(directory: str | os.PathLike[str], masks: np.ndarray,
         "created": "2024-01-01T00:00:00", "metrics": {},
     })
     return d
+
+
+@dataclass(frozen=True)
+class PrintedStackFiles:
+    """A synthetic stack as printed: result folder, mask PDF, sidecar, layout and rasters."""
+
+    result: Path
+    pdf: Path
+    sidecar: Path
+    layout: StackLayout
+    printed: PrintedStack
+
+
+def write_printed_stack(directory: str | os.PathLike[str], masks: np.ndarray,
+                        layer_size_mm: tuple[float, float], thickness_mm: float, *,
+                        stack: Stack | None = None, profile: str = "generic-inkjet",
+                        sheet: str = "A3", px_per_mm: float = 20.0) -> PrintedStackFiles:
+    """Write a result folder for ``masks``, its mask PDF and sidecar (``layered3d pdf``'s
+    :func:`fab.mask_pdf.write_mask_pdf`), and rasterise every sheet as printed
+    (:func:`calibration.printed.rasterise_mask_pdf`) for :func:`stack_photo`.
+
+    ``px_per_mm`` should be about the photos' (supersampled) resolution on the stack
+    (:func:`calibration.render.texture_resolution`); 20 suits 2600 px focal length at 300 mm.
+    """
+    d = Path(directory)
+    result = write_stack_result(d / "result", masks, layer_size_mm, thickness_mm, stack=stack)
+    prof = load_profile(profile)
+    pdf = result / "masks.pdf"
+    write_mask_pdf(load_result(result), prof, pdf, sheet=sheet)
+    sidecar = result / "masks.fiducials.json"
+    return PrintedStackFiles(result, pdf, sidecar, load_layout(sidecar),
+                             rasterise_mask_pdf(pdf, sidecar, px_per_mm, prof))
 
 
 def synthetic_camera(width: int = 1280, height: int = 960, focal_px: float = 2600.0) -> CameraModel:

@@ -109,10 +109,13 @@ def pack(
     if cols * rows == 0:
         lcols, lrows = grid(sheet.landscape())
         if lcols * lrows == 0:
+            need_w, need_h = sorted((block_w_mm + 2 * margin_mm, block_h_mm + 2 * margin_mm))
             raise LayoutError(
                 f"{what} of {block_w_mm:.1f} x {block_h_mm:.1f} mm does not fit sheet "
                 f"{sheet.name} ({sheet.width_mm:g} x {sheet.height_mm:g} mm) inside "
-                f"{margin_mm:g} mm margins, in either orientation; use a larger --sheet"
+                f"{margin_mm:g} mm margins, in either orientation; it needs a sheet of at least "
+                f"{math.ceil(need_w):g} x {math.ceil(need_h):g} mm (--sheet "
+                f"{math.ceil(need_w):g}x{math.ceil(need_h):g}, or a larger standard size)"
             )
         sheet, cols, rows = sheet.landscape(), lcols, lrows
     cap = cols * rows if per_page is None else max(1, min(per_page, cols * rows))

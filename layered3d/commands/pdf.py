@@ -6,6 +6,7 @@ import argparse
 
 import numpy as np
 
+from fab.keepout import DEFAULT_VIEW_ANGLE_DEG
 from fab.mask_pdf import sidecar_path_for, write_mask_pdf
 from fab.profile import load_profile
 from fab.result_dir import load_result
@@ -30,6 +31,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="one mask per page instead of packing several per sheet")
     p.add_argument("--marker-mm", type=float, default=8.0, help="fiducial marker side (mm)")
     p.add_argument("--margin-mm", type=float, default=10.0, help="unprintable page margin")
+    p.add_argument("--view-angle-deg", type=float, default=DEFAULT_VIEW_ANGLE_DEG,
+                   metavar="DEG",
+                   help="steepest line of sight (degrees from the normal) for which labels, "
+                   "crosses and scale bar stay clear of every other layer's markers, with the "
+                   f"parallax of the result's stack (default {DEFAULT_VIEW_ANGLE_DEG:g})")
     p.add_argument("--sidecar", metavar="JSON", help="fiducial sidecar path")
     p.set_defaults(func=run)
 
@@ -38,22 +44,30 @@ def run(args: argparse.Namespace) -> int:
     """Run ``layered3d pdf``."""
     write_and_describe(args.result_dir, args.printer, args.out, sheet=args.sheet,
                        per_page=1 if args.one_per_page else None, marker_mm=args.marker_mm,
-                       margin_mm=args.margin_mm, sidecar=args.sidecar)
+                       margin_mm=args.margin_mm, sidecar=args.sidecar,
+                       view_angle_deg=args.view_angle_deg)
     return 0
 
 
 def write_and_describe(result_dir, printer: str, out, *, sheet: str = "A4", per_page: int | None = None,
-                       marker_mm: float = 8.0, margin_mm: float = 10.0, sidecar=None) -> dict:
+                       marker_mm: float = 8.0, margin_mm: float = 10.0, sidecar=None,
+                       view_angle_deg: float = DEFAULT_VIEW_ANGLE_DEG) -> dict:
     """Write the masks of ``result_dir`` as a PDF for ``printer`` and print what was written
     and what to watch for (uncalibrated profile, clipped tones, resampling, mirroring); returns
     the PDF's metadata (:func:`fab.mask_pdf.write_mask_pdf`)."""
     profile = load_profile(printer)
     layers = load_result(result_dir)
     meta = write_mask_pdf(layers, profile, out, sheet=sheet, per_page=per_page,
-                          marker_mm=marker_mm, margin_mm=margin_mm, sidecar_path=sidecar)
+                          marker_mm=marker_mm, margin_mm=margin_mm, sidecar_path=sidecar,
+                          view_angle_deg=view_angle_deg)
     n_sheets = len(meta["sheets"])
     print(f"wrote {out}: {layers.n_layers} layers, {n_sheets} printed sheets on "
           f"{meta['pages']} page(s) of {meta['sheet_name']}")
+    keep = meta["keep_out"]
+    parallax = max(max(row) for row in keep["parallax_mm"])
+    print(f"labels, crosses and scale bar clear of every other layer's markers for views up "
+          f"to {keep['view_angle_deg']:g}° ({parallax:.1f} mm of parallax across the stack, "
+          f"{keep['detection_margin_mm']:.1f} mm margin)")
     print(f"fiducial layout: {sidecar or sidecar_path_for(out)}")
     if not profile.calibrated:
         print(f"note: profile {profile.name!r} is UNCALIBRATED; print `layered3d target`, "
