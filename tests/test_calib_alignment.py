@@ -1,31 +1,36 @@
-"""Alignment check on synthetic photos of a misaligned stack (issue 7, parts 2, 3 and 5)."""
+"""Alignment check on synthetic photos of a misaligned stack (issue 7, parts 2, 3 and 5; issue
+13, part 4).
+
+The photos show every sheet as printed: rasterised from the mask PDF that ``layered3d pdf``
+writes (labels, orientation mark, scale bar, corner crosses and caption included), so the
+accuracy measured here is that of the real printed content.
+"""
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
 from calibration.alignment import Tolerance, check_alignment, plain_words
-from calibration.alignment_fit import assign_markers
+from calibration.alignment_fit import assign_markers, fit_misalignments, fit_once
 from calibration.camera import CameraModel, pinhole
-from calibration.compare import compare_with_simulation, ssim
+from calibration.compare import compare_with_simulation, register_markers, simulated_view, ssim
 from calibration.errors import CameraModelError, FiducialError
 from calibration.geometry import Misalignment, Pose, predict_fiducials
-from calibration.markers import normalize_ids, normalize_points
+from calibration.markers import detect_markers, normalize_ids, normalize_points
 from calibration.photo import decode
-from calibration.stack_layout import StackLayout, load_layout
+from calibration.stack_layout import StackLayout
 from calibration.synthetic import (
     orbit_poses,
     smooth_masks,
     stack_photo,
     synthetic_camera,
-    write_stack_result,
+    write_printed_stack,
 )
-from fab.mask_pdf import write_mask_pdf
-from fab.profile import load_profile
-from fab.result_dir import load_result
 
 TRUE = {1: Misalignment(0.20, -0.10, 0.30, 0.002),
         2: Misalignment(-0.40, 0.30, -0.50, -0.003),
@@ -35,22 +40,27 @@ VIEWS = [(0.0, 0.0), (20.0, 0.0), (-8.0, 10.0)]
 
 
 class Stack:
-    """A 4-layer stack (9 mm thick) with its sidecar, camera and photos."""
+    """A 4-layer stack (9 mm thick) with its PDF, sidecar, sheets as printed, camera, photos."""
 
     def __init__(self, root):
         rng = np.random.default_rng(7)
         self.masks = smooth_masks(4, 72, 96, rng)
-        self.result = write_stack_result(root / "result", self.masks, (36.0, 48.0), 9.0)
-        write_mask_pdf(load_result(self.result), load_profile("generic-inkjet"),
-                       root / "result" / "masks.pdf", sheet="A3")
-        self.sidecar = root / "result" / "masks.fiducials.json"
-        self.layout = load_layout(self.sidecar)
+        files = write_printed_stack(root, self.masks, (36.0, 48.0), 9.0)
+        self.result, self.sidecar, self.pdf = files.result, files.sidecar, files.pdf
+        self.layout, self.printed = files.layout, files.printed
         self.camera = synthetic_camera()
         self.poses = orbit_poses(self.layout, 300.0, VIEWS)
-        self.photos = [(f"view{k}.png", stack_photo(self.layout, self.masks, self.camera, p,
+        self.photos = [(f"view{k}.png", stack_photo(self.layout, self.printed, self.camera, p,
                                                     TRUE, rng))
                        for k, p in enumerate(self.poses)]
         self.rng = rng
+        self._report = None
+
+    def report(self):
+        """``check_alignment`` of the three photos (computed once)."""
+        if self._report is None:
+            self._report = check_alignment(self.photos, self.camera, self.layout)
+        return self._report
 
 
 @pytest.fixture(scope="module")
@@ -66,19 +76,22 @@ def _errors(report, truth):
     return out
 
 
-def _assert_acceptance(errs):
+def _assert_acceptance(errs, mm=0.01, deg=0.01, pct=0.02):
+    """Issue 13's acceptance: misalignments recovered within 0.01 mm and 0.01°."""
     for sheet, e in errs.items():
-        assert abs(e[0]) <= 0.03 and abs(e[1]) <= 0.03, (sheet, e)
-        assert abs(e[2]) <= 0.05, (sheet, e)
-        assert abs(100 * e[3]) <= 0.05, (sheet, e)
+        assert abs(e[0]) <= mm and abs(e[1]) <= mm, (sheet, e)
+        assert abs(e[2]) <= deg, (sheet, e)
+        assert abs(100 * e[3]) <= pct, (sheet, e)
 
 
 def test_three_viewpoints_recover_misalignment(stack):
-    report = check_alignment(stack.photos, stack.camera, stack.layout)
+    report = stack.report()
     errs = _errors(report, TRUE)
     assert sorted(errs) == [1, 2, 3]
-    _assert_acceptance(errs)
-    assert report.fit.rms_px < 1.0
+    _assert_acceptance(errs)  # measured: 0.0025 mm, 0.0008°, 0.003 %
+    # the detector's corner bias is modelled: the corners fit to about their noise
+    assert report.fit.rms_px < 0.2 and report.quality.ok and not report.warnings
+    assert abs(np.mean(report.fit.corner_bias_px)) > 0.2  # blurred corners: ~0.45 px
     assert len(report.fit.photos) == 3
     # every sheet out of tolerance (offsets up to 0.5 mm): corrections in plain words
     by = {s.sheet: s for s in report.sheets}
@@ -96,7 +109,7 @@ def test_three_viewpoints_recover_misalignment(stack):
 def test_each_photo_alone_including_the_oblique_one(stack):
     for k, photo in enumerate(stack.photos):
         report = check_alignment([photo], stack.camera, stack.layout)
-        _assert_acceptance(_errors(report, TRUE))
+        _assert_acceptance(_errors(report, TRUE), 0.015, 0.015, 0.05)  # one photo: noisier
         assert report.fit.poses[0].centre_stack()[2] > 250
         if k == 1:  # the 20° view: the camera sits to the right
             c = report.fit.poses[0].centre_stack() - [*stack.layout.mask_centre_mm, 0]
@@ -105,12 +118,12 @@ def test_each_photo_alone_including_the_oblique_one(stack):
 
 def test_aligned_stack_seen_obliquely_reports_no_misalignment(stack):
     pose = orbit_poses(stack.layout, 300.0, [(22.0, 0.0)])[0]
-    photo = stack_photo(stack.layout, stack.masks, stack.camera, pose, None, stack.rng)
+    photo = stack_photo(stack.layout, stack.printed, stack.camera, pose, None, stack.rng)
     report = check_alignment([("oblique.png", photo)], stack.camera, stack.layout)
     errs = _errors(report, {})
     assert sorted(errs) == [1, 2, 3]
     for e in errs.values():
-        assert np.hypot(e[0], e[1]) <= 0.03
+        assert np.hypot(e[0], e[1]) <= 0.01  # measured 0.004 mm
     assert all(s.status in ("ok", "reference") for s in report.sheets)
     # the parallax a model without depths would mistake for misalignment is large
     flat = StackLayout(tuple(replace(s, z_mm=0.0) for s in stack.layout.sheets),
@@ -120,8 +133,96 @@ def test_aligned_stack_seen_obliquely_reports_no_misalignment(stack):
     assert worst > 0.5
 
 
+def test_aligned_stack_from_three_viewpoints_reads_within_5_microns(stack):
+    photos = [(f"aligned{k}.png", stack_photo(stack.layout, stack.printed, stack.camera, p,
+                                              None, stack.rng))
+              for k, p in enumerate(stack.poses)]
+    report = check_alignment(photos, stack.camera, stack.layout)
+    errs = _errors(report, {})
+    assert sorted(errs) == [1, 2, 3]
+    for e in errs.values():  # issue 13's acceptance: <= 0.005 mm (measured 0.0014 mm)
+        assert np.hypot(e[0], e[1]) <= 0.005 and abs(e[2]) <= 0.005, e
+
+
+def test_printed_sheets_carry_labels_and_markers_where_the_sidecar_says(stack):
+    from calibration.markers import detect_markers
+
+    for p in stack.printed.sheets:
+        sheet = stack.layout.sheet(p.sheet)
+        found = detect_markers(p.image)
+        assert set(found) == set(sheet.markers)
+        k = stack.printed.px_per_mm
+        for mid, c in sheet.markers.items():  # layer frame -> texture pixels (centres integer)
+            expected = (c - np.asarray(p.origin_mm)) * k - 0.5
+            assert np.abs(found[mid] - expected).max() < 0.3, (p.sheet, mid)
+        # outside the mask and the markers there is ink: labels, crosses, scale bar, caption
+        img = p.image[..., 0].copy()
+        rows, cols = img.shape
+        ys = p.origin_mm[1] + (np.arange(rows) + 0.5) / k
+        xs = p.origin_mm[0] + (np.arange(cols) + 0.5) / k
+        h, w = stack.layout.layer_size_mm
+        img[np.ix_((ys > -1) & (ys < h + 1), (xs > -1) & (xs < w + 1))] = 1.0
+        for c in sheet.markers.values():
+            img[np.ix_((ys > c[:, 1].min() - 1) & (ys < c[:, 1].max() + 1),
+                       (xs > c[:, 0].min() - 1) & (xs < c[:, 0].max() + 1))] = 1.0
+        assert np.count_nonzero(img < 0.5) > 5000
+        assert img.min() == pytest.approx(0.05, abs=0.01)  # full ink: the profile's darkest
+
+
+@pytest.mark.parametrize("view", [(0.0, 0.0), (15.0, 0.0), (0.0, -15.0), (-20.0, 12.0)])
+def test_printed_labels_leave_every_marker_as_it_is(stack, view):
+    """The sheets as printed, labels and all, against the same stack drawn with masks and markers
+    only (same camera noise): every marker no other sheet's mask or markers cover is found in
+    both, at the same place (the old layout lost 1–3 markers a photo and moved others by up to
+    2.2 px)."""
+    from calibration.alignment import detect_in_photo
+    from calibration.occlusion import occluded_markers, occlusion_margin_mm
+
+    pose = orbit_poses(stack.layout, 300.0, [view])[0]
+    seed = int(stack.rng.integers(1 << 30))
+    real = detect_in_photo(stack_photo(stack.layout, stack.printed, stack.camera, pose, None,
+                                       np.random.default_rng(seed)))
+    bare = detect_in_photo(stack_photo(stack.layout, stack.masks, stack.camera, pose, None,
+                                       np.random.default_rng(seed)))
+    hidden = {mid for _, mid in occluded_markers(pose.centre_stack(), stack.layout, None,
+                                                 occlusion_margin_mm(stack.layout))}
+    clear = set(bare) - hidden
+    assert len(clear) >= 25
+    assert clear <= set(real), sorted(clear - set(real))
+    for mid in clear:
+        assert np.abs(real[mid] - bare[mid]).max() < 0.25, mid
+
+
+def test_outliers_and_occluded_markers_are_left_out_and_reported(stack):
+    from calibration.alignment import detect_in_photo
+
+    name, img = stack.photos[1]  # 20° oblique: other layers' masks cover some markers
+    det = detect_in_photo(img)
+    mid = sorted(stack.layout.sheet(2).markers)[3]
+    det[mid] = det[mid] + [[1.2, -0.9], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]  # one corner 1.5 px
+    obs = assign_markers(stack.layout, det, name)
+    fit = fit_misalignments(stack.camera, stack.layout, [obs], 0, [1, 2, 3])
+    reasons = {(lo.sheet, lo.marker): lo for lo in fit.left_out}
+    assert reasons[(2, mid)].reason == "outlier"
+    assert re.search(r"a corner off by 1\.[3-6]\d px \(\d+ robust sigmas of 0\.0\d px\)",
+                     reasons[(2, mid)].detail), reasons[(2, mid)].detail
+    occluded = [lo for lo in fit.left_out if lo.reason == "occluded"]
+    assert occluded and all("'s mask" in lo.detail or "'s markers" in lo.detail
+                            for lo in occluded)
+    errs = {s: fit.misalignment[s].vector() - TRUE[s].vector() for s in (1, 2, 3)}
+    _assert_acceptance(errs, 0.015, 0.015, 0.05)
+    # kept in, the bent corner moves its sheet: the fit with every marker is worse
+    every = fit_once(stack.camera, stack.layout, [obs], 0, [1, 2, 3])
+    assert every.rms_px > 1.5 * fit.rms_px
+    # check_alignment says which markers it left out, in the notes and in alignment.json
+    report = check_alignment([stack.photos[1]], stack.camera, stack.layout)
+    left = report.to_dict()["photos"][0]["left_out"]
+    assert left and {e["reason"] for e in left} <= {"occluded", "outlier"}
+    assert any("left out (occluded: behind layer" in n for n in report.notes)
+
+
 def test_occluded_layer_gives_partial_results(stack):
-    photo = stack_photo(stack.layout, stack.masks, stack.camera, stack.poses[0], TRUE,
+    photo = stack_photo(stack.layout, stack.printed, stack.camera, stack.poses[0], TRUE,
                         stack.rng, occlude_sheets=(2,))
     report = check_alignment([("covered.png", photo)], stack.camera, stack.layout)
     by = {s.sheet: s for s in report.sheets}
@@ -133,7 +234,7 @@ def test_occluded_layer_gives_partial_results(stack):
 
 
 def test_missing_reference_falls_back_and_says_so(stack):
-    photo = stack_photo(stack.layout, stack.masks, stack.camera, stack.poses[0], None,
+    photo = stack_photo(stack.layout, stack.printed, stack.camera, stack.poses[0], None,
                         stack.rng, occlude_sheets=(0,))
     report = check_alignment([("noref.png", photo)], stack.camera, stack.layout)
     assert report.reference != 0
@@ -210,7 +311,7 @@ def test_assign_markers_reports_unknown_ids(stack):
 
 
 def test_photo_against_simulation(stack):
-    report = check_alignment(stack.photos, stack.camera, stack.layout)
+    report = stack.report()
     name, img = stack.photos[1]
     pose = report.fit.poses[report.fit.photos.index(name)]
     c = compare_with_simulation(decode(img), stack.camera, pose, stack.layout, stack.masks,
@@ -224,6 +325,36 @@ def test_photo_against_simulation(stack):
     c0 = compare_with_simulation(decode(img), stack.camera, pose, stack.layout, stack.masks,
                                  None)
     assert c0.psnr_db < c.psnr_db - 3.0
+    # occluded markers (other layers' masks across them at 20°) are not registered on
+    reasons = dict(c.markers_left_out)
+    assert any(r.startswith("occluded: behind layer") for r in reasons.values()), reasons
+    assert c.summary()["markers_left_out"] and c.markers_matched + len(reasons) >= 30
+
+
+def test_registration_leaves_out_undetected_occluded_and_outlier_markers(stack):
+    report = stack.report()
+    name, img = stack.photos[1]
+    pose = report.fit.poses[report.fit.photos.index(name)]
+    photo = decode(img)
+    det_p = detect_markers(photo / float(np.percentile(photo, 99.5)))
+    det_s = detect_markers(simulated_view(stack.camera, pose, stack.layout, stack.masks,
+                                          report.fit.misalignment))
+    clean, used, _ = register_markers(det_s, det_p, stack.layout, pose, report.fit.misalignment)
+    bent, gone = used[2], used[5]
+    det_p[bent] = det_p[bent] + [[0.0, 0.0], [2.0, 1.0], [0.0, 0.0], [0.0, 0.0]]
+    del det_p[gone]
+    hom, used2, left = register_markers(det_s, det_p, stack.layout, pose,
+                                        report.fit.misalignment)
+    why = dict(left)
+    assert why[bent].startswith("outlier: a corner off by 2.") and why[gone].startswith(
+        "not detected in the photo")
+    assert bent not in used2 and gone not in used2 and len(used2) == len(used) - 2
+    assert any(r.startswith("occluded") for r in why.values())
+    # the homography is the one the clean markers give
+    grid = np.array([[100.0, 100.0], [1180.0, 100.0], [1180.0, 860.0], [100.0, 860.0]])
+    a = cv2.perspectiveTransform(grid.reshape(-1, 1, 2), clean).reshape(-1, 2)
+    b = cv2.perspectiveTransform(grid.reshape(-1, 1, 2), hom).reshape(-1, 2)
+    assert np.abs(a - b).max() < 0.1
 
 
 def test_ssim_of_identical_and_different_images(rng):
