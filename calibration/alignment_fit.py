@@ -43,6 +43,10 @@ OUTLIER_MIN_PX = 0.5
 MAX_OUTLIER_FRACTION = 0.2
 
 
+#: Relative forward-difference step of the fit's Jacobian (scipy's ``2-point`` default).
+_FD_STEP = float(np.sqrt(np.finfo(np.float64).eps))
+
+
 @dataclass(frozen=True)
 class PhotoObservation:
     """Markers found in one photo, split by sheet.
@@ -353,22 +357,50 @@ def fit_once(camera: CameraModel, layout: StackLayout,
                      np.concatenate([layout.sheet(s).markers[m] for m in mids]))
                     for k, s, mids in groups]
 
+    # rows of every group in the residual vector and the unknowns it depends on: its photo's
+    # pose and bias, and its sheet's misalignment
+    spans, params = [], []
+    pos = 0
+    for k, s, _, pts in group_points:
+        spans.append(slice(pos, pos + 2 * len(pts)))
+        pos += 2 * len(pts)
+        own = list(range(7 * k, 7 * k + 7))
+        if s in free:
+            j = free.index(s)
+            own += list(range(n_p + 4 * j, n_p + 4 * j + 4))
+        params.append(np.asarray(own))
+
+    def predict_group(g: int, x: np.ndarray) -> np.ndarray:
+        _, s, z_mm, pts = group_points[g]
+        v = x[params[g]] * unit[params[g]]
+        mis = Misalignment.from_vector(v[7:]) if s in free else None
+        pred = predict_fiducials(camera, Pose.from_vector(v[:6]), pts, z_mm, mis, centre,
+                                 refraction).reshape(-1, 4, 2)
+        # the detector's corner bias: along each corner's direction from the marker centre
+        out_dir = pred - pred.mean(axis=1, keepdims=True)
+        out_dir /= np.maximum(np.linalg.norm(out_dir, axis=2, keepdims=True), 1e-12)
+        return (pred + v[6] * out_dir).ravel()
+
     def residuals(x: np.ndarray) -> np.ndarray:
-        poses, bias, mis = unpack(x)
         out = np.empty_like(obs_px)
-        pos = 0
-        for k, s, z_mm, pts in group_points:
-            pred = predict_fiducials(camera, poses[k], pts, z_mm, mis.get(s), centre,
-                                     refraction).reshape(-1, 4, 2)
-            # the detector's corner bias: along each corner's direction from the marker centre
-            out_dir = pred - pred.mean(axis=1, keepdims=True)
-            out_dir /= np.maximum(np.linalg.norm(out_dir, axis=2, keepdims=True), 1e-12)
-            pred = pred + bias[k] * out_dir
-            out[pos:pos + pred.size] = pred.ravel()
-            pos += pred.size
+        for g, span in enumerate(spans):
+            out[span] = predict_group(g, x)
         return out - obs_px
 
-    sol = least_squares(residuals, x0 / unit, method="lm", x_scale=1.0)
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        """Forward differences, group by group over the unknowns each group depends on (the
+        same steps as scipy's ``2-point``; the other entries are exactly zero)."""
+        jac = np.zeros((obs_px.size, x.size))
+        for g, span in enumerate(spans):
+            base = predict_group(g, x)
+            for i in params[g]:
+                h = _FD_STEP * max(1.0, abs(float(x[i])))
+                xh = x.copy()
+                xh[i] += h
+                jac[span, i] = (predict_group(g, xh) - base) / (xh[i] - x[i])
+        return jac
+
+    sol = least_squares(residuals, x0 / unit, jac=jacobian, method="lm", x_scale=1.0)
     r = sol.fun
     poses, bias, mis = unpack(sol.x)
     dof = max(1, r.size - sol.x.size)

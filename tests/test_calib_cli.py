@@ -10,17 +10,14 @@ import pytest
 
 from calibration.geometry import Misalignment
 from calibration.photo import write_photo
-from calibration.stack_layout import load_layout
 from calibration.synthetic import (
     orbit_poses,
     smooth_masks,
     stack_photo,
     synthetic_camera,
+    write_printed_stack,
     write_stack_result,
 )
-from fab.mask_pdf import write_mask_pdf
-from fab.profile import load_profile
-from fab.result_dir import load_result
 from layered3d.cli import main
 
 
@@ -29,17 +26,17 @@ def shot(tmp_path_factory):
     root = tmp_path_factory.mktemp("cli")
     rng = np.random.default_rng(3)
     masks = smooth_masks(3, 60, 80, rng)
-    result = write_stack_result(root / "result", masks, (30.0, 40.0), 6.0)
-    write_mask_pdf(load_result(result), load_profile("generic-inkjet"), root / "masks.pdf",
-                   sheet="A3")
-    layout = load_layout(root / "masks.fiducials.json")
+    files = write_printed_stack(root, masks, (30.0, 40.0), 6.0, px_per_mm=22.0)
+    (root / "masks.fiducials.json").write_bytes(files.sidecar.read_bytes())
+    files.sidecar.unlink()  # the sidecar lives with the prints, not in the result folder
+    result, layout = files.result, files.layout
     cam = synthetic_camera()
     cam.save(root / "camera.json")
     truth = {1: Misalignment(0.3, 0.0, 0.2, 0.0), 2: Misalignment(0.0, -0.25, 0.0, 0.0)}
     photos = []
     for k, pose in enumerate(orbit_poses(layout, 260.0, [(0.0, 0.0), (18.0, 5.0)])):
         path = root / f"photo{k}.png"
-        write_photo(path, stack_photo(layout, masks, cam, pose, truth, rng))
+        write_photo(path, stack_photo(layout, files.printed, cam, pose, truth, rng))
         photos.append(str(path))
     return root, result, photos
 
@@ -82,3 +79,19 @@ def test_check_alignment_without_camera_or_exif_is_one_line(shot, capsys):
     assert rc == 2
     err = capsys.readouterr().err
     assert "EXIF has no focal length" in err and "camera-calibrate" in err
+
+
+def test_a_sidecar_for_other_layer_sizes_is_refused(shot, tmp_path, capsys):
+    root, _, photos = shot
+    # the same layers, depths and masks, but optimised for 60 x 80 mm layers
+    other = write_stack_result(tmp_path / "big", smooth_masks(3, 60, 80, np.random.default_rng(4)),
+                               (60.0, 80.0), 6.0)
+    rc = main(["check-alignment", photos[0], "--result", str(other), "--camera",
+               str(root / "camera.json"), "--fiducials", str(root / "masks.fiducials.json"),
+               "--out", str(tmp_path / "x")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert re.search(r"masks\.fiducials\.json describes 40 x 30 mm layers \(width x height\) but "
+                     r".*big/result\.json has 80 x 60 mm \(display\.layer_size_mm\)", err), err
+    assert "--fiducials" in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()

@@ -1,10 +1,13 @@
-"""Alignment check through refracting spacers (issue 9, part 3).
+"""Alignment check through refracting spacers (issue 9, part 3; issue 13, part 4).
 
 The stack of the thesis build: sheets between glass plates, 4 mm of glass (n = 1.52) between
 consecutive layers and a 2 mm glass cover. Fiducials are predicted through the exact Snell
 trace (:class:`calibration.geometry.Slabs`), the synthetic photos are rendered through it (each
 pixel's ray traced forward), and the same photos read with the air model show the parallax
-error that ignoring the glass makes.
+error that ignoring the glass makes. The photos show every sheet as printed (rasterised from
+the mask PDF: labels, crosses and scale bar included). Read through the wrong stack (air instead
+of glass) several photos cannot be fitted: the check says so and names the likely cause instead
+of reporting a false scale.
 """
 
 from __future__ import annotations
@@ -25,17 +28,14 @@ from calibration.errors import FiducialError
 from calibration.geometry import Misalignment, Pose, Slabs, predict_fiducials
 from calibration.photo import decode, write_photo
 from calibration.render import PlaneTexture, render_view
-from calibration.stack_layout import load_layout, parse_layout
+from calibration.stack_layout import parse_layout
 from calibration.synthetic import (
     orbit_poses,
     smooth_masks,
     stack_photo,
     synthetic_camera,
-    write_stack_result,
+    write_printed_stack,
 )
-from fab.mask_pdf import write_mask_pdf
-from fab.profile import load_profile
-from fab.result_dir import load_result
 from layered3d.cli import main
 from optimize.stack import Slab, Stack
 
@@ -168,27 +168,33 @@ def test_refracting_renderer_matches_the_homography_renderer_in_air():
 
 
 class GlassStack:
-    """A 4-layer stack between glass plates, with its sidecar, camera and photos."""
+    """A 4-layer stack between glass plates, with its PDF, sidecar, sheets as printed, camera
+    and photos."""
 
     def __init__(self, root):
         rng = np.random.default_rng(11)
         self.root = root
         self.masks = smooth_masks(4, 72, 96, rng)
-        self.result = write_stack_result(root / "result", self.masks, (36.0, 48.0),
-                                         THESIS.thickness_mm, stack=THESIS)
-        write_mask_pdf(load_result(self.result), load_profile("generic-inkjet"),
-                       root / "result" / "masks.pdf", sheet="A3")
-        self.sidecar = root / "result" / "masks.fiducials.json"
-        self.layout = load_layout(self.sidecar)
+        files = write_printed_stack(root, self.masks, (36.0, 48.0), THESIS.thickness_mm,
+                                    stack=THESIS)
+        self.result, self.sidecar, self.printed = files.result, files.sidecar, files.printed
+        self.layout = files.layout
         self.air = self.layout.with_stack(None)
         self.camera = synthetic_camera()
         self.poses = orbit_poses(self.layout, 300.0, VIEWS)
-        self.aligned = [(f"aligned{k}.png", stack_photo(self.layout, self.masks, self.camera,
+        self.aligned = [(f"aligned{k}.png", stack_photo(self.layout, self.printed, self.camera,
                                                         p, None, rng))
                         for k, p in enumerate(self.poses[:2])]
-        self.shifted = [(f"shifted{k}.png", stack_photo(self.layout, self.masks, self.camera,
+        self.shifted = [(f"shifted{k}.png", stack_photo(self.layout, self.printed, self.camera,
                                                         p, TRUE, rng))
                         for k, p in enumerate(self.poses)]
+        self._joint = None
+
+    def joint(self):
+        """``check_alignment`` of the three shifted photos through the glass (computed once)."""
+        if self._joint is None:
+            self._joint = check_alignment(self.shifted, self.camera, self.layout)
+        return self._joint
 
 
 @pytest.fixture(scope="module")
@@ -233,12 +239,12 @@ def test_aligned_stack_through_glass_reports_no_misalignment(glass):
 
 
 def test_known_misalignment_is_recovered_through_glass(glass):
-    report = check_alignment(glass.shifted, glass.camera, glass.layout)
+    report = glass.joint()
     errs = _errors(report, TRUE)
     assert sorted(errs) == [1, 2, 3]
-    for sheet, e in errs.items():  # the tolerances of the air tests
-        assert abs(e[0]) <= 0.03 and abs(e[1]) <= 0.03, (sheet, e)
-        assert abs(e[2]) <= 0.05 and abs(100 * e[3]) <= 0.05, (sheet, e)
+    for sheet, e in errs.items():  # issue 13's acceptance, on the sheets as printed
+        assert abs(e[0]) <= 0.01 and abs(e[1]) <= 0.01, (sheet, e)
+        assert abs(e[2]) <= 0.01 and abs(100 * e[3]) <= 0.02, (sheet, e)
     by = {s.sheet: s for s in report.sheets}
     assert re.search(r"move 0\.(29|30|31) mm left, rotate 0\.(19|20|21)° counter", by[2].advice)
     assert by[1].status == "ok" and by[3].status == "ok"
@@ -268,11 +274,18 @@ def test_the_air_model_mistakes_the_glass_for_parallax(glass):
         expected = -sheet * 4.0 * (1.0 - 1.0 / N_GLASS) / 300.0
         assert frontal[sheet][3] == pytest.approx(expected, rel=0.1), frontal
         assert np.hypot(frontal[sheet][0], frontal[sheet][1]) <= 0.01
-    # over several viewpoints the air model cannot fit the corners at all
+    # over several viewpoints the air model cannot fit the corners at all: the check says so
+    # (statuses "unreliable", a warning naming the glass) instead of reporting false offsets
+    # and a false scale of about -1 %
     joint_air = check_alignment(glass.shifted, glass.camera, glass.air)
-    joint_glass = check_alignment(glass.shifted, glass.camera, glass.layout)
-    assert joint_air.fit.rms_px > 3 * joint_glass.fit.rms_px
-    assert max(abs(e[0]) for e in _errors(joint_air, TRUE).values()) > 0.3
+    joint_glass = glass.joint()
+    assert joint_air.fit.rms_px > 10 * joint_glass.fit.rms_px
+    assert not joint_air.quality.ok and joint_glass.quality.ok
+    assert {s.status for s in joint_air.sheets if s.sheet != 0} == {"unreliable"}
+    assert "spacers of index 1.52" in joint_air.warnings[0]
+    false = [s.misalignment.vector() - TRUE.get(s.sheet, Misalignment()).vector()
+             for s in joint_air.sheets if s.sheet != 0]
+    assert max(abs(e[0]) for e in false) > 0.3 and max(abs(e[3]) for e in false) > 0.005
 
 
 def test_simulation_is_rendered_through_the_glass(glass):
@@ -323,3 +336,37 @@ def test_check_alignment_command_traces_through_the_sidecar_stack(glass, capsys)
                  str(bad)]) != 0
     assert "stack gap 1 (layer 1 to 2) is 3 mm but the sheets lie 4 mm apart" in \
         capsys.readouterr().err
+
+
+def test_check_alignment_warns_when_the_assumed_stack_does_not_fit(glass, capsys):
+    """Photos through the glass read with the gaps in air: the corners miss by pixels where the
+    detection noise is a tenth of one, so no correction or scale error is reported; the warning
+    names the glass as the likely cause (refitted with the spacers in glass, they fit)."""
+    root = glass.root
+    paths = []
+    for name, img in glass.shifted[:2]:  # straight on and 20° to the side
+        paths.append(str(root / name))
+        write_photo(root / name, img)
+    glass.camera.save(root / "camera.json")
+    common = [*paths, "--result", str(glass.result), "--camera", str(root / "camera.json"),
+              "--no-compare"]
+    assert main(["check-alignment", *common, "--out", str(root / "wrong"), "--spacer-index",
+                 "air"]) == 0
+    text = capsys.readouterr().out
+    first = text.splitlines()[1]
+    assert first.startswith("warning: the stack model does not fit the photos: corner rms "), text
+    assert re.search(r"corner rms 1\.[5-9]\d px against 0\.\d\d px of detection noise", first)
+    assert "the photos fit spacers of index 1.52 to 0.0" in first and "--spacer-index" in first
+    assert "too small" not in text and "too large" not in text and "move " not in text
+    assert text.count("not reported (the fit does not describe the photos") == 3  # 3 sheets
+    data = json.loads((root / "wrong" / "alignment.json").read_text())
+    assert data["fit_quality"]["ok"] is False and data["warnings"] == [first[len("warning: "):]]
+    assert data["fit_quality"]["alternative"]["stack"] == "spacers of index 1.52"
+    assert {s["status"] for s in data["sheets"][1:]} == {"unreliable"}
+    # with the stack the sidecar records, the same photos fit to the noise: no warning
+    assert main(["check-alignment", *common, "--out", str(root / "right")]) == 0
+    text = capsys.readouterr().out
+    assert "warning" not in text and re.search(r"layer 3: move 0\.(29|30|31) mm left", text)
+    data = json.loads((root / "right" / "alignment.json").read_text())
+    assert data["fit_quality"]["ok"] is True and data["warnings"] == []
+    assert data["fit_quality"]["rms_px"] < 3 * data["fit_quality"]["noise_px"]
