@@ -3,8 +3,10 @@
 Synthetic photos of stacks whose sheets are rasterised from the mask PDF itself
 (:func:`calibration.printed.rasterise_mask_pdf`: labels, orientation mark, scale bar, corner
 crosses and caption included) against photos of the same stacks drawn with the markers and
-masks only, with the same camera noise. Per photo: markers lost (found without the printed
-labels, not with them) and how far the printed content moves the others (worst corner, px); per
+masks only, with the same camera noise. Per photo, for the markers no other sheet's mask or
+markers cover (*clear*) and the others (*covered*, :func:`calibration.occlusion.occluded_markers`
+from the true pose): markers lost (found without the printed labels, not with them) and how
+far the printed content moves the clear ones (worst corner, px); per
 stack: what ``check_alignment`` reports for an aligned stack (each photo alone and all
 together) and how well it recovers known misalignments.
 
@@ -26,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from calibration.alignment import check_alignment, detect_in_photo  # noqa: E402
 from calibration.geometry import Misalignment  # noqa: E402
+from calibration.occlusion import occluded_markers, occlusion_margin_mm  # noqa: E402
 from calibration.printed import rasterise_mask_pdf  # noqa: E402
 from calibration.stack_layout import load_layout  # noqa: E402
 from calibration.synthetic import (  # noqa: E402
@@ -79,10 +82,11 @@ def run_stack(root, name, size, thickness, stack, dist, views, ppm, seed):
     total = sum(len(s.markers) for s in layout.sheets)
     print(f"\n## {name}: {total} markers, block "
           f"{printed.sheets[0].image.shape[1] / ppm:.0f} x {printed.sheets[0].image.shape[0] / ppm:.0f} mm")
-    print("| view | markers only: found | as printed: found / lost | shift by the printed content: "
-          "worst px / markers > 0.25 px |")
+    print("| view | markers only: found (clear + covered) | as printed: lost clear / lost "
+          "covered | clear markers moved by the printed content: worst px / > 0.25 px |")
     print("|---|---|---|---|")
     aligned, plain = [], []
+    known = set(layout.owner_of())
     for view, pose in zip(views, poses):
         seed_k = int(rng.integers(1 << 30))
         bare_img = stack_photo(layout, masks, cam, pose, None, np.random.default_rng(seed_k))
@@ -91,12 +95,14 @@ def run_stack(root, name, size, thickness, stack, dist, views, ppm, seed):
         real_img = stack_photo(layout, printed, cam, pose, None, np.random.default_rng(seed_k))
         aligned.append((f"{view}", real_img))
         real = detect_in_photo(real_img)
-        known = set(layout.owner_of())
-        eb, er = set(bare) & known, set(real) & known
-        lost = sorted(eb - er)
-        shift = [float(np.max(np.hypot(*(real[i] - bare[i]).T))) for i in eb & er]
-        print(f"| {view} | {len(eb)} | {len(er)} / {len(lost)} | {max(shift):.2f} / "
-              f"{sum(v > 0.25 for v in shift)} |")
+        # covered: another sheet's mask or markers lie across the marker's lines of sight
+        covered = {mid for _, mid in occluded_markers(pose.centre_stack(), layout, None,
+                                                      occlusion_margin_mm(layout))}
+        eb = set(bare) & known
+        clear, hidden = eb - covered, eb & covered
+        shift = [float(np.max(np.hypot(*(real[i] - bare[i]).T))) for i in clear & set(real)]
+        print(f"| {view} | {len(eb)} ({len(clear)} + {len(hidden)}) | {len(clear - set(real))} / "
+              f"{len(hidden - set(real))} | {max(shift):.2f} / {sum(v > 0.25 for v in shift)} |")
     for what, photos in (("markers only", plain), ("as printed", aligned)):
         worst = [offsets(check_alignment([photo], cam, layout), {})[0] for photo in photos]
         joint = check_alignment(photos, cam, layout)
