@@ -231,8 +231,10 @@ def test_aligned_stack_through_glass_reports_no_misalignment(glass):
         report = check_alignment(photos, glass.camera, glass.layout)
         errs = _errors(report, {})
         assert sorted(errs) == [1, 2, 3]
+        # one photo: 0.003 / 0.0055 mm; both together 0.0034 mm (issue 13: <= 0.005 mm)
+        limit = 0.005 if len(photos) > 1 else 0.01
         for e in errs.values():
-            assert abs(e[0]) <= 0.01 and abs(e[1]) <= 0.01, (photos[0][0], e)
+            assert abs(e[0]) <= limit and abs(e[1]) <= limit, (photos[0][0], e)
             assert abs(e[2]) <= 0.02 and abs(100 * e[3]) <= 0.02, (photos[0][0], e)
         assert all(s.status in ("ok", "reference") for s in report.sheets)
         assert report.to_dict()["refraction"] is True
