@@ -92,6 +92,9 @@ def test_three_viewpoints_recover_misalignment(stack):
     # the detector's corner bias is modelled: the corners fit to about their noise
     assert report.fit.rms_px < 0.2 and report.quality.ok and not report.warnings
     assert abs(np.mean(report.fit.corner_bias_px)) > 0.2  # blurred corners: ~0.45 px
+    # printed 0.3 % too large, seen from 28° apart: a scale error, no doubt about the stack
+    assert not any("scale error seen from one viewpoint" in n for n in report.notes)
+    assert "printed 0.30 % too small" in {s.sheet: s for s in report.sheets}[2].advice
     assert len(report.fit.photos) == 3
     # every sheet out of tolerance (offsets up to 0.5 mm): corrections in plain words
     by = {s.sheet: s for s in report.sheets}

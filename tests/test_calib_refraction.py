@@ -271,7 +271,11 @@ def test_the_air_model_mistakes_the_glass_for_parallax(glass):
         assert max(abs(e[0]) for e in modelled.values()) <= 0.01
     # straight on, the glass makes the layers look closer to the reference than their depths:
     # the air model reads that as a scale error, k · 4 mm · (1 - 1/n) over the distance
-    frontal = _errors(check_alignment([glass.aligned[0]], glass.camera, glass.air), {})
+    one_view = check_alignment([glass.aligned[0]], glass.camera, glass.air)
+    frontal = _errors(one_view, {})
+    # from one viewpoint this cannot be told from a real scale error: the check says so
+    assert one_view.quality.ok and any("a scale error seen from one viewpoint can also be a "
+                                       "wrong stack" in n for n in one_view.notes)
     for sheet in (1, 2, 3):
         expected = -sheet * 4.0 * (1.0 - 1.0 / N_GLASS) / 300.0
         assert frontal[sheet][3] == pytest.approx(expected, rel=0.1), frontal
