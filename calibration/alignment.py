@@ -31,6 +31,7 @@ from calibration.camera import CameraModel
 from calibration.errors import FiducialError
 from calibration.geometry import Misalignment
 from calibration.markers import detect_markers
+from calibration.occlusion import sight_angles_deg
 from calibration.photo import decode
 from calibration.stack_layout import StackLayout
 from optimize.stack import Slab, Stack
@@ -355,6 +356,7 @@ def check_alignment(
                 "mis-detected")
         notes.append(f"{lo.photo}: marker {lo.marker} of {layout.sheet(lo.sheet).name} left out "
                      f"({what}: {lo.detail})")
+    notes.extend(keep_out_notes(layout, fit))
     per_photo: list[JointFit | None] = []
     for o in observations:
         single = None
@@ -409,6 +411,26 @@ def check_alignment(
     return AlignmentReport(ref, tuple(sheets), fit, tuple(per_photo), tuple(observations),
                            tuple(n for n, _ in photos), tuple(notes), tol, camera,
                            tuple(detections), layout.stack, quality)
+
+
+def keep_out_notes(layout: StackLayout, fit: JointFit) -> list[str]:
+    """Notes on photos that see markers beyond the angle up to which the print keeps its labels,
+    crosses and scale bar clear of them (the sidecar's ``keep_out``), or on a sidecar without
+    one."""
+    if layout.keep_out_deg is None:
+        return [f"{layout.source} records no marker keep-out zones (a PDF written before "
+                "`layered3d pdf` kept its labels clear of the other layers' markers): labels "
+                "and crosses may cross markers in the photos; the markers they bias are left "
+                "out as outliers. Reprint for the best accuracy"]
+    out = []
+    for name, pose in zip(fit.photos, fit.poses):
+        steepest = max(sight_angles_deg(pose.centre_stack(), layout).values())
+        if steepest > layout.keep_out_deg + 0.5:
+            out.append(f"{name}: lines of sight up to {steepest:.0f}° from the normal, beyond "
+                       f"the {layout.keep_out_deg:g}° up to which the print keeps its labels "
+                       "clear of the markers; labels may cross markers (those they bias are "
+                       "left out as outliers)")
+    return out
 
 
 def _viewpoint_spread_deg(fit: JointFit, layout: StackLayout) -> float:

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from calibration.alignment import Tolerance, check_alignment, plain_words
+from calibration.alignment import Tolerance, check_alignment, keep_out_notes, plain_words
 from calibration.alignment_fit import assign_markers, fit_misalignments, fit_once
 from calibration.camera import CameraModel, pinhole
 from calibration.compare import compare_with_simulation, register_markers, simulated_view, ssim
@@ -128,6 +128,14 @@ def test_aligned_stack_seen_obliquely_reports_no_misalignment(stack):
     for e in errs.values():
         assert np.hypot(e[0], e[1]) <= 0.01  # measured 0.004 mm
     assert all(s.status in ("ok", "reference") for s in report.sheets)
+    # lines of sight up to 29.6°: within the 30° the print keeps clear, so no note on that
+    assert stack.layout.keep_out_deg == 30.0 and not any("beyond the" in n for n in report.notes)
+    assert keep_out_notes(replace(stack.layout, keep_out_deg=20.0), report.fit) == [
+        "oblique.png: lines of sight up to 30° from the normal, beyond the 20° up to which the "
+        "print keeps its labels clear of the markers; labels may cross markers (those they bias "
+        "are left out as outliers)"]
+    assert "records no marker keep-out zones" in keep_out_notes(
+        replace(stack.layout, keep_out_deg=None), report.fit)[0]
     # the parallax a model without depths would mistake for misalignment is large
     flat = StackLayout(tuple(replace(s, z_mm=0.0) for s in stack.layout.sheets),
                        stack.layout.layer_size_mm, stack.layout.marker_size_mm, "flat")
