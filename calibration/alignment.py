@@ -90,7 +90,7 @@ class FitQuality:
         RMS corner residual of the joint fit (px).
     noise_px
         Detection noise: the RMS corner residual of the reference sheet fitted alone (its pose
-        only) in each photo, median over the photos (px).
+        and the detector's corner bias) in each photo, median over the photos (px).
     limit_px
         ``BAD_FIT_RATIO × max(noise_px, NOISE_FLOOR_PX)``: above it the fit is not trusted.
     sheet_rms_px
@@ -99,6 +99,9 @@ class FitQuality:
         ``None`` for a good fit; else what is wrong and its likely causes, in words.
     alternative
         When the fit is bad: the stack tried instead (description) and its RMS, if tried.
+    unreliable
+        The sheets whose results are not trusted: every fitted sheet when the whole fit is bad,
+        else those whose own corners miss by more than ``limit_px`` (a bent or lifted sheet).
     """
 
     rms_px: float
@@ -107,6 +110,7 @@ class FitQuality:
     sheet_rms_px: dict[int, float]
     warning: str | None = None
     alternative: tuple[str, float] | None = None
+    unreliable: tuple[int, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -118,7 +122,7 @@ class FitQuality:
         return {"ok": self.ok, "rms_px": _r(self.rms_px), "noise_px": _r(self.noise_px),
                 "limit_px": _r(self.limit_px),
                 "sheet_rms_px": {str(k): _r(v) for k, v in self.sheet_rms_px.items()},
-                "warning": self.warning,
+                "warning": self.warning, "unreliable_sheets": list(self.unreliable),
                 "alternative": None if self.alternative is None else
                 {"stack": self.alternative[0], "rms_px": _r(self.alternative[1])}}
 
@@ -351,6 +355,9 @@ def check_alignment(
     fit_sheets = [s for s, n in distinct.items() if s != ref and n >= MIN_MARKERS]
     say(f"fitting {len(fit_sheets)} sheets over {len(used)} photos")
     fit = fit_misalignments(camera, layout, used, ref, fit_sheets)
+    say("checking how well the stack model fits")
+    quality, fit, first = assess_fit(camera, layout, used, ref, fit_sheets, fit)
+    measured = [s for s in fit_sheets if s in fit.misalignment]  # a sheet may be set aside
     for lo in fit.left_out:
         what = ("occluded" if lo.reason == "occluded" else "an outlier, partly covered or "
                 "mis-detected")
@@ -362,12 +369,10 @@ def check_alignment(
         single = None
         if o in used and len(used) > 1:  # each photo alone, without what the joint fit left out
             kept = without_left_out(o, fit.left_out)
-            own = [s for s in fit_sheets if kept.count(s) >= MIN_MARKERS]
+            own = [s for s in measured if kept.count(s) >= MIN_MARKERS]
             if kept.count(ref) >= MIN_MARKERS:
                 single = fit_once(camera, layout, [kept], ref, own)
         per_photo.append(single)
-    say("checking how well the stack model fits")
-    quality = assess_fit(camera, layout, used, ref, fit_sheets, fit)
     sheets = []
     for s in layout.sheets:
         total = len(s.markers)
@@ -377,6 +382,16 @@ def check_alignment(
                                       Misalignment(), None, found, total,
                                       f"{s.name}: reference (the others are measured against "
                                       "it)"))
+            continue
+        if s.sheet in quality.unreliable:
+            m, sd = first.misalignment[s.sheet], first.sigma[s.sheet]
+            rms = quality.sheet_rms_px.get(s.sheet, quality.rms_px)
+            sheets.append(SheetResult(
+                s.sheet, s.name, "unreliable", m, sd, None, found, total,
+                f"{s.name}: not measured reliably: the model does not fit its markers (corner "
+                f"rms {rms:.2f} px against {quality.noise_px:.2f} px of detection noise; see "
+                "the warning), so its offset, rotation and scale are not reported as "
+                "corrections"))
             continue
         if s.sheet not in fit.misalignment:
             sheets.append(SheetResult(
@@ -391,22 +406,14 @@ def check_alignment(
         if len(singles) >= 2:
             spread = Misalignment.from_vector(np.std([v.vector() for v in singles], axis=0,
                                                      ddof=1))
-        if not quality.ok:
-            sheets.append(SheetResult(
-                s.sheet, s.name, "unreliable", m, sd, spread, found, total,
-                f"{s.name}: not measured reliably: the stack model does not fit the photos "
-                f"(corner rms {quality.rms_px:.2f} px against {quality.noise_px:.2f} px of "
-                "detection noise; see the warning), so its offset, rotation and scale are not "
-                "reported as corrections"))
-            continue
         ok = within(m, tol)
         sheets.append(SheetResult(s.sheet, s.name, "ok" if ok else "out of tolerance", m, sd,
                                   spread, found, total, plain_words(s.name, m, tol, sd)))
-    if quality.ok and any(s.status == "out of tolerance" and s.misalignment is not None
+    if not quality.unreliable and any(s.status == "out of tolerance" and s.misalignment is not None
                           and abs(100 * s.misalignment.scale) >= tol.scale_pct
                           for s in sheets) and _viewpoint_spread_deg(fit, layout) < 10.0:
         notes.append("a scale error seen from one viewpoint can also be a wrong stack (spacer "
-                     "index or thickness, layer depths): add photos from 15–25° to the side "
+                     "index or thickness, layer depths): add photos from 15–20° to the side "
                      "to tell them apart")
     return AlignmentReport(ref, tuple(sheets), fit, tuple(per_photo), tuple(observations),
                            tuple(n for n, _ in photos), tuple(notes), tol, camera,
@@ -466,54 +473,101 @@ def _swapped_gaps(layout: StackLayout) -> StackLayout | None:
 
 def assess_fit(camera: CameraModel, layout: StackLayout,
                observations: Sequence[PhotoObservation], reference: int,
-               sheets: Sequence[int], fit: JointFit) -> FitQuality:
+               sheets: Sequence[int], fit: JointFit) -> tuple[FitQuality, JointFit, JointFit]:
     """Compare the joint fit's corner residual with the detection noise; name likely causes.
 
     The noise is the RMS corner residual of the reference sheet fitted alone (its pose and the
     detector's corner bias, without the markers the joint fit left out) in each photo, median
     over the photos. A joint fit whose RMS exceeds :data:`BAD_FIT_RATIO` times that (at
-    least :data:`NOISE_FLOOR_PX`) means the model of the stack does not describe the photos;
-    the spacers are then tried in the other medium (glass for air, air for glass) to say
-    whether a wrong stack is the likely cause.
+    least :data:`NOISE_FLOOR_PX`) does not describe the photos. Then, in turn:
+
+    * the spacers are tried in the other medium (glass for air, air for glass): when that fits,
+      the assumed stack is the likely cause and every sheet is unreliable;
+    * the sheet with the largest residual is set aside: when the others then fit, that sheet
+      (bent, lifted, not at its depth) is the one unreliable, and the refit measures the rest;
+    * else every sheet is unreliable and the causes are listed.
+
+    A fit that is good overall can still hold a sheet whose own residual exceeds the limit:
+    that sheet alone is unreliable.
+
+    Returns
+    -------
+    quality, fit, first
+        The verdict, the fit to report the trusted sheets from (``first`` or the refit without
+        the sheet set aside) and ``first``, the fit given.
     """
+    first = fit
     # the reference alone (poses and corner biases), without the markers the fit left out
     kept = [PhotoObservation(o.name, {reference: without_left_out(o, fit.left_out)
                                       .by_sheet.get(reference, {})}) for o in observations]
     try:
         own = fit_once(camera, layout, kept, reference, [])
-        noise = float(np.median([v for v in own.photo_rms_px]))
+        noise = float(np.median(own.photo_rms_px))
     except (FiducialError, ValueError, np.linalg.LinAlgError):
         noise = NOISE_FLOOR_PX
     limit = BAD_FIT_RATIO * max(noise, NOISE_FLOOR_PX)
-    if fit.rms_px <= limit or not sheets:
-        return FitQuality(fit.rms_px, noise, limit, dict(fit.sheet_rms_px))
     names = {s.sheet: s.name for s in layout.sheets}
+
+    def one_sheet(bad: list[int], fit: JointFit) -> FitQuality:
+        detail = ", ".join(f"{names[s]} {first.sheet_rms_px[s]:.2f} px" for s in bad)
+        warning = (f"the corners of {detail} miss the fit (the others: {fit.rms_px:.2f} px rms, "
+                   f"detection noise {noise:.2f} px, limit {limit:.2f} px): "
+                   f"{'that sheet is' if len(bad) == 1 else 'those sheets are'} probably not "
+                   "flat (bent or lifted off the spacer), not at the depth the result gives, or "
+                   "its markers are damaged; its numbers are not reported as corrections")
+        rms = {**fit.sheet_rms_px, **{s: first.sheet_rms_px[s] for s in bad}}
+        return FitQuality(fit.rms_px, noise, limit, rms, warning, None, tuple(bad))
+
+    def set_aside(bad: list[int]) -> JointFit | None:
+        """The fit without ``bad``, if the rest then fits to the limit."""
+        rest = [s for s in sheets if s not in bad]
+        try:
+            without = fit_misalignments(camera, layout, observations, reference, rest)
+        except (FiducialError, ValueError, np.linalg.LinAlgError):
+            return None
+        ok = without.rms_px <= limit and not any(without.sheet_rms_px.get(s, 0.0) > limit
+                                                 for s in rest)
+        return without if ok else None
+
     bad = [s for s in sheets if fit.sheet_rms_px.get(s, 0.0) > limit]
-    causes = []
-    alternative = None
+    if fit.rms_px <= limit or not sheets:
+        if not bad:
+            return FitQuality(fit.rms_px, noise, limit, dict(fit.sheet_rms_px)), fit, first
+        without = set_aside(bad)  # the others measured without the sheet that pulls them
+        return one_sheet(bad, without or fit), without or fit, first
     swapped = _swapped_gaps(layout)
+    alternative = None
     if swapped is not None:
         try:
             alt = fit_misalignments(camera, swapped, observations, reference, sheets)
-            alternative = (_describe_gaps(swapped.stack), alt.rms_px)
         except (FiducialError, ValueError, np.linalg.LinAlgError):
             alt = None
-        if alt is not None and alt.rms_px <= limit and alt.rms_px < 0.5 * fit.rms_px:
-            causes.append(f"the stack: the photos fit {_describe_gaps(swapped.stack)} to "
-                          f"{alt.rms_px:.2f} px (assumed: {_describe_gaps(layout.stack)}); "
-                          "check --spacer-index / --stack / --spacer-mm against the build")
-    if not causes:
-        causes.append(f"the stack: air vs glass, the spacers' index or thickness (assumed: "
-                      f"{_describe_gaps(layout.stack)})")
-    causes.append("the camera intrinsics (calibrated for another camera, zoom, focus or image "
-                  "size, or only approximate from EXIF)")
-    if bad and len(bad) < len(sheets):
-        causes.append(", ".join(names[s] for s in bad) + " not flat (bent or lifted) or not at "
-                      "its depth")
-    else:
-        causes.append("a sheet bent or lifted off its spacer")
-    warning = (f"the stack model does not fit the photos: corner rms {fit.rms_px:.2f} px against "
-               f"{noise:.2f} px of detection noise (limit {limit:.2f} px), so the offsets, "
-               "rotations and scale errors it gives are not trustworthy. Likely causes: "
-               + "; ".join(causes))
-    return FitQuality(fit.rms_px, noise, limit, dict(fit.sheet_rms_px), warning, alternative)
+        if alt is not None:
+            alternative = (_describe_gaps(swapped.stack), alt.rms_px)
+            if alt.rms_px <= limit and alt.rms_px < 0.5 * fit.rms_px:
+                warning = _bad_stack_warning(fit, noise, limit, [
+                    f"the stack: the photos fit {_describe_gaps(swapped.stack)} to "
+                    f"{alt.rms_px:.2f} px (assumed: {_describe_gaps(layout.stack)}); check "
+                    "--spacer-index / --stack / --spacer-mm against the build"])
+                return (FitQuality(fit.rms_px, noise, limit, dict(fit.sheet_rms_px), warning,
+                                   alternative, tuple(sheets)), fit, first)
+    if len(sheets) >= 2:
+        worst = max(sheets, key=lambda s: fit.sheet_rms_px.get(s, 0.0))
+        without = set_aside([worst])
+        if without is not None:
+            return one_sheet([worst], without), without, first
+    warning = _bad_stack_warning(fit, noise, limit, [
+        f"the stack: air vs glass, the spacers' index or thickness (assumed: "
+        f"{_describe_gaps(layout.stack)})",
+        "the camera intrinsics (calibrated for another camera, zoom, focus or image size, or "
+        "only approximate from EXIF)",
+        "a sheet bent or lifted off its spacer"])
+    return (FitQuality(fit.rms_px, noise, limit, dict(fit.sheet_rms_px), warning, alternative,
+                       tuple(sheets)), fit, first)
+
+
+def _bad_stack_warning(fit: JointFit, noise: float, limit: float, causes: list[str]) -> str:
+    return (f"the stack model does not fit the photos: corner rms {fit.rms_px:.2f} px against "
+            f"{noise:.2f} px of detection noise (limit {limit:.2f} px), so the offsets, "
+            "rotations and scale errors it gives are not trustworthy. Likely causes: "
+            + "; ".join(causes))

@@ -232,6 +232,25 @@ def test_outliers_and_occluded_markers_are_left_out_and_reported(stack):
     assert any("left out (occluded: behind layer" in n for n in report.notes)
 
 
+def test_a_sheet_off_its_depth_is_flagged_alone(stack):
+    """Layer 3 lifted 3 mm off its spacer: its parallax no longer fits the three viewpoints. The
+    other sheets are still measured; layer 3 is reported unreliable with the likely causes."""
+    lifted = replace(stack.layout, sheets=tuple(
+        replace(s, z_mm=s.z_mm + 3.0) if s.sheet == 2 else s for s in stack.layout.sheets))
+    photos = [(f"lifted{k}.png", stack_photo(lifted, stack.printed, stack.camera, p, TRUE,
+                                             stack.rng))
+              for k, p in enumerate(stack.poses)]
+    report = check_alignment(photos, stack.camera, stack.layout)
+    q = report.quality
+    assert q.unreliable == (2,) and q.sheet_rms_px[2] > q.limit_px > 4 * q.sheet_rms_px[1]
+    assert report.warnings[0].startswith("the corners of layer 3 ")
+    assert "not flat (bent or lifted off the spacer), not at the depth" in report.warnings[0]
+    by = {s.sheet: s for s in report.sheets}
+    assert by[2].status == "unreliable" and "move" not in by[2].advice
+    _assert_acceptance({s: by[s].misalignment.vector() - TRUE[s].vector() for s in (1, 3)},
+                       0.015, 0.015, 0.05)
+
+
 def test_occluded_layer_gives_partial_results(stack):
     photo = stack_photo(stack.layout, stack.printed, stack.camera, stack.poses[0], TRUE,
                         stack.rng, occlude_sheets=(2,))

@@ -364,7 +364,7 @@ def test_check_alignment_warns_when_the_assumed_stack_does_not_fit(glass, capsys
     assert re.search(r"corner rms 1\.[5-9]\d px against 0\.\d\d px of detection noise", first)
     assert "the photos fit spacers of index 1.52 to 0.0" in first and "--spacer-index" in first
     assert "too small" not in text and "too large" not in text and "move " not in text
-    assert text.count("not reported (the fit does not describe the photos") == 3  # 3 sheets
+    assert text.count("not reported (the model does not fit its markers") == 3  # 3 sheets
     data = json.loads((root / "wrong" / "alignment.json").read_text())
     assert data["fit_quality"]["ok"] is False and data["warnings"] == [first[len("warning: "):]]
     assert data["fit_quality"]["alternative"]["stack"] == "spacers of index 1.52"

@@ -229,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
           f"{report.fit.rms_px:.2f} px{noise}, {len(report.fit.left_out)} marker(s) left out:")
     for s in report.sheets:
         if s.misalignment is not None and s.status == "unreliable":
-            print(f"  {s.name}: not reported (the fit does not describe the photos; see the "
+            print(f"  {s.name}: not reported (the model does not fit its markers; see the "
                   "warning)")
         elif s.misalignment is not None and s.status != "reference":
             m, sd = s.misalignment, s.sigma
@@ -246,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
     for n in report.notes:
         print(f"note: {n}")
     if report.warnings:  # a reminder after the numbers
-        print("warning: the stack model does not fit the photos; no correction above is "
-              "trustworthy (see the first warning)")
+        print("warning: the layers marked unreliable above get no correction (see the first "
+              "warning)")
     print(f"wrote {out / 'alignment.json'}")
     return 0
