@@ -176,26 +176,34 @@ def rasterise_mask_pdf(pdf_path: str | os.PathLike[str],
         raise CalibrationError(f"px_per_mm must be a finite number > 0, got {px_per_mm!r}")
     if not pdf.is_file():
         raise CalibrationError(f"{pdf}: no such PDF")
-    channels = int(meta.get("channels", 1))
-    curves = profile.curves_for(channels)
+    where = str(sidecar) if isinstance(sidecar, str | os.PathLike) else "the sidecar"
+    try:
+        channels = int(meta.get("channels", 1))
+        h_mm, w_mm = (float(v) for v in meta["layer_size_mm"])
+        blocks = [(int(s["sheet"]), int(s["layer"]), int(s["page"]),
+                   [float(v) for v in s["block_mm"]], [float(v) for v in s["mask_page_mm"]],
+                   bool(s.get("mirrored", False))) for s in meta["sheets"]]
+        curves = profile.curves_for(channels)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CalibrationError(f"{where}: not a mask PDF sidecar with sheets, blocks and layer "
+                               f"size ({exc!r})") from None
     ink = float(np.max([c.transmittance_for(np.array(0.0)) for c in curves]))
-    h_mm, w_mm = (float(v) for v in meta["layer_size_mm"])
     sheets = []
     with tempfile.TemporaryDirectory(prefix="layered3d-raster-") as tmpdir:
-        for s in meta["sheets"]:
-            bx, by, bw, bh = (float(v) for v in s["block_mm"])
-            mx, my, _, _ = (float(v) for v in s["mask_page_mm"])
+        for sheet, layer, page, block, mask_page, mirrored in blocks:
+            bx, by, bw, bh = block
+            mx, my, _, _ = mask_page
             x0, y0 = int(np.floor(bx * k)), int(np.floor(by * k))
             x1, y1 = int(np.ceil((bx + bw) * k)), int(np.ceil((by + bh) * k))
             if max(x1 - x0, y1 - y0) > MAX_SIDE_PX:
                 raise CalibrationError(f"px_per_mm {k:g} makes a {x1 - x0} x {y1 - y0} px "
-                                       f"texture of sheet {s['sheet']} (limit {MAX_SIDE_PX})")
-            raw = _render_crop(pdf, int(s["page"]), 25.4 * k, x0, y0, x1 - x0, y1 - y0,
-                               channels == 3, Path(tmpdir))
+                                       f"texture of sheet {sheet} (limit {MAX_SIDE_PX})")
+            raw = _render_crop(pdf, page, 25.4 * k, x0, y0, x1 - x0, y1 - y0, channels == 3,
+                               Path(tmpdir))
             v = raw.astype(np.float32) / 255.0
             if v.ndim == 2:
                 v = v[..., None]
-            if s.get("mirrored", False):
+            if mirrored:
                 v = v[:, ::-1]
                 ox = mx + w_mm - x1 / k
             else:
@@ -211,7 +219,7 @@ def rasterise_mask_pdf(pdf_path: str | os.PathLike[str],
                 sl = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
                 for c, curve in enumerate(curves):
                     t[(*sl, c)] = curve.transmittance_for(v[(*sl, c)].astype(np.float64))
-            sheets.append(PrintedSheet(int(s["sheet"]), int(s["layer"]),
-                                       np.ascontiguousarray(t, np.float32), (ox, oy)))
+            sheets.append(PrintedSheet(sheet, layer, np.ascontiguousarray(t, np.float32),
+                                       (ox, oy)))
     return PrintedStack(tuple(sheets), k, str(pdf))
 
