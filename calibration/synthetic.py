@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -16,6 +17,7 @@ import numpy as np
 
 from calibration.camera import CameraModel, pinhole
 from calibration.geometry import Misalignment, Pose
+from calibration.printed import PrintedStack, rasterise_mask_pdf
 from calibration.render import (
     PlaneTexture,
     add_marker_coverage,
@@ -24,7 +26,10 @@ from calibration.render import (
     stack_textures,
     texture_resolution,
 )
-from calibration.stack_layout import StackLayout
+from calibration.stack_layout import StackLayout, load_layout
+from fab.mask_pdf import write_mask_pdf
+from fab.profile import load_profile
+from fab.result_dir import load_result
 from optimize.display import Display
 from optimize.lightfield import PerspectiveGeometry
 from optimize.resultdir import write_layers, write_result_json
@@ -64,6 +69,38 @@ def write_stack_result(directory: str | os.PathLike[str], masks: np.ndarray,
     return d
 
 
+@dataclass(frozen=True)
+class PrintedStackFiles:
+    """A synthetic stack as printed: result folder, mask PDF, sidecar, layout and rasters."""
+
+    result: Path
+    pdf: Path
+    sidecar: Path
+    layout: StackLayout
+    printed: PrintedStack
+
+
+def write_printed_stack(directory: str | os.PathLike[str], masks: np.ndarray,
+                        layer_size_mm: tuple[float, float], thickness_mm: float, *,
+                        stack: Stack | None = None, profile: str = "generic-inkjet",
+                        sheet: str = "A3", px_per_mm: float = 20.0) -> PrintedStackFiles:
+    """Write a result folder for ``masks``, its mask PDF and sidecar (``layered3d pdf``'s
+    :func:`fab.mask_pdf.write_mask_pdf`), and rasterise every sheet as printed
+    (:func:`calibration.printed.rasterise_mask_pdf`) for :func:`stack_photo`.
+
+    ``px_per_mm`` should be about the photos' (supersampled) resolution on the stack
+    (:func:`calibration.render.texture_resolution`); 20 suits 2600 px focal length at 300 mm.
+    """
+    d = Path(directory)
+    result = write_stack_result(d / "result", masks, layer_size_mm, thickness_mm, stack=stack)
+    prof = load_profile(profile)
+    pdf = result / "masks.pdf"
+    write_mask_pdf(load_result(result), prof, pdf, sheet=sheet)
+    sidecar = result / "masks.fiducials.json"
+    return PrintedStackFiles(result, pdf, sidecar, load_layout(sidecar),
+                             rasterise_mask_pdf(pdf, sidecar, px_per_mm, prof))
+
+
 def synthetic_camera(width: int = 1280, height: int = 960, focal_px: float = 2600.0) -> CameraModel:
     """A distortion-free camera for synthetic photos."""
     return pinhole(focal_px, (width, height), source="synthetic camera")
@@ -83,7 +120,8 @@ def orbit_poses(layout: StackLayout, distance_mm: float,
     return poses
 
 
-def stack_photo(layout: StackLayout, masks: np.ndarray | None, camera: CameraModel, pose: Pose,
+def stack_photo(layout: StackLayout, masks: np.ndarray | PrintedStack | None,
+                camera: CameraModel, pose: Pose,
                 misalignments: dict[int, Misalignment] | None, rng: np.random.Generator,
                 *, supersample: int = 2, occlude_sheets: Sequence[int] = (),
                 **effects: float | str) -> np.ndarray:
@@ -91,22 +129,29 @@ def stack_photo(layout: StackLayout, masks: np.ndarray | None, camera: CameraMod
 
     Parameters
     ----------
+    masks
+        The sheets: a :class:`~calibration.printed.PrintedStack` (every sheet as printed,
+        rasterised from the mask PDF: labels, crosses and scale bar included), or the layers'
+        transmittances ``(N, H, W, C)`` drawn with the sidecar's markers only, or ``None``
+        (clear masks, markers only).
     occlude_sheets
         Sheets whose markers are covered (rendered without markers): a layer that cannot be
         found.
+    effects
+        Passed to :func:`calibration.render.camera_effects` (``blur_px``, ``noise``, ...).
 
     The photo is rendered through the layout's stack (:attr:`StackLayout.refraction`): with
     glass spacers every pixel's ray is refracted on its way to each sheet.
-    effects
-        Passed to :func:`calibration.render.camera_effects` (``blur_px``, ``noise``, ...).
     """
-    ppm = texture_resolution(camera, pose, supersample, tuple(layout.mask_centre_mm))
-    planes = stack_textures(layout, masks, ppm, misalignments)
-    if occlude_sheets:
-        from dataclasses import replace
-
-        bare = replace(layout, sheets=tuple(replace(s, markers={}) if s.sheet in occlude_sheets
-                                            else s for s in layout.sheets))
+    if isinstance(masks, PrintedStack):
+        planes = masks.textures(layout, misalignments, tuple(occlude_sheets))
+    else:
+        ppm = texture_resolution(camera, pose, supersample, tuple(layout.mask_centre_mm))
+        bare = layout
+        if occlude_sheets:
+            bare = replace(layout, sheets=tuple(replace(s, markers={})
+                                                if s.sheet in occlude_sheets else s
+                                                for s in layout.sheets))
         planes = stack_textures(bare, masks, ppm, misalignments)
     linear = render_view(camera, pose, planes, supersample=supersample,
                          refraction=layout.refraction)
