@@ -33,9 +33,9 @@ sys.path.insert(0, str(ROOT))
 from bench.bench_core import machine  # noqa: E402
 from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, simulate_as_printed  # noqa: E402
 from optimize.metrics import psnr  # noqa: E402
+from optimize.model_choice import measure_model_effects  # noqa: E402
 from optimize.problem import prepare_problem  # noqa: E402
 from optimize.projector import make_projector  # noqa: E402
-from optimize.refraction_choice import measure_refraction_effect  # noqa: E402
 from optimize.scenes import displayable_scene, sample_scene  # noqa: E402
 from optimize.solvers.base import StopRules  # noqa: E402
 from optimize.solvers.registry import run_solver  # noqa: E402
@@ -94,8 +94,9 @@ def glass(size: int, iterations: int) -> dict:
         p, _ = _printed(d, r.transmittance, lf, DEFAULT_VIEW_SAMPLES)
         out["models"][name] = {"model_psnr_db": round(r.final.psnr_db, 2),
                                "psnr_as_printed_db": round(p, 2), "seconds": round(secs, 1)}
-    e = measure_refraction_effect(lf.geometry, d, lf.views, lf.resolution, lf.data)
-    out["refraction_rule"] = e.to_dict()
+    e = measure_model_effects(lf.geometry, d, lf.views, lf.resolution, lf.data,
+                              print_model=PrintModel(DEFAULT_VIEW_SAMPLES))
+    out["model_probe"] = e.to_dict()
     return out
 
 

@@ -197,7 +197,7 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
     g.add_argument("--transmittance-method", choices=("fista", "lbfgsb"),
                    help="transmittance: Gauss–Newton-preconditioned FISTA (default) or scipy "
                         "L-BFGS-B")
-    g.add_argument("--interp", choices=("nearest", "bilinear"), default="bilinear",
+    g.add_argument("--interp", choices=("nearest", "bilinear"),
                    help="ray–layer interpolation (default bilinear)")
     g.add_argument("--projector", choices=PROJECTOR_KINDS, default="matrix-free",
                    help="projector implementation: matrix-free (default; 1-D row kernels when the "
@@ -209,12 +209,19 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
                         "paraxial (each slab an "
                         "air gap of d/n; as fast as air), or auto (default: exact where the "
                         "plan finds the paraxial error above 0.25 layer px)")
-    g.add_argument("--ray-samples", type=positive_int, default=1, metavar="K",
+    g.add_argument("--print-model", choices=("auto", "on", "off"),
+                   help="solve with the as-printed model itself (on: nearest weights on the "
+                        "printed squares, --view-samples² rays per view pixel averaged, exact "
+                        "refraction; ~2K² passes per iteration), with the model of --interp/"
+                        "--ray-samples/--refraction (off), or let a short probe decide where its "
+                        "difference would show (auto, the default unless --interp or "
+                        "--ray-samples is given)")
+    g.add_argument("--ray-samples", type=positive_int, metavar="K",
                    help="solve with K×K rays per view pixel whose transmittances are averaged, as "
                         "a camera pixel averages them (default 1: one ray through the pixel "
                         "centre); with --interp nearest --refraction exact and K = --view-samples "
-                        "the solver's model is the as-printed model itself; costs ~2K² passes "
-                        "per iteration")
+                        "the solver's model is the as-printed model itself (--print-model on); "
+                        "costs ~2K² passes per iteration")
     g.add_argument("--view-samples", type=positive_int, default=DEFAULT_VIEW_SAMPLES, metavar="K",
                    help="rays per view pixel and axis of the as-printed simulation that the views, "
                         "error maps and psnr_as_printed_db come from (default "
@@ -496,6 +503,15 @@ def load_input(args: argparse.Namespace, printer: PrinterProfile | None = None
 SOLVER_OPTION_FLAGS = {"subsets": ("os-sart", "subsets"), "ordering": ("os-sart", "ordering"),
                        "warm_start": ("transmittance", "warm_start"),
                        "transmittance_method": ("transmittance", "method")}
+
+
+def print_model_choice(args: argparse.Namespace) -> str:
+    """``--print-model``, defaulting to ``auto`` unless the solver's model was given
+    (``--interp``/``--ray-samples``: then ``off``, the model asked for)."""
+    if getattr(args, "print_model", None):
+        return args.print_model
+    given = getattr(args, "interp", None) is not None or getattr(args, "ray_samples", None)
+    return "off" if given else "auto"
 
 
 def solver_options_from_args(args: argparse.Namespace, solvers: list[str]) -> dict[str, dict]:

@@ -23,12 +23,10 @@ from optimize.atomic import write_json, write_text
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
-from optimize.plan import PARAXIAL_SAMPLE, Plan, choose_refraction, make_plan
+from optimize.plan import PRINT_MODEL_CHOICES, Plan, make_plan
 from optimize.problem import Problem, prepare_problem
 from optimize.projector import REFRACTION_MODELS, Projector
 from optimize.rays import Interpolation
-from optimize.refraction import paraxial_error
-from optimize.refraction_choice import measure_refraction_effect
 from optimize.resultdir import LAYERS_FILE, RESULT_FILE, write_layers, write_result_json
 from optimize.solvers.base import HistoryEntry, SolveResult, Step, StopRules
 from optimize.solvers.registry import SOLVER_NAMES, check_options, get_solver, run_solver
@@ -50,7 +48,10 @@ class SolveSettings:
     (the plan chooses, :func:`optimize.plan.choose_refraction`). ``ray_samples`` ``K > 1`` solves
     with ``K × K`` rays per view pixel whose transmittances are averaged
     (:mod:`optimize.supersample`); with ``nearest`` weights and the exact ray model that is
-    the as-printed model itself.
+    the as-printed model itself. ``print_model`` ``"on"`` solves with the as-printed model
+    itself (nearest weights, the print model's rays per view pixel, exact refraction), ``"off"``
+    with the model above, ``"auto"`` lets the plan's probe decide
+    (:func:`optimize.model_choice.choose_print_model`).
     """
 
     solver: str = "sart"
@@ -64,9 +65,13 @@ class SolveSettings:
     options: dict = field(default_factory=dict)
     refraction: str | None = None
     ray_samples: int = 1
+    print_model: str = "auto"
 
     def __post_init__(self) -> None:
         require_int_at_least("ray_samples", self.ray_samples, 1)
+        if self.print_model not in PRINT_MODEL_CHOICES:
+            raise ValueError(f"print_model must be one of {', '.join(PRINT_MODEL_CHOICES)}, "
+                             f"got {self.print_model!r}")
         if self.refraction not in (None, "auto", *REFRACTION_MODELS):
             raise ValueError(f"refraction must be auto, {' or '.join(REFRACTION_MODELS)}, "
                              f"got {self.refraction!r}")
@@ -102,29 +107,21 @@ def build_projector(lf: LightField, display: Display, settings: SolveSettings,
     return proj
 
 
-def ray_model(lf: LightField, display: Display, settings: SolveSettings) -> tuple[str | None, str]:
-    """The ray model a solve of ``lf`` on ``display`` uses and why: ``None`` in air, else
-    ``settings.refraction`` when explicit, and for ``auto`` the plan's rule
-    (:func:`optimize.plan.choose_refraction` on the measured effect of the paraxial model on
-    these views)."""
-    if not display.refracting:
-        return None, "air: no refraction"
-    requested = None if settings.refraction in (None, "auto") else settings.refraction
-    err = paraxial_error(lf.geometry, display, lf.views, lf.resolution, sample=PARAXIAL_SAMPLE)
-    effect = None if requested is not None else measure_refraction_effect(
-        lf.geometry, display, lf.views, lf.resolution, lf.data, settings.interpolation)
-    return choose_refraction(requested, err, lf.geometry.kind, effect)
+def settled(settings: SolveSettings, plan: Plan) -> SolveSettings:
+    """``settings`` with the plan's model choices applied: the print model's weights and rays
+    (:attr:`Plan.print_model`) and the refraction model it settled."""
+    sm = plan.solver_model
+    return replace(settings, interpolation=sm.get("interpolation", settings.interpolation),
+                   ray_samples=sm.get("ray_samples", settings.ray_samples),
+                   refraction=plan.refraction_model or settings.refraction,
+                   print_model="on" if plan.print_model else "off")
 
 
 def setup_problem(lf: LightField, display: Display, settings: SolveSettings,
-                  printer: PrinterProfile | None = None, *,
-                  model: str | None = None) -> tuple[Projector, Problem]:
-    """Build the projector and the problem of ``lf`` on ``display`` (see :func:`build_projector`)
-    with the ray ``model`` (default: :func:`ray_model`'s, which settles ``auto`` as the plan
-    does)."""
-    if model is None:
-        model, _why = ray_model(lf, display, settings)
-    proj = build_projector(lf, display, settings, printer, refraction=model)
+                  printer: PrinterProfile | None = None) -> tuple[Projector, Problem]:
+    """Build the projector and the problem of ``lf`` on ``display`` with ``settings`` as given
+    (see :func:`build_projector`; :func:`settled` applies a plan's choices first)."""
+    proj = build_projector(lf, display, settings, printer)
     return proj, prepare_problem(proj, lf.data)
 
 
@@ -142,7 +139,8 @@ def report_views(views: tuple[int, int]) -> list[tuple[int, int]]:
 def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
              memory_budget: int | None = None, workers: int = 1, tile_px: int | None = None,
              overlap: float = 0.5, printer: PrinterProfile | None = None,
-             baseline_scale: float = 1.0, baseline_reason: str = "baseline as given") -> Plan:
+             baseline_scale: float = 1.0, baseline_reason: str = "baseline as given",
+             view_samples: int = DEFAULT_VIEW_SAMPLES) -> Plan:
     """The plan of solving ``lf`` on ``display`` (see :func:`optimize.plan.make_plan`)."""
     return make_plan(lf.geometry, display, lf.views, lf.resolution, lf.channels, ArrayWindow(lf.data),
                      interpolation=settings.interpolation, iterations=settings.iterations,
@@ -151,7 +149,8 @@ def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
                      allow_tiling=printer is None and settings.ray_samples == 1,
                      baseline_scale=baseline_scale, baseline_reason=baseline_reason,
                      refraction_model=settings.refraction, projector=settings.projector,
-                     ray_samples=settings.ray_samples)
+                     ray_samples=settings.ray_samples, print_model=settings.print_model,
+                     view_samples=view_samples, time_budget=settings.time_budget)
 
 
 def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,
@@ -280,7 +279,10 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     stage = on_stage or (lambda _text: None)
     t_start = time.perf_counter()
     out = images.ensure_dir(out_dir)
-    plan = plan or plan_for(lf, display, settings, printer=printer)
+    plan = plan or plan_for(lf, display, settings, printer=printer,
+                            view_samples=(print_model.view_samples if print_model else
+                                          DEFAULT_VIEW_SAMPLES))
+    settings = settled(settings, plan)
     write_json(out / "plan.json", plan.to_dict())
     if (len(plan.keep_view_rows), len(plan.keep_view_cols)) != lf.views:
         lf = LightField(lf.data[np.ix_(plan.keep_view_rows, plan.keep_view_cols)], plan.geometry,

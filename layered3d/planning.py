@@ -15,6 +15,7 @@ from pathlib import Path
 
 from layered3d.errors import UserError
 from layered3d.pipeline import SolveSettings, plan_for
+from optimize.as_printed import DEFAULT_VIEW_SAMPLES
 from optimize.atomic import write_json
 from optimize.depth import DepthRange, estimate_depth_range, scale_baseline, suggest_baseline
 from optimize.display import Display
@@ -71,7 +72,8 @@ def build_plan(args: argparse.Namespace, lf: LightField, display: Display, setti
         plan = plan_for(lf, display, settings, memory_budget=budget,
                         workers=args.workers if args.scheduler is None else max(args.workers, 1),
                         tile_px=args.tile, overlap=args.overlap, printer=printer,
-                        baseline_scale=scale, baseline_reason=reason)
+                        baseline_scale=scale, baseline_reason=reason,
+                        view_samples=getattr(args, "view_samples", DEFAULT_VIEW_SAMPLES))
     except ValueError as exc:
         raise UserError(str(exc)) from None
     return plan, lf, depth, suggestion

@@ -16,13 +16,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel
 from optimize.display import Display
 from optimize.lightfield import Geometry, select_views
+from optimize.model_choice import (
+    EXACT_COST,
+    ModelEffects,
+    choose_print_model,
+    choose_refraction,
+    measure_model_effects,
+)
 from optimize.projector import REFRACTION_MODELS, layout_column_sums
 from optimize.projector_1d import decoupled_rows, transposed_layout
 from optimize.rays import RayLayout, ray_layout
-from optimize.refraction import ParaxialError, paraxial_error
-from optimize.refraction_choice import MARGIN_DB, RefractionEffect, measure_refraction_effect
+from optimize.refraction import paraxial_error
 from optimize.tiling import TileGrid, tile_problem
 from optimize.windows import WindowReader
 
@@ -36,6 +43,8 @@ ONE_D_TIME_FACTOR = 0.8
 #: Time of an explicit (CSR) SART iteration relative to the matrix-free kernels
 #: (``python bench/bench_core.py``, bench/RESULTS.md: 8.2 s against 0.174 s at 9×9×512² RGB).
 EXPLICIT_TIME_FACTOR = 47.0
+#: ``print_model`` choices of :func:`make_plan`.
+PRINT_MODEL_CHOICES = ("auto", "on", "off")
 #: Time of a pass with several rays per view pixel relative to a fused pass over the same rays
 #: (a forward and an adjoint projection with array work between them, not one fused kernel).
 RAY_SAMPLES_PASS_FACTOR = 2.0
@@ -67,48 +76,6 @@ def solve_bytes(views: tuple[int, int], resolution: tuple[int, int], channels: i
     rays = views[0] * views[1] * resolution[0] * resolution[1]
     layer = int(np.prod(layer_shape)) * channels * 4
     return 2 * rays * channels * 4 + rays * 4 + (7 + chunks) * layer
-
-
-#: Paraxial error (layer px) above which the auto refraction model is the exact one when the
-#: effect on the views cannot be measured (the light field is not in memory).
-EXACT_ABOVE_PX = 0.25
-
-#: Cost of an exact-model SART iteration relative to an air (or paraxial) one, per geometry,
-#: measured on the core benchmark (``bench/bench_refract.py``, 9×9×512² RGB, bench/RESULTS.md):
-#: the time estimate.
-EXACT_COST = {"perspective": 5.8, "oblique": 3.0}
-
-
-def choose_refraction(requested: str | None, err: ParaxialError, kind: str = "perspective",
-                      effect: RefractionEffect | None = None) -> tuple[str, str]:
-    """The ray model of a refracting stack and why.
-
-    ``requested`` if given; else, with the measured ``effect`` on the views
-    (:func:`optimize.refraction_choice.measure_refraction_effect`), the exact model where the
-    two models' views differ visibly for what the solve reaches (:attr:`RefractionEffect.
-    exact_needed`); without a measurement, where the paraxial error exceeds
-    :data:`EXACT_ABOVE_PX` layer pixels. ``kind`` is the geometry's (for the cost quoted).
-    """
-    where = (f"rays up to {err.max_angle_deg:.1f}° in air cross the layers within "
-             f"{err.max_mm:.3g} mm ({err.max_px:.3g} layer px) of the exact Snell trace "
-             "with the paraxial d/n model")
-    cost = f"about {EXACT_COST[kind]:.0f}× the iteration time of air"
-    if requested is not None:
-        return requested, f"asked for (--refraction {requested}); {where}"
-    if effect is not None:
-        seen = (f"{where}; on this scene the paraxial and exact views of a {effect.iterations}-"
-                f"iteration probe solve differ at {effect.models_psnr_db:.1f} dB PSNR, against "
-                f"the probe's {effect.probe_psnr_db:.1f} dB")
-        if effect.exact_needed:
-            return "exact", (f"{seen}: less than {MARGIN_DB:g} dB above what the solve reaches, "
-                             f"so the difference would show: the exact model ({cost})")
-        return "paraxial", (f"{seen}: more than {MARGIN_DB:g} dB above, so the difference "
-                            "is invisible: the paraxial model (as fast as air)")
-    if err.max_px > EXACT_ABOVE_PX:
-        return "exact", (f"{where}: above {EXACT_ABOVE_PX} px, so the exact model ({cost}; "
-                         "the effect on the views was not measured)")
-    return "paraxial", (f"{where}: at most {EXACT_ABOVE_PX} px, so the paraxial model "
-                        "(as fast as air; the effect on the views was not measured)")
 
 
 def image_plane_facts(display: Display) -> dict:
@@ -175,6 +142,7 @@ class Plan:
     warnings: list[str] = field(default_factory=list)
     refraction: dict | None = None
     image_plane: dict | None = None
+    solver_model: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """JSON-ready form (``plan.json``)."""
@@ -190,8 +158,15 @@ class Plan:
             "baseline_scale": self.baseline_scale, "geometry": self.geometry.to_dict(),
             "decisions": [d.to_dict() for d in self.decisions], "warnings": list(self.warnings),
             **({"image_plane": self.image_plane} if self.image_plane is not None else {}),
+            **({"solver_model": self.solver_model} if self.solver_model else {}),
             **({"refraction": self.refraction} if self.refraction is not None else {}),
         }
+
+    @property
+    def print_model(self) -> bool:
+        """``True`` where the solve uses the as-printed model itself (nearest weights, a bundle
+        of rays per view pixel, exact refraction)."""
+        return bool(self.solver_model.get("print_model", False))
 
     @property
     def refraction_model(self) -> str | None:
@@ -234,6 +209,61 @@ def _tile_bytes(layout: RayLayout, grid: TileGrid, channels: int) -> int:
     return worst
 
 
+def _model_choices(geometry: Geometry, display: Display, views: tuple[int, int],
+                   resolution: tuple[int, int], channels: int, reader: WindowReader,
+                   keep_rows: list[int], keep_cols: list[int], decisions: list[Decision],
+                   warnings: list[str], *, interpolation: str, refraction_model: str | None,
+                   ray_samples: int, print_model: str, view_samples: int,
+                   time_budget: float | None, iterations: int) -> tuple[dict | None, dict]:
+    """The refraction model and the print model of the solve (appends their decisions):
+    ``(refraction facts or None in air, solver model facts)``; both from one probe
+    (:mod:`optimize.model_choice`) where a choice is automatic and the light field is in
+    memory."""
+    if print_model not in PRINT_MODEL_CHOICES:
+        raise ValueError(f"print model must be one of {', '.join(PRINT_MODEL_CHOICES)}, "
+                         f"got {print_model!r}")
+    effects: ModelEffects | None = None
+    wanted = (display.refracting and refraction_model is None) or print_model == "auto"
+    if wanted and getattr(reader, "in_memory", False):
+        data = np.asarray(reader.data)[np.ix_(keep_rows, keep_cols)]  # type: ignore[attr-defined]
+        effects = measure_model_effects(
+            geometry, display, views, resolution, data, interpolation,  # type: ignore[arg-type]
+            print_model=PrintModel(view_samples) if print_model == "auto" else None)
+    rays = views[0] * views[1] * resolution[0] * resolution[1]
+    print_seconds = (rays * display.layers * SECONDS_PER_CROSSING[1 if channels == 1 else 3]
+                     * view_samples**2 * RAY_SAMPLES_PASS_FACTOR
+                     * (EXACT_COST[geometry.kind] if display.refracting else 1.0))
+    use_print, why_print = choose_print_model(print_model, effects, view_samples, time_budget,
+                                              print_seconds, interpolation, ray_samples)
+    solver_model = {"print_model": use_print, "requested": print_model, "reason": why_print,
+                    "interpolation": "nearest" if use_print else interpolation,
+                    "ray_samples": view_samples if use_print else ray_samples}
+    if effects is not None:
+        solver_model["probe"] = effects.to_dict()
+    label = (f"as printed (nearest, {view_samples}×{view_samples} rays per view pixel, exact "
+             "refraction)" if use_print else
+             f"{interpolation}, " + (f"{ray_samples}×{ray_samples} rays per view pixel"
+                                     if ray_samples > 1 else "one ray per view pixel"))
+    decisions.append(Decision("solver model", label, why_print))
+    refraction = None
+    if display.refracting:
+        err = paraxial_error(geometry, display, views, resolution, sample=PARAXIAL_SAMPLE)
+        if use_print:
+            model, why = "exact", "the print model traces every ray exactly"
+        else:
+            model, why = choose_refraction(refraction_model, err, geometry.kind, effects)
+        refraction = {"model": model, "requested": refraction_model or "auto", "reason": why,
+                      "optical_layer_z_mm": [float(z) for z in display.optical_layer_z],
+                      "paraxial_error": err.to_dict()}
+        label = ("exact Snell trace per ray" if model == "exact"
+                 else "paraxial d/n model (separable tables)")
+        decisions.append(Decision("refraction", label, why))
+        if model == "paraxial" and err.max_px > 0.5:
+            warnings.append(f"paraxial refraction error up to {err.max_px:.2g} layer px at "
+                            f"{err.max_angle_deg:.0f}°: use --refraction exact, or expect blur")
+    return refraction, solver_model
+
+
 def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
               resolution: tuple[int, int], channels: int, reader: WindowReader, *,
               interpolation: str = "bilinear", iterations: int = 50,
@@ -241,7 +271,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
               overlap: float = 0.5, tile_px: int | None = None, allow_tiling: bool = True,
               baseline_scale: float = 1.0, baseline_reason: str = "baseline as given",
               refraction_model: str | None = None, projector: str = "matrix-free",
-              ray_samples: int = 1) -> Plan:
+              ray_samples: int = 1, print_model: str = "off",
+              view_samples: int = DEFAULT_VIEW_SAMPLES, time_budget: float | None = None) -> Plan:
     """Decide how to solve; see the module docstring.
 
     Parameters
@@ -276,6 +307,15 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     ray_samples
         ``K``: rays per view pixel and axis of the solve (:mod:`optimize.supersample`); ``K > 1``
         costs ``K²`` rays, passes that are not fused, and is not tiled.
+    print_model
+        ``"on"``: solve with the as-printed model itself (``nearest`` weights, ``view_samples²``
+        rays per view pixel, exact refraction); ``"off"``: with the model of the arguments
+        above; ``"auto"``: the probe decides (:func:`optimize.model_choice.choose_print_model`).
+    view_samples
+        ``K`` of the as-printed model.
+    time_budget
+        The solve's time budget (s), if any: ``auto`` keeps the one-ray model where the print
+        model could not run :data:`optimize.model_choice.PRINT_MODEL_MIN_ITERATIONS` iterations.
     """
     if refraction_model not in (None, "auto", *REFRACTION_MODELS):
         raise ValueError(f"refraction must be auto, {' or '.join(REFRACTION_MODELS)}, "
@@ -313,25 +353,14 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     image_plane = image_plane_facts(display)
     decisions.append(Decision("image plane", f"z = {display.image_plane_mm:+.4g} mm (air coordinates)",
                               display.image_plane_reason()))
-    refraction = None
-    if display.refracting:
-        err = paraxial_error(geometry, display, kept_views, resolution, sample=PARAXIAL_SAMPLE)
-        effect = None
-        if refraction_model is None and getattr(reader, "in_memory", False):
-            data = np.asarray(reader.data)[np.ix_(keep_rows, keep_cols)]  # type: ignore[attr-defined]
-            effect = measure_refraction_effect(geometry, display, kept_views, resolution, data,
-                                               interpolation)  # type: ignore[arg-type]
-        model, why = choose_refraction(refraction_model, err, geometry.kind, effect)
-        refraction = {"model": model, "requested": refraction_model or "auto", "reason": why,
-                      "optical_layer_z_mm": [float(z) for z in display.optical_layer_z],
-                      "paraxial_error": err.to_dict(),
-                      **({"effect": effect.to_dict()} if effect is not None else {})}
-        label = ("exact Snell trace per ray" if model == "exact"
-                 else "paraxial d/n model (separable tables)")
-        decisions.append(Decision("refraction", label, why))
-        if model == "paraxial" and err.max_px > 0.5:
-            warnings.append(f"paraxial refraction error up to {err.max_px:.2g} layer px at "
-                            f"{err.max_angle_deg:.0f}°: use --refraction exact, or expect blur")
+    refraction, solver_model = _model_choices(
+        geometry, display, kept_views, resolution, channels, reader, keep_rows, keep_cols,
+        decisions, warnings, interpolation=interpolation, refraction_model=refraction_model,
+        ray_samples=ray_samples, print_model=print_model, view_samples=view_samples,
+        time_budget=time_budget, iterations=iterations)
+    if solver_model["print_model"]:
+        interpolation, ray_samples, allow_tiling = "nearest", view_samples, False
+        layout = ray_layout(geometry, display, kept_views, resolution, "nearest")
 
     grey = is_grey(reader, resolution, channels)
     solved_c = 1 if grey else channels
@@ -445,12 +474,7 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
                         f"(error up to {refraction['paraxial_error']['max_px']:.2g} layer px)")
     if refraction is not None and refraction["model"] == "exact":
         crossings = int(crossings * EXACT_COST[geometry.kind])
-    if ray_samples > 1:
-        decisions.append(Decision(
-            "rays per view pixel", f"{ray_samples}×{ray_samples}, averaged in transmittance",
-            "asked for (--ray-samples): every view pixel is the mean of its rays' transmittances, "
-            "as a camera pixel averages them (with nearest weights and the exact ray model the "
-            "solver's model is the print)"))
+    if ray_samples > 1:  # every view pixel is the mean of a bundle: K² rays, unfused passes
         crossings *= ray_samples * ray_samples * RAY_SAMPLES_PASS_FACTOR
         fine = kept_views[0] * kept_views[1] * resolution[0] * resolution[1] * solved_c * 4
         peak += 3 * min(fine * ray_samples * ray_samples, 3 * 256 * 2**20)
@@ -463,4 +487,4 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         seconds *= EXPLICIT_TIME_FACTOR
     return Plan(views, resolution, channels, keep_rows, keep_cols, geometry, solved_c, one_d, grid,
                 rays, display.unknowns * solved_c, unreached, int(peak), float(seconds), budget,
-                float(baseline_scale), decisions, warnings, refraction, image_plane)
+                float(baseline_scale), decisions, warnings, refraction, image_plane, solver_model)

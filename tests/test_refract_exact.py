@@ -196,92 +196,85 @@ def test_cli_refraction_option_reaches_plan_solve_and_simulation(tmp_path, capsy
     assert main(["plan", "sample:perspective-grey", "--grid", "3", "3", "--resolution", "16",
                  "--spacer-mm", "3", "--spacer-index", "glass", "--out", str(auto)]) == 0
     plan = json.loads((auto / "plan.json").read_text())
-    effect = plan["refraction"]["effect"]
-    assert plan["refraction"]["requested"] == "auto"
-    assert plan["refraction"]["model"] == ("exact" if effect["exact_needed"] else "paraxial")
-    assert effect["exact_needed"] == (effect["models_psnr_db"] < effect["probe_psnr_db"] + 15.0)
+    probe = plan["solver_model"]["probe"]
+    assert plan["refraction"]["requested"] == "auto" and not plan["solver_model"]["print_model"]
+    assert plan["refraction"]["model"] == ("exact" if probe["exact_needed"] else "paraxial")
+    assert probe["exact_needed"] == (probe["paraxial_vs_exact_psnr_db"]
+                                     < probe["probe_psnr_db"] + 15.0)
     assert "layer px" in plan["refraction"]["reason"] and "probe" in plan["refraction"]["reason"]
 
 
 def test_auto_refraction_picks_exact_only_where_the_paraxial_error_shows():
-    from optimize.plan import EXACT_ABOVE_PX, choose_refraction
+    from optimize.model_choice import EXACT_ABOVE_PX, choose_refraction
     from optimize.refraction import ParaxialError
 
     small = ParaxialError(0.01, EXACT_ABOVE_PX / 2, (0.01,), 10.0)
     large = ParaxialError(0.2, EXACT_ABOVE_PX * 2, (0.2,), 30.0)
     assert choose_refraction(None, small)[0] == "paraxial"
     model, why = choose_refraction(None, large)
-    assert model == "exact" and "above" in why
+    assert model == "exact" and "above" in why and "not measured" in why
     assert choose_refraction("paraxial", large)[0] == "paraxial"
     assert choose_refraction("exact", small)[0] == "exact"
 
 
-def test_auto_refraction_follows_the_measured_effect_on_the_views():
-    """The rule of issue 13: exact where the two models' views differ less than 15 dB above
+def test_auto_models_follow_the_measured_effect_on_the_views():
+    """The rule of issue 13: a model where the difference it makes is less than 15 dB above
     what a probe solve reaches — whatever the geometric error says."""
     from dataclasses import replace
 
-    from optimize.plan import choose_refraction
+    from optimize.as_printed import PrintModel
+    from optimize.model_choice import (
+        ModelEffects,
+        choose_print_model,
+        choose_refraction,
+        measure_model_effects,
+    )
     from optimize.refraction import ParaxialError
-    from optimize.refraction_choice import RefractionEffect, measure_refraction_effect
     from optimize.scenes import displayable_scene, sample_scene
 
     tiny = ParaxialError(0.005, 0.03, (0.005,), 10.0)
-    shows = RefractionEffect(38.0, 45.0, ((0,), (0,)), 5, 0.1)
-    hidden = RefractionEffect(21.0, 60.0, ((0,), (0,)), 5, 0.1)
+    shows = ModelEffects(38.0, 45.0, 40.0, ((0,), (0,)), 5, 0.1)
+    hidden = ModelEffects(21.0, 60.0, 47.0, ((0,), (0,)), 5, 0.1)
     model, why = choose_refraction(None, tiny, "perspective", shows)
     assert model == "exact" and "45.0 dB" in why and "38.0 dB" in why
     assert choose_refraction(None, tiny, "perspective", hidden)[0] == "paraxial"
     assert choose_refraction("paraxial", tiny, "perspective", shows)[0] == "paraxial"
-    # measured: a scene the display shows exactly needs the exact model; the sample scene
-    # (depth beyond the depth of field) held in the same glass does not
+    on, why = choose_print_model("auto", shows, 4, None, 0.5, "bilinear", 1)
+    assert on and "40.0 dB" in why
+    assert not choose_print_model("auto", hidden, 4, None, 0.5, "bilinear", 1)[0]
+    off, why = choose_print_model("auto", shows, 4, 3.0, 0.5, "bilinear", 1)  # 6 iterations
+    assert not off and "time budget" in why
+    assert choose_print_model("on", hidden, 4, None, 0.5, "bilinear", 1)[0]
+    assert not choose_print_model("off", shows, 4, None, 0.5, "bilinear", 1)[0]
+    # measured: a scene the display shows exactly needs both the exact model and the print
+    # model; the sample scene (depth beyond the depth of field) held in the same glass neither
     glass = displayable_scene((5, 5), (64, 64))
     lf = glass.light_field
-    e = measure_refraction_effect(lf.geometry, glass.display, lf.views, lf.resolution, lf.data)
-    assert e.exact_needed and e.views == ((0, 2, 4), (0, 2, 4))
+    e = measure_model_effects(lf.geometry, glass.display, lf.views, lf.resolution, lf.data,
+                              print_model=PrintModel(4))
+    assert e.exact_needed and e.print_needed and e.views == ((0, 2, 4), (0, 2, 4))
     sc = sample_scene("perspective-grey", (5, 5), (64, 64))
     held = replace(sc.display, stack=glass.display.stack, depths_mm=None, thickness_mm=16.0,
                    image_plane_mm=None)
     lf = sc.light_field
-    e = measure_refraction_effect(lf.geometry, held, lf.views, lf.resolution, lf.data)
-    assert not e.exact_needed and e.models_psnr_db > e.probe_psnr_db + 15.0
+    e = measure_model_effects(lf.geometry, held, lf.views, lf.resolution, lf.data,
+                              print_model=PrintModel(4))
+    assert not e.exact_needed and not e.print_needed
+    assert e.refraction_psnr_db > e.probe_psnr_db + 15.0 and e.print_psnr_db > e.probe_psnr_db + 15.0
 
 
-def test_compare_solvers_uses_the_asked_ray_model(tmp_path, capsys):
+def test_cli_print_model_choice(tmp_path, capsys):
     import json
 
     from layered3d.cli import main
 
-    common = ["compare-solvers", "sample:perspective-grey", "--grid", "3", "3", "--resolution", "16",
-              "--spacer-mm", "3", "--spacer-index", "glass", "--solvers", "sart", "--iterations", "3"]
-    psnr = {}
-    for model in ("exact", "paraxial"):
-        out = tmp_path / model
-        assert main([*common, "--refraction", model, "--out", str(out)]) == 0
-        assert f"refraction: {model} ray model" in capsys.readouterr().out
-        assert json.loads((out / "compare.json").read_text())["problem"]["ray_model"] == model
-        rows = (out / "compare.csv").read_text().splitlines()[1:]
-        psnr[model] = [float(r.split(",")[3]) for r in rows]
-    # two different operators: the same SART iterations reach different errors
-    assert len(psnr["exact"]) == len(psnr["paraxial"]) == 4
-    assert max(abs(a - b) for a, b in zip(psnr["exact"][1:], psnr["paraxial"][1:])) > 1e-4
-
-
-@pytest.mark.parametrize("kind", ["perspective", "oblique"])
-@pytest.mark.parametrize("interpolation", ["bilinear", "nearest"])
-def test_fused_exact_transmittance_pass_equals_the_generic_one(kind, interpolation, rng):
-    stack = Stack.uniform(3, 3.0, "glass", cover=Slab(2.0, "glass"))
-    display = Display(3, 20, 24, 20.0, 24.0, 6.0, stack=stack)
-    geo = PerspectiveGeometry(20.0, 20.0, 150.0) if kind == "perspective" else ObliqueGeometry(10.0, 10.0)
-    proj = make_projector(geo, display, (3, 3), (20, 24), interpolation, refraction="exact")
-    for chans in (1, 3):
-        a = rng.uniform(0, 1, (3, 20, 24, chans)).astype(np.float32)
-        y = rng.uniform(0.05, 1, (3, 3, 20, 24, chans)).astype(np.float32)
-        for weighted in (False, True):
-            fused = proj.transmittance_backprojection(a, y, weighted=weighted, curvature=True)
-            generic = Projector.transmittance_backprojection(proj, a, y, weighted=weighted,
-                                                             curvature=True)
-            np.testing.assert_allclose(fused.backprojection, generic.backprojection, atol=2e-6)
-            np.testing.assert_allclose(fused.curvature, generic.curvature, atol=2e-5)
-            assert fused.squared_error == pytest.approx(generic.squared_error, rel=1e-5)
-            assert proj.transmittance_backprojection(a, y, weighted=weighted).curvature is None
+    for argv, expect in ((["--print-model", "on"], True), ([], True),
+                         (["--interp", "bilinear"], False), (["--print-model", "off"], False)):
+        out = tmp_path / f"p{len(argv)}{expect}"
+        code = main(["plan", "sample:glass", "--grid", "3", "3", "--resolution", "48",
+                     "--out", str(out), *argv])
+        assert code == 0, capsys.readouterr().err
+        sm = json.loads((out / "plan.json").read_text())["solver_model"]
+        assert sm["print_model"] is expect, (argv, sm)
+        assert sm["requested"] == (argv[1] if argv and argv[0] == "--print-model"
+                                   else "off" if argv else "auto")

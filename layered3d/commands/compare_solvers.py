@@ -27,9 +27,10 @@ from layered3d.options import (
     finite_float,
     load_input,
     load_printer,
+    print_model_choice,
     solver_options_from_args,
 )
-from layered3d.pipeline import SolveSettings, ray_model, setup_problem
+from layered3d.pipeline import SolveSettings, plan_for, settled, setup_problem
 from layered3d.progress import solver_progress
 from optimize.as_printed import simulate_as_printed
 from optimize.atomic import write_json, write_text
@@ -97,9 +98,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         rules = StopRules(iterations, args.time_budget, args.target_psnr, args.tolerance)
         settings = SolveSettings(solver=names[0], iterations=iterations,
-                                 interpolation=args.interp, projector=args.projector,
+                                 interpolation=args.interp or "bilinear", projector=args.projector,
                                  refraction=getattr(args, "refraction", None),
-                                 ray_samples=args.ray_samples)
+                                 ray_samples=args.ray_samples or 1,
+                                 print_model=print_model_choice(args))
     except ValueError as exc:
         raise UserError(str(exc)) from None
     options = solver_options_from_args(args, names)
@@ -107,10 +109,13 @@ def run(args: argparse.Namespace) -> int:
     lf, display, scene = load_input(args, printer)
     out = images.ensure_dir(args.out)
     t0 = time.perf_counter()
-    model, why = ray_model(lf, display, settings)
-    if model is not None:
-        print(f"refraction: {model} ray model — {why}")
-    _proj, problem = setup_problem(lf, display, settings, printer, model=model)
+    plan = plan_for(lf, display, settings, printer=printer, view_samples=args.view_samples)
+    for d in plan.decisions:
+        if d.name in ("solver model", "refraction"):
+            print(f"{d.name}: {d.choice} — {d.reason}")
+    settings = settled(settings, plan)
+    model = plan.refraction_model
+    _proj, problem = setup_problem(lf, display, settings, printer)
     print(f"problem: {lf.views[0]}×{lf.views[1]} views × {lf.resolution[0]}×{lf.resolution[1]}"
           f" × {lf.channels} channel(s), {display.layers} layers {display.rows}×{display.cols}; "
           f"set up in {time.perf_counter() - t0:.2f} s; solvers: {', '.join(names)}")
@@ -138,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
     write_text(out / "time_to_target.csv", table_csv(rows, targets))
     desc = {"input": args.input, "scene": scene, "views": list(lf.views),
             "resolution": list(lf.resolution), "channels": lf.channels,
-            "display": display.to_dict(), "interpolation": args.interp,
+            "display": display.to_dict(), "interpolation": settings.interpolation,
+            "ray_samples": settings.ray_samples, "solver_model": plan.solver_model,
             "projector": args.projector, "ray_model": model or "air",
             "as_printed": pm.summary(), "time_budget": args.time_budget,
             "iterations": args.iterations, "relaxation": args.relaxation,

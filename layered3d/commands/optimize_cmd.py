@@ -13,9 +13,10 @@ from layered3d.options import (
     add_solver_options,
     load_printer,
     open_input,
+    print_model_choice,
     solver_options_from_args,
 )
-from layered3d.pipeline import SolveSettings, plan_for, run_optimize
+from layered3d.pipeline import SolveSettings, plan_for, run_optimize, settled
 from layered3d.planning import add_plan_options, build_plan, plan_text, tile_executor
 from layered3d.progress import solver_progress
 from optimize.as_printed import DEFAULT_VIEW_SAMPLES
@@ -40,11 +41,12 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
     try:
         options = solver_options_from_args(args, [args.solver])[args.solver]
         return SolveSettings(solver=args.solver, iterations=args.iterations,
-                             relaxation=args.relaxation, interpolation=args.interp,
+                             relaxation=args.relaxation, interpolation=args.interp or "bilinear",
                              projector=args.projector, time_budget=args.time_budget,
                              target_psnr=args.target_psnr, tolerance=args.tolerance,
                              options=options, refraction=getattr(args, "refraction", None),
-                             ray_samples=getattr(args, "ray_samples", 1))
+                             ray_samples=getattr(args, "ray_samples", None) or 1,
+                             print_model=print_model_choice(args))
     except ValueError as exc:
         raise UserError(str(exc)) from None
 
@@ -61,8 +63,9 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str,
               f"{lf.geometry.kind} geometry from {geometry_source}")
     for note in notes:
         print(f"note: {note}")
-    plan = plan or plan_for(lf, display, settings, printer=printer)
+    plan = plan or plan_for(lf, display, settings, printer=printer, view_samples=view_samples)
     print(plan_text(plan))
+    settings = settled(settings, plan)
     print_model = printer_print_model(printer, display, view_samples)
     rays = (f", {settings.ray_samples}×{settings.ray_samples} rays per view pixel"
             if settings.ray_samples > 1 else "")

@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         sugg = suggest_baseline(depth, geometry, display, lf.resolution)
         geometry = scale_baseline(geometry, sugg.scale, lf.views)
         print(f"baseline ×{sugg.scale:.3g}: {sugg.reason}")
-    proj = make_projector(geometry, display, lf.views, lf.resolution, args.interp,
+    proj = make_projector(geometry, display, lf.views, lf.resolution, args.interp or "bilinear",
                           refraction="exact" if display.refracting else None)
     refocused, unreached = back_project(proj, lf.data)
     out = images.ensure_dir(args.out)
