@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel
+from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, sample_geometries
 from optimize.display import Display
 from optimize.lightfield import Geometry, select_views
 from optimize.model_choice import (
@@ -396,7 +396,12 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     else:
         decisions.append(Decision("parallax", "2-D", f"{kept_views[0]}×{kept_views[1]} views"))
 
-    unreached = int(np.count_nonzero(layout_column_sums(layout) == 0))
+    if solver_model["print_model"]:  # every sub-pixel ray of the bundle reaches its pixels
+        sums = sum(layout_column_sums(ray_layout(g, display, kept_views, resolution, "nearest"))
+                   for g in sample_geometries(geometry, display, resolution, view_samples))
+    else:
+        sums = layout_column_sums(layout)
+    unreached = int(np.count_nonzero(sums == 0))
     if unreached:
         decisions.append(Decision("unreached pixels", f"{unreached} left transparent",
                                   f"{unreached} of {display.unknowns} layer pixels are reached by no "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -104,7 +106,7 @@ def test_unreached_pixels_are_reported_and_left_clear(tmp_path):
     d = Display(layers=3, rows=40, cols=40, height_mm=20.0, width_mm=20.0, thickness_mm=6.0)
     geo = ObliqueGeometry(0.0, 0.0)
     lf = LightField(np.full((1, 1, 10, 10, 1), 0.4, np.float32), geo)
-    settings = SolveSettings(iterations=5, interpolation="nearest")
+    settings = SolveSettings(iterations=5, interpolation="nearest", print_model="off")
     plan = plan_for(lf, d, settings)
     assert plan.unreached_pixels > 0
     assert "transparent" in _decision(plan, "unreached pixels").choice
@@ -112,6 +114,11 @@ def test_unreached_pixels_are_reported_and_left_clear(tmp_path):
     with np.load(tmp_path / "layers.npz") as z:
         t = z["transmittance"]
     assert int(np.count_nonzero(t[..., 0] == 1.0)) >= plan.unreached_pixels
+    # the probe sees that the print (every pixel averages 16 rays, which reach the pixels the
+    # centre rays miss) differs: auto solves with the print model, whose bundle reaches 4×4
+    # as many layer pixels
+    auto = plan_for(lf, d, replace(settings, print_model="auto"))
+    assert auto.print_model and auto.unreached_pixels == 0
 
 
 def test_memory_budget_decides_tiling():
@@ -131,8 +138,8 @@ def test_plan_dict_lists_every_decision_with_a_reason():
     sc = sample_scene("perspective-rgb", (3, 3), (32, 32))
     d = plan_for(sc.light_field, sc.display, SolveSettings()).to_dict()
     names = [x["name"] for x in d["decisions"]]
-    assert names == ["views", "image plane", "channels", "parallax", "unreached pixels", "tiling",
-                     "baseline"]
+    assert names == ["views", "image plane", "solver model", "channels", "parallax",
+                     "unreached pixels", "tiling", "baseline"]
     assert all(x["reason"] for x in d["decisions"])
     assert d["image_plane"]["z_mm"] == 0.0 and d["image_plane"]["default"]
     assert "mid-plane (default)" in d["image_plane"]["reason"]
