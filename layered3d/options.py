@@ -19,6 +19,7 @@ from optimize.formats.arrays import ArraySource
 from optimize.formats.selection import scale_geometry
 from optimize.lightfield import Geometry, LightField, geometry_from_dict
 from optimize.projector import PROJECTOR_KINDS
+from optimize.rays import INTERPOLATIONS
 from optimize.scenes import SCENE_NAMES, SampleScene, sample_scene
 from optimize.solvers.registry import SOLVER_NAMES
 from optimize.solvers.subsets import ORDERINGS
@@ -196,8 +197,13 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
     g.add_argument("--transmittance-method", choices=("fista", "lbfgsb"),
                    help="transmittance: Gauss–Newton-preconditioned FISTA (default) or scipy "
                         "L-BFGS-B")
-    g.add_argument("--interp", choices=("nearest", "bilinear"), default="bilinear",
-                   help="ray–layer interpolation (default bilinear)")
+    g.add_argument("--interp", choices=INTERPOLATIONS, default="bilinear",
+                   help="solver model of the ray–layer weights: nearest, bilinear (absorbance "
+                        "interpolated between pixel centres; default) or box (the view pixel's "
+                        "footprint on each layer; paraxial tables only)")
+    g.add_argument("--ray-samples", type=positive_int, default=1, metavar="K",
+                   help="solve with K×K rays per view pixel, each against its pixel's value "
+                        "(K² times the rays; untiled solves; default 1)")
     g.add_argument("--projector", choices=PROJECTOR_KINDS, default="matrix-free",
                    help="projector implementation: matrix-free (default; 1-D row kernels when the "
                         "rows of a horizontal-only light field do not couple), matrix-free-2d "

@@ -27,6 +27,7 @@ from optimize.projector import REFRACTION_MODELS, Projector, make_projector
 from optimize.rays import Interpolation
 from optimize.refraction import paraxial_error
 from optimize.resultdir import LAYERS_FILE, RESULT_FILE, write_layers, write_result_json
+from optimize.solver_models import PixelHistory, check_ray_samples, pixel_mean, supersample
 from optimize.solvers.base import HistoryEntry, SolveResult, Step, StopRules
 from optimize.solvers.registry import SOLVER_NAMES, check_options, get_solver, run_solver
 from optimize.tiling import solve_tiled
@@ -42,7 +43,9 @@ class SolveSettings:
     ``relaxation`` ``None`` means the solver's default; ``options`` are solver-specific
     keyword options (see :data:`optimize.solvers.registry.SOLVERS`). ``refraction`` is the ray
     model asked for with a refracting stack: ``"exact"``, ``"paraxial"``, or ``None``/``"auto"``
-    (the plan chooses, :func:`optimize.plan.choose_refraction`).
+    (the plan chooses, :func:`optimize.plan.choose_refraction`). ``ray_samples`` ``K`` solves
+    with ``K × K`` rays per view pixel against the replicated light field
+    (:mod:`optimize.solver_models`; untiled solves only).
     """
 
     solver: str = "sart"
@@ -55,8 +58,10 @@ class SolveSettings:
     tolerance: float | None = None
     options: dict = field(default_factory=dict)
     refraction: str | None = None
+    ray_samples: int = 1
 
     def __post_init__(self) -> None:
+        check_ray_samples(self.ray_samples)
         if self.refraction not in (None, "auto", *REFRACTION_MODELS):
             raise ValueError(f"refraction must be auto, {' or '.join(REFRACTION_MODELS)}, "
                              f"got {self.refraction!r}")
@@ -81,9 +86,13 @@ def build_projector(lf: LightField, display: Display, settings: SolveSettings,
     spread folded in. ``refraction`` (the plan's model) overrides ``settings.refraction``;
     ``None`` and ``"auto"`` give :func:`optimize.projector.make_projector`'s default."""
     model = refraction or settings.refraction
+    model = None if model == "auto" else model
+    interp = settings.interpolation
+    if interp == "box" and model == "exact":  # the exact kernels have no box weights
+        interp = "bilinear"  # equal to the box weights for a footprint of one layer px
     proj: Projector = make_projector(lf.geometry, display, lf.views, lf.resolution,
-                                     settings.interpolation, settings.projector,
-                                     refraction=None if model == "auto" else model)
+                                     interp, settings.projector, refraction=model,
+                                     ray_samples=settings.ray_samples)
     if printer is not None:
         blur = InkBlur.from_profile(printer, (display.height_mm, display.width_mm),
                                     (display.rows, display.cols))
@@ -99,7 +108,7 @@ def ray_model(lf: LightField, display: Display, settings: SolveSettings) -> tupl
         return None, "air: no refraction"
     requested = None if settings.refraction in (None, "auto") else settings.refraction
     err = paraxial_error(lf.geometry, display, lf.views, lf.resolution, sample=PARAXIAL_SAMPLE)
-    return choose_refraction(requested, err, lf.geometry.kind)
+    return choose_refraction(requested, err, lf.geometry.kind, settings.interpolation)
 
 
 def setup_problem(lf: LightField, display: Display, settings: SolveSettings,
@@ -107,11 +116,12 @@ def setup_problem(lf: LightField, display: Display, settings: SolveSettings,
                   model: str | None = None) -> tuple[Projector, Problem]:
     """Build the projector and the problem of ``lf`` on ``display`` (see :func:`build_projector`)
     with the ray ``model`` (default: :func:`ray_model`'s, which settles ``auto`` as the plan
-    does)."""
+    does); with ``settings.ray_samples`` ``K`` the target is the light field replicated
+    ``K × K`` and the history is per ray."""
     if model is None:
         model, _why = ray_model(lf, display, settings)
     proj = build_projector(lf, display, settings, printer, refraction=model)
-    return proj, prepare_problem(proj, lf.data)
+    return proj, prepare_problem(proj, supersample(lf.data, settings.ray_samples))
 
 
 def report_views(views: tuple[int, int]) -> list[tuple[int, int]]:
@@ -144,11 +154,18 @@ def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,
     """Solve as planned; returns absorbance with the solved channels, history, stop rule, solver, tiles."""
     data = lf_data[..., :1] if plan.channels_solved == 1 and lf_data.shape[4] > 1 else lf_data
     solver = settings.solver_function()
+    k = settings.ray_samples
     if plan.grid is None:
-        problem = prepare_problem(proj, data)
+        problem = prepare_problem(proj, supersample(data, k))
+        pixels = PixelHistory(proj, data, k, on_step) if k > 1 else None
         result = solver(problem, rules=rules, relaxation=settings.relaxation, initial=None,
-                        callback=on_step)
-        return result.absorbance, result.history, result.stopped_by, result.solver, []
+                        callback=pixels or on_step)
+        history = pixels.history() if pixels is not None else result.history
+        info = {**result.solver, "ray_samples": k} if k > 1 else result.solver
+        return result.absorbance, history, result.stopped_by, info, []
+    if k > 1:
+        raise ValueError("ray_samples > 1 needs an untiled solve (the tiles solve one ray per "
+                         "view pixel)")
     tiled = solve_tiled(proj.layout, ArrayWindow(data), data.shape[4], plan.grid, solver, rules=rules,
                         relaxation=settings.relaxation, projector=settings.projector,
                         executor=executor, max_pending=2 * workers, on_tile=on_tile)
@@ -158,13 +175,14 @@ def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,
 
 
 def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray,
-                views_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+                views_dir: Path, ray_samples: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Simulate every view, write it with its error map (and the input for the report's views),
     and return per-view RMSE and PSNR ``(U, V)``.
 
     One view row at a time (a projector restricted to it), so the simulated light field never
     exists whole: peak memory stays that of the solve. ``alpha`` may hold one channel for a
-    grey light field; it is repeated to the light field's channels.
+    grey light field; it is repeated to the light field's channels. With ``ray_samples`` ``K``
+    the projector holds ``K × K`` rays per view pixel and a pixel shows their mean.
     """
     u_count, v_count = light_field.shape[:2]
     rmse = np.empty((u_count, v_count))
@@ -174,6 +192,7 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray,
         row = proj.restrict_views(np.array([i]), None).forward(alpha)[0]
         np.negative(row, out=row)
         np.exp(row, out=row)
+        row = pixel_mean(row, ray_samples)
         if row.shape[3] != light_field.shape[4]:
             row = np.repeat(row, light_field.shape[4], axis=3)
         rmse[i], psnr[i] = (a[0] for a in per_view_metrics(row[None], light_field[i][None]))
@@ -248,7 +267,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     else:
         out_proj = proj
     view_rmse, view_psnr = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
-                                       images.ensure_dir(out / "views"))
+                                       images.ensure_dir(out / "views"), settings.ray_samples)
     mse_total = float(np.mean(view_rmse**2))
     if tiles:  # the tiled solve has no global iterations: record start and end
         clear = float(np.mean([np.mean((1.0 - lf.data[i].astype(np.float64)) ** 2)
@@ -277,6 +296,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "channels": lf.channels,
         "solver": solver_info,
         "interpolation": settings.interpolation,
+        "ray_samples": settings.ray_samples,
         "projector": settings.projector,
         "unreached_pixels": plan.unreached_pixels,
         "missed_rays": missed,

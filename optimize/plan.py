@@ -75,13 +75,20 @@ EXACT_COST = {"perspective": 5.8, "oblique": 3.0}
 
 
 def choose_refraction(requested: str | None, err: ParaxialError,
-                      kind: str = "perspective") -> tuple[str, str]:
+                      kind: str = "perspective", interpolation: str = "bilinear") -> tuple[str, str]:
     """The ray model of a refracting stack and why: ``requested`` if given, else ``"exact"``
     where the paraxial error exceeds :data:`EXACT_ABOVE_PX` layer pixels (visible) and
-    ``"paraxial"`` (as fast as air) below. ``kind`` is the geometry's (for the cost quoted)."""
+    ``"paraxial"`` (as fast as air) below. ``kind`` is the geometry's (for the cost quoted).
+    ``interpolation`` ``"box"`` has no exact kernels: always paraxial (``ValueError`` if
+    ``"exact"`` is asked for)."""
     where = (f"rays up to {err.max_angle_deg:.1f}° in air cross the layers within "
              f"{err.max_mm:.3g} mm ({err.max_px:.3g} layer px) of the exact Snell trace "
              "with the paraxial d/n model")
+    if interpolation == "box":
+        if requested == "exact":
+            raise ValueError("box weights have no exact-refraction kernels: use --refraction "
+                             "paraxial (or auto) with --interp box, or another --interp")
+        return "paraxial", f"box weights exist for the paraxial tables only; {where}"
     if requested is not None:
         return requested, f"asked for (--refraction {requested}); {where}"
     if err.max_px > EXACT_ABOVE_PX:
@@ -292,7 +299,7 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     refraction = None
     if display.refracting:
         err = paraxial_error(geometry, display, kept_views, resolution, sample=PARAXIAL_SAMPLE)
-        model, why = choose_refraction(refraction_model, err, geometry.kind)
+        model, why = choose_refraction(refraction_model, err, geometry.kind, interpolation)
         refraction = {"model": model, "requested": refraction_model or "auto", "reason": why,
                       "optical_layer_z_mm": [float(z) for z in display.optical_layer_z],
                       "paraxial_error": err.to_dict()}

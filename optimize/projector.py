@@ -560,16 +560,32 @@ def resolve_refraction(display: Display, refraction: str | None = None) -> str:
 def make_projector(geometry: Geometry, display: Display, views: tuple[int, int],
                    resolution: tuple[int, int], interpolation: Interpolation = "bilinear",
                    kind: str = "matrix-free", dtype: type = np.float32,
-                   refraction: str | None = None) -> Projector:
+                   refraction: str | None = None, ray_samples: int = 1) -> Projector:
     """Build a projector for a light field of ``views × resolution`` on ``display``.
 
     ``kind`` is one of :data:`PROJECTOR_KINDS` (see :func:`projector_for_layout`);
     ``refraction`` the ray model of a refracting stack, ``"exact"`` or ``"paraxial"``
     (:func:`resolve_refraction`; ignored in air). The exact model's matrix-free projector is
-    :class:`ExactProjector` for both matrix-free kinds.
+    :class:`ExactProjector` for both matrix-free kinds; it has nearest and bilinear weights
+    only (``"box"`` needs the per-axis tables: air or paraxial).
+
+    ``ray_samples`` ``K`` (≥ 1) supersamples the rays: the projector's rays are ``K × K``
+    stratified rays per view pixel (the pixel's cell split into ``K × K`` equal cells, one ray
+    through each centre), so its ray shape is ``(U, V, S·K, T·K)``; solve it against the
+    light field replicated ``K × K`` (:func:`optimize.solver_models.supersample`).
     """
+    k = int(ray_samples)
+    if k != ray_samples or k < 1:
+        raise ValueError(f"ray_samples must be an integer >= 1, got {ray_samples!r}")
+    if k > 1:
+        resolution = (resolution[0] * k, resolution[1] * k)
+    model = resolve_refraction(display, refraction)
+    if model == "exact" and interpolation == "box":
+        raise ValueError("box weights exist for the per-axis ray tables only (air or paraxial "
+                         "refraction); the exact kernels have nearest and bilinear weights: use "
+                         "refraction='paraxial' or another interpolation")
     layout = ray_layout(geometry, display, views, resolution, interpolation)
-    if resolve_refraction(display, refraction) != "exact":
+    if model != "exact":
         return projector_for_layout(layout, kind, dtype)
     if kind in ("matrix-free", "matrix-free-2d"):
         return ExactProjector(layout, exact_rays(geometry, display, views, resolution,

@@ -12,6 +12,7 @@ Pixel centres map to pixel centres: image pixel ``k`` of ``S`` has its centre at
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -20,7 +21,17 @@ import numpy as np
 from optimize.display import Display
 from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry, image_plane_size
 
-Interpolation = Literal["nearest", "bilinear"]
+Interpolation = Literal["nearest", "bilinear", "box"]
+
+#: The ray–layer weights a solver model can use (``--interp``): ``nearest`` (the pixel the ray
+#: crosses), ``bilinear`` (linear interpolation of the absorbance between pixel centres) and
+#: ``box`` (the overlap of the view pixel's footprint with each layer pixel, see
+#: :func:`axis_tables`).
+INTERPOLATIONS: tuple[str, ...] = ("nearest", "bilinear", "box")
+
+#: A box footprint wider than one layer pixel is clamped to one pixel (two taps per axis); a
+#: warning is given when the widest footprint exceeds one pixel by more than this fraction.
+BOX_CLAMP_TOLERANCE = 0.05
 
 
 def pixel_centres(count: int, size_mm: float) -> np.ndarray:
@@ -71,13 +82,26 @@ class AxisTables:
 
 
 def axis_tables(position_mm: np.ndarray, size_mm: float, count: int,
-                interpolation: Interpolation) -> AxisTables:
+                interpolation: Interpolation,
+                footprint_mm: np.ndarray | float | None = None) -> AxisTables:
     """Tables for crossing positions ``position_mm`` on layers of ``count`` pixels over ``size_mm``.
 
     A crossing inside the layer (``|x| ≤ size/2``) but outside the hull of pixel centres reads
     the edge pixel; one outside the layer misses it (weight 0): the layer is clear there.
     Bilinear weights are ``1 − f`` and ``f`` with ``f = p − ⌊p⌋``, so an integer position puts
     weight 1 on its pixel (the weights never vanish together inside the layer).
+
+    ``"box"`` weights need ``footprint_mm`` (broadcastable to ``position_mm``): the width of
+    the view pixel's footprint on the layer (:func:`footprints`). The footprint
+    ``[x − w/2, x + w/2]`` is cut to the layer's area and each of the (at most two) layer
+    pixels it covers gets the length of its overlap with the pixel's cell, divided by the
+    length of the cut footprint: the weights of a crossing inside the layer sum to 1, like
+    the other models' (a ray's row sum stays the number of layers it crosses). A footprint of
+    exactly one layer pixel gives the bilinear weights; a footprint of zero width, nearest.
+    Two taps per axis hold the overlaps of a footprint up to one layer pixel wide; a wider one
+    (light field pixels coarser than the layer's, or a perspective factor > 1 behind the image
+    plane) is **clamped to one layer pixel**, with a warning when the widest exceeds one pixel
+    by more than :data:`BOX_CLAMP_TOLERANCE` (supersample the rays instead: ``ray_samples``).
     """
     p = (position_mm + size_mm / 2.0) * (count / size_mm) - 0.5
     inside = (p >= -0.5 - 1e-9) & (p <= count - 0.5 + 1e-9)
@@ -93,13 +117,71 @@ def axis_tables(position_mm: np.ndarray, size_mm: float, count: int,
         i1 = np.clip(f + 1, 0, count - 1).astype(np.int32)
         w1 = np.where(inside, frac, 0.0).astype(np.float32)
         w0 = np.where(inside, 1.0 - frac, 0.0).astype(np.float32)
+    elif interpolation == "box":
+        i0, i1, w0, w1 = _box_weights(p, inside, count, size_mm, footprint_mm)
     else:
-        raise ValueError(f"interpolation must be 'nearest' or 'bilinear', got {interpolation!r}")
+        raise ValueError(f"interpolation must be one of {', '.join(INTERPOLATIONS)}, "
+                         f"got {interpolation!r}")
     zero = ~inside
     i0[zero] = 0
     i1[zero] = 0
     return AxisTables(np.ascontiguousarray(i0), np.ascontiguousarray(i1),
                       np.ascontiguousarray(w0), np.ascontiguousarray(w1))
+
+
+def _box_weights(p: np.ndarray, inside: np.ndarray, count: int, size_mm: float,
+                 footprint_mm: np.ndarray | float | None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Box-footprint taps ``(i0, i1, w0, w1)`` at pixel coordinates ``p`` (see :func:`axis_tables`)."""
+    if footprint_mm is None:
+        raise ValueError("box weights need the footprint of the view pixels on the layers "
+                         "(footprint_mm)")
+    width = np.broadcast_to(np.asarray(footprint_mm, dtype=np.float64) * (count / size_mm),
+                            p.shape)
+    if not np.isfinite(width).all() or (width < 0).any():
+        raise ValueError("box footprints must be finite and >= 0")
+    widest = float(width.max()) if width.size else 0.0
+    if widest > 1.0 + BOX_CLAMP_TOLERANCE:
+        warnings.warn(f"box footprint up to {widest:.3g} layer px: clamped to 1 px (two taps "
+                      "per axis); supersample the rays (ray_samples) to model a wider "
+                      "footprint", stacklevel=4)
+    half = 0.5 * np.minimum(width, 1.0)
+    lo = np.maximum(p - half, -0.5)  # the footprint cut to the layer's area
+    hi = np.minimum(p + half, count - 0.5)
+    first = np.clip(np.floor(np.minimum(lo, hi) + 0.5), 0, count - 1)
+    edge = first + 0.5  # the boundary between the cells first and first + 1
+    length = hi - lo
+    point = length <= 1e-12  # zero width: the pixel the ray crosses (nearest)
+    safe = np.where(point, 1.0, length)
+    beyond = np.clip(hi - edge, 0.0, None)
+    w1 = np.where(inside & ~point, beyond / safe, 0.0)
+    w0 = np.where(inside, 1.0 - w1, 0.0)
+    near = np.clip(np.floor(p + 0.5), 0, count - 1)
+    i0 = np.where(point, near, first).astype(np.int32)
+    i1 = np.where(w1 > 0, np.minimum(i0 + 1, count - 1), i0).astype(np.int32)
+    return i0, i1, w0.astype(np.float32), w1.astype(np.float32)
+
+
+def footprints(geometry: Geometry, display: Display,
+               resolution: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Width (mm) of a view pixel's footprint on every layer, ``(rows (1, N, 1), cols (1, N, 1))``.
+
+    The image pitch scaled as the crossings scale: by the perspective factor
+    ``(z_n − Z_u)/(Z_s − Z_u)`` (``z_n`` the layer's optical depth, as in :func:`crossings`),
+    or 1 for oblique views (parallel rays keep the pitch on every plane).
+    """
+    s_count, t_count = resolution
+    img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
+    z = np.asarray(display.optical_layer_z, dtype=np.float64)
+    if isinstance(geometry, PerspectiveGeometry):
+        z_s = float(display.image_plane_mm)
+        z_u = z_s + geometry.camera_distance_mm
+        scale = (z - z_u) / (z_s - z_u)
+    elif isinstance(geometry, ObliqueGeometry):
+        scale = np.ones_like(z)
+    else:
+        raise ValueError(f"unsupported geometry {geometry!r}")
+    return ((img_h / s_count) * scale)[None, :, None], ((img_w / t_count) * scale)[None, :, None]
 
 
 @dataclass(frozen=True)
@@ -163,6 +245,9 @@ def ray_layout(geometry: Geometry, display: Display, views: tuple[int, int],
                resolution: tuple[int, int], interpolation: Interpolation = "bilinear") -> RayLayout:
     """Build the :class:`RayLayout` of a light field of ``views × resolution`` on ``display``."""
     y, x = crossings(geometry, display, views, resolution)
-    rows = axis_tables(y, display.height_mm, display.rows, interpolation)
-    cols = axis_tables(x, display.width_mm, display.cols, interpolation)
+    fy = fx = None
+    if interpolation == "box":
+        fy, fx = footprints(geometry, display, resolution)
+    rows = axis_tables(y, display.height_mm, display.rows, interpolation, fy)
+    cols = axis_tables(x, display.width_mm, display.cols, interpolation, fx)
     return RayLayout(tuple(views), tuple(resolution), display, interpolation, rows, cols)

@@ -6,7 +6,7 @@ import numpy as np
 
 from optimize.display import Display
 from optimize.lightfield import Geometry, LightField
-from optimize.projector import make_projector
+from optimize.projector import make_projector, resolve_refraction
 from optimize.rays import Interpolation
 from optimize.validation import require_finite_array
 
@@ -29,7 +29,9 @@ def simulate(display: Display, transmittance: np.ndarray, geometry: Geometry,
     views, resolution
         ``(U, V)`` and ``(S, T)`` of the rendered light field.
     interpolation
-        As used by the solve (the printed pixels are what the projector models).
+        As used by the solve (the printed pixels are what the projector models); ``"box"``
+        through the exact trace reads ``"bilinear"`` (the exact kernels have no box weights;
+        the two agree for a footprint of one layer pixel).
     name
         Name of the returned light field.
     refraction
@@ -43,6 +45,8 @@ def simulate(display: Display, transmittance: np.ndarray, geometry: Geometry,
     require_finite_array("transmittance", t)
     if t.min() <= 0 or t.max() > 1 + 1e-6:
         raise ValueError(f"transmittance must lie in (0, 1], found [{t.min()}, {t.max()}]")
+    if interpolation == "box" and resolve_refraction(display, refraction) == "exact":
+        interpolation = "bilinear"  # no exact box kernels; equal to box at a 1 px footprint
     proj = make_projector(geometry, display, views, resolution, interpolation,
                           refraction=refraction)
     alpha = -np.log(t.astype(np.float32))

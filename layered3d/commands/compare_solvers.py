@@ -80,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
         rules = StopRules(iterations, args.time_budget, args.target_psnr, args.tolerance)
         settings = SolveSettings(solver=names[0], iterations=iterations,
                                  interpolation=args.interp, projector=args.projector,
-                                 refraction=getattr(args, "refraction", None))
+                                 refraction=getattr(args, "refraction", None),
+                                 ray_samples=getattr(args, "ray_samples", 1))
     except ValueError as exc:
         raise UserError(str(exc)) from None
     options = solver_options_from_args(args, names)

@@ -41,7 +41,8 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
                              relaxation=args.relaxation, interpolation=args.interp,
                              projector=args.projector, time_budget=args.time_budget,
                              target_psnr=args.target_psnr, tolerance=args.tolerance,
-                             options=options, refraction=getattr(args, "refraction", None))
+                             options=options, refraction=getattr(args, "refraction", None),
+                             ray_samples=getattr(args, "ray_samples", 1))
     except ValueError as exc:
         raise UserError(str(exc)) from None
 
@@ -60,7 +61,9 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str,
         print(f"note: {note}")
     plan = plan or plan_for(lf, display, settings, printer=printer)
     print(plan_text(plan))
-    print(f"solver: {settings.solver}, {settings.iterations} iterations, {settings.interpolation}, "
+    rays = f", {settings.ray_samples}×{settings.ray_samples} rays per view pixel" \
+        if settings.ray_samples > 1 else ""
+    print(f"solver: {settings.solver}, {settings.iterations} iterations, {settings.interpolation}{rays}, "
           f"{settings.projector} projector")
     if printer is not None:
         print(f"printer: {printer.name} ({printer.dpi:g} dpi, ink spread {printer.psf.model}"
