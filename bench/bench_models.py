@@ -19,7 +19,9 @@ code warmed up first) and (b) for a fixed number of iterations (``--iterations``
 3 warm-start iterations). The budget is **process CPU seconds** (``time.process_time``, both
 threads counted: about twice the wall time on an idle 2-core machine), because this machine is
 shared and the wall time of one solve varied up to 5× with the other sessions' load; the
-solvers' clock is switched to it for the bench (``--clock wall`` keeps wall seconds).
+solvers' clock is switched to it for the bench (``--clock wall`` keeps wall seconds). The bench
+sets ``OMP_WAIT_POLICY=PASSIVE`` (unless set): with the default active wait, threads spinning
+for a descheduled peer made a pass up to 7× slower on the loaded machine.
 
 Reported: the PSNR of the solver's own model (per view pixel: a supersampled model's pixel is
 the mean of its rays), the as-printed PSNR with the default view samples (3×3) and with
@@ -29,7 +31,11 @@ which favours it; 8×8 shares no ray with 2×2 or 3×3), iterations, seconds.
 Scenes: the built-in ``perspective-rgb``, ``perspective-grey``, ``oblique-rgb``,
 ``oblique-grey`` and the exactly displayable glass scene
 (:func:`optimize.scenes.displayable_scene`, perspective, image plane at the physical mid-plane)
-with smooth (``period_px`` 8) and rough (``period_px`` 2) masks.
+with smooth (``period_px`` 8) and rough (``period_px`` 2) masks, its light field rendered as
+printed with ``--truth-samples`` (8×8) rays per view pixel — rendered with 3×3 (the scene's
+default) it is exactly what ``nearest×3`` traces, which then wins by construction (measured:
++4 to +7 dB over the 1-ray models at 3×3, +3.5 to +6 at 8×8). A "known masks" row gives the
+as-printed PSNR of the masks it was rendered from (the ceiling).
 
 Run: ``python bench/bench_models.py [--views 7] [--size 128] [--budget 10] [--iterations 50]
 [--no-fixed] [--scenes …] [--candidates …] [--json PATH] [--record]``.
@@ -51,6 +57,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# Waiting OpenMP threads sleep instead of spinning: on this shared, oversubscribed machine the
+# default (active) wait made one 7×7 × 128² pass 7× slower in wall and CPU time (measured:
+# 0.17 CPU s against 0.023), so it would measure the other sessions' load, not the solvers.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import optimize.solvers.base as solver_base  # noqa: E402
 from bench.bench_core import machine  # noqa: E402
@@ -104,12 +114,14 @@ EXACT_CANDIDATES = {c.name: c for c in (
 )}
 
 
-def build_scene(name: str, views: int, size: int) -> SampleScene:
-    """A scene of the benchmark by name."""
+def build_scene(name: str, views: int, size: int, truth_samples: int = 8) -> SampleScene:
+    """A scene of the benchmark by name; a glass scene's light field is rendered as printed
+    with ``truth_samples²`` rays per view pixel."""
     if name in SAMPLE_SCENES:
         return sample_scene(name, (views, views), (size, size))
     period = {"glass-smooth": 8.0, "glass-rough": 2.0}[name]
-    return displayable_scene((views, views), (size, size), period_px=period)
+    return displayable_scene((views, views), (size, size), period_px=period,
+                             view_samples=truth_samples)
 
 
 def solve(cand: Candidate, scene: SampleScene, rules: StopRules) -> tuple[SolveResult, float]:
@@ -159,11 +171,23 @@ def warm_up(scene: SampleScene, cands: list[Candidate]) -> None:
 def run_scene(name: str, args, cands: list[Candidate], log) -> list[dict]:
     """All candidates on one scene; returns one row per candidate and protocol."""
     t0 = time.perf_counter()
-    scene = build_scene(name, args.views, args.size)
+    scene = build_scene(name, args.views, args.size, args.truth_samples)
     log(f"{name}: scene built in {time.perf_counter() - t0:.1f} s")
-    small = build_scene(name, 2, 16)
+    small = build_scene(name, 2, 16, 2)
     warm_up(small, cands)
     rows = []
+    if scene.layers is not None:  # the known masks: what the print of the truth shows
+        check = {k: as_printed_psnr(scene, scene.layers, k) for k in args.check_samples}
+        rows.append({"scene": name, "protocol": "known masks", "candidate": "known masks",
+                     "model": f"the masks the light field was rendered from "
+                              f"({args.truth_samples}×{args.truth_samples} rays/px)",
+                     "model_psnr_db": math.nan,
+                     "as_printed_psnr_db": as_printed_psnr(scene, scene.layers,
+                                                           DEFAULT_VIEW_SAMPLES),
+                     "as_printed_check_psnr_db": check, "iterations": 0, "seconds": 0.0,
+                     "wall_seconds": 0.0, "clock": args.clock, "load": os.getloadavg()[0]})
+        log(f"  known masks: as printed {rows[-1]['as_printed_psnr_db']:.2f} dB "
+            + " ".join(f"({k}²: {v:.2f})" for k, v in check.items()))
     protocols = [("equal time", StopRules(iterations=10**6, time_budget=args.budget))]
     if not args.no_fixed:
         protocols.append((f"{args.iterations} iterations", StopRules(iterations=args.iterations)))
@@ -204,8 +228,10 @@ def table(rows: list[dict], check_samples: list[int]) -> str:
         best[key] = max(best.get(key, -math.inf), r["as_printed_psnr_db"])
     for r in rows:
         gap = r["as_printed_psnr_db"] - best[(r["scene"], r["protocol"])]
+        known = r["protocol"] == "known masks"
         cells = [r["scene"], r["protocol"], r["candidate"], r["model"],
-                 f"{r['model_psnr_db']:.2f}", f"{r['as_printed_psnr_db']:.2f}", f"{gap:+.2f}"]
+                 "—" if known else f"{r['model_psnr_db']:.2f}", f"{r['as_printed_psnr_db']:.2f}",
+                 "—" if known else f"{gap:+.2f}"]
         for c in check_samples:
             cells.append(f"{r['as_printed_check_psnr_db'][c]:.2f}")
         cells += [str(r["iterations"]), f"{r['seconds']:.2f}", f"{r['wall_seconds']:.1f}"]
@@ -270,6 +296,9 @@ def main() -> int:
                     choices=[*CANDIDATES, *EXACT_CANDIDATES])
     ap.add_argument("--no-exact", action="store_true",
                     help="glass scenes: skip the exact-refraction candidates")
+    ap.add_argument("--truth-samples", type=int, default=8,
+                    help="glass scenes: rays per view pixel and axis of the rendered light "
+                         "field (default 8, so that no candidate traces the truth's rays)")
     ap.add_argument("--json", type=Path, help="write every row as JSON here (as it runs)")
     ap.add_argument("--record", action="store_true", help="append results to bench/RESULTS.md")
     args = ap.parse_args()

@@ -16,9 +16,13 @@ apply: :class:`BilinearTransmittanceModel` evaluates ``e``, the displayed error
 
 ``∂g/∂t_n = W_nᵀ [(e − L) ⊙ e / f_n]``
 
-in one compiled pass over the rays (numba, views split among threads, each thread
-accumulating its own gradient), and :meth:`~BilinearTransmittanceModel.matrices` builds the
-explicit per-layer matrices ``W_n`` (``scipy.sparse``, for tests and small problems).
+``1 + W_n (t_n − 1)`` is one layer's part of the log-linear projector applied to ``t_n − 1``,
+so the default evaluation (``kernels="separable"``) runs the matrix-free projector's compiled
+kernels once per layer (a one-layer projector each: forward, then adjoint), with one compiled
+element-wise pass over the rays between them (the product, the error, ``(e − L) e / f_n``);
+``kernels="direct"`` is a single compiled pass that interpolates every ray's four taps per
+layer directly (simple, about 8× slower: the reference). :meth:`~BilinearTransmittanceModel.matrices`
+builds the explicit per-layer matrices ``W_n`` (``scipy.sparse``, for tests and small problems).
 
 :func:`solve_bilinear_transmittance` minimises ``g`` under the bounds, after a short warm
 start with the bilinear (absorbance) log-domain FISTA (the same rays): ``method="fista"``
@@ -163,6 +167,71 @@ def _gradient_kernel(t, lin, ri0, ri1, rw0, rw1, ci0, ci1, cw0, cw1, want_curvat
         sq_parts[p] = sq
 
 
+@njit(cache=True, parallel=True, fastmath=True)
+def _combine_kernel(q, lin, rs, chans, want_curvature, curv):
+    """Between the per-layer projections: ``f_n = 1 + q_n``, ``e = Π f_n``; overwrites ``q_n``
+    with ``(e − L) e / f_n`` and, if ``want_curvature``, writes ``curv_n = (e / f_n) Σ_m (e /
+    f_m) r_m``; returns ``Σ (e − L)²``. ``q`` and ``curv`` are ``(N, M)``, ``lin`` ``(M,)``,
+    ``rs`` ``(N, M / chans)`` (flat rays × channels). Blocks of ``M`` run in parallel; within a
+    block every loop runs over contiguous values (vectorised)."""
+    n_layers, size = q.shape
+    one = q.dtype.type(1)
+    block = 4096
+    blocks = (size + block - 1) // block
+    partial = np.zeros(blocks, dtype=np.float64)
+    for b in prange(blocks):
+        lo = b * block
+        hi = min(size, lo + block)
+        width = hi - lo
+        e = np.empty(width, dtype=q.dtype)
+        r = np.empty(width, dtype=q.dtype)
+        s = np.zeros(width, dtype=q.dtype)
+        for m in range(width):
+            e[m] = one + q[0, lo + m]
+        for n in range(1, n_layers):
+            for m in range(width):
+                e[m] *= one + q[n, lo + m]
+        acc = 0.0
+        for m in range(width):
+            r[m] = e[m] - lin[lo + m]
+            acc += float(r[m]) * float(r[m])
+        partial[b] = acc
+        if want_curvature:
+            for n in range(n_layers):
+                for m in range(width):
+                    s[m] += e[m] / (one + q[n, lo + m]) * rs[n, (lo + m) // chans]
+            for n in range(n_layers):
+                for m in range(width):
+                    curv[n, lo + m] = e[m] / (one + q[n, lo + m]) * s[m]
+        for n in range(n_layers):
+            for m in range(width):
+                q[n, lo + m] = r[m] * e[m] / (one + q[n, lo + m])  # (e − L) e / f_n
+    return partial.sum()
+
+
+def layer_projectors(layout: RayLayout, dtype: type = np.float32) -> list:
+    """One matrix-free projector per layer of ``layout`` (its tables' slice ``n``, on a
+    one-layer display): ``P_n``, with ``P = Σ_n P_n`` the log-linear projector of ``layout``."""
+    from dataclasses import replace
+
+    from optimize.display import Display
+    from optimize.projector import MatrixFreeProjector
+    from optimize.rays import AxisTables
+
+    d = layout.display
+    out = []
+    for n in range(d.layers):
+        one = Display(layers=1, rows=d.rows, cols=d.cols, height_mm=d.height_mm,
+                      width_mm=d.width_mm, thickness_mm=d.thickness_mm,
+                      min_transmission=d.min_transmission, depths_mm=(float(d.depths_mm[n]),))
+        rows = AxisTables(*(np.ascontiguousarray(a[:, n:n + 1]) for a in
+                            (layout.rows.i0, layout.rows.i1, layout.rows.w0, layout.rows.w1)))
+        cols = AxisTables(*(np.ascontiguousarray(a[:, n:n + 1]) for a in
+                            (layout.cols.i0, layout.cols.i1, layout.cols.w0, layout.cols.w1)))
+        out.append(MatrixFreeProjector(replace(layout, display=one, rows=rows, cols=cols), dtype))
+    return out
+
+
 class BilinearTransmittanceModel:
     """``e = Π_n (1 + W_n (t_n − 1))`` over the rays of ``layout`` (see the module docstring).
 
@@ -174,10 +243,16 @@ class BilinearTransmittanceModel:
     dtype
         ``float32`` (default) or ``float64`` of the kernels.
     parts
-        Gradient accumulators (one per thread by default).
+        Gradient accumulators of the direct kernel (one per thread by default).
+    kernels
+        ``"separable"`` (default: the projector's kernels per layer) or ``"direct"``.
     """
 
-    def __init__(self, layout: RayLayout, dtype: type = np.float32, parts: int | None = None):
+    def __init__(self, layout: RayLayout, dtype: type = np.float32, parts: int | None = None,
+                 kernels: str = "separable"):
+        if kernels not in ("separable", "direct"):
+            raise ValueError(f"kernels must be 'separable' or 'direct', got {kernels!r}")
+        self.kernels = kernels
         self.layout = layout
         self.dtype = np.dtype(dtype)
         if self.dtype not in (np.float32, np.float64):
@@ -188,6 +263,8 @@ class BilinearTransmittanceModel:
         self._cols = (c.i0, c.i1, c.w0.astype(cast), c.w1.astype(cast))
         self.parts = int(parts or nb.get_num_threads())
         require_int_at_least("parts", self.parts, 1)
+        self._layers = layer_projectors(layout, self.dtype) if kernels == "separable" else None
+        self._row_sums: np.ndarray | None = None
 
     @property
     def layer_shape(self) -> tuple[int, int, int]:
@@ -209,6 +286,13 @@ class BilinearTransmittanceModel:
     def forward(self, transmittance: np.ndarray) -> np.ndarray:
         """``e`` of every ray, ``(U, V, S, T, C)`` in the model's dtype."""
         t = self._check_layers(transmittance)
+        if self._layers is not None:
+            e = np.ones((*self.ray_shape, t.shape[3]), dtype=self.dtype)
+            for n, proj in enumerate(self._layers):
+                q = proj.forward(t[n:n + 1] - self.dtype.type(1))
+                q += self.dtype.type(1)
+                e *= q
+            return e
         out = np.empty((*self.ray_shape, t.shape[3]), dtype=self.dtype)
         _forward_kernel(t, *self._rows, *self._cols, out)
         return out
@@ -222,6 +306,8 @@ class BilinearTransmittanceModel:
         if lin.shape != (*self.ray_shape, t.shape[3]):
             raise ValueError(f"light field must have shape {(*self.ray_shape, t.shape[3])}, "
                              f"got {lin.shape}")
+        if self._layers is not None:
+            return self._separable_gradient(t, lin, curvature)
         shape = (self.parts, *t.shape)
         grads = np.empty(shape, dtype=self.dtype)
         curvs = np.empty(shape if curvature else (1, 1, 1, 1, 1), dtype=self.dtype)
@@ -230,6 +316,30 @@ class BilinearTransmittanceModel:
         grad = grads.sum(axis=0, dtype=self.dtype)
         curv = curvs.sum(axis=0, dtype=self.dtype) if curvature else None
         return float(sq.sum()), grad, curv
+
+    def _separable_gradient(self, t: np.ndarray, lin: np.ndarray, curvature: bool
+                            ) -> tuple[float, np.ndarray, np.ndarray | None]:
+        """:meth:`gradient` with the per-layer projectors (see the module docstring)."""
+        chans = t.shape[3]
+        n_layers = t.shape[0]
+        one = self.dtype.type(1)
+        q = np.empty((n_layers, *self.ray_shape, chans), dtype=self.dtype)
+        for n, proj in enumerate(self._layers):
+            q[n] = proj.forward(t[n:n + 1] - one)
+        if self._row_sums is None:
+            self._row_sums = np.stack([p.row_sums() for p in self._layers])
+        curv_rays = np.empty_like(q) if curvature else np.empty((1, 1), dtype=self.dtype)
+        flat = q.reshape(n_layers, -1)
+        sq = _combine_kernel(flat, lin.reshape(-1), self._row_sums.reshape(n_layers, -1), chans,
+                             bool(curvature), curv_rays.reshape(n_layers, -1) if curvature
+                             else curv_rays)
+        grad = np.empty(t.shape, dtype=self.dtype)
+        curv = np.empty(t.shape, dtype=self.dtype) if curvature else None
+        for n, proj in enumerate(self._layers):
+            grad[n] = proj.adjoint(q[n])[0]
+            if curv is not None:
+                curv[n] = proj.adjoint(curv_rays[n])[0]
+        return float(sq), grad, curv
 
     def matrices(self) -> list[sp.csr_matrix]:
         """The explicit ``W_n`` per layer: CSR ``(rays, H·W)`` float64, row ``((i·V + j)·S + k)·T + l``."""

@@ -211,6 +211,21 @@ def test_bilinear_transmittance_forward_matches_explicit_matrices(geo_name, rng)
 
 
 @pytest.mark.parametrize("geo_name", list(GEOMETRIES))
+def test_bilinear_transmittance_separable_and_direct_kernels_agree(geo_name, rng):
+    d = small_display()
+    layout = ray_layout(GEOMETRIES[geo_name], d, VIEWS, RES, "bilinear")
+    sep = BilinearTransmittanceModel(layout, np.float64)
+    direct = BilinearTransmittanceModel(layout, np.float64, kernels="direct")
+    t = rng.uniform(0.2, 1.0, (3, 20, 24, 3))
+    lin = rng.uniform(0.0, 1.0, (*VIEWS, *RES, 3))
+    np.testing.assert_allclose(sep.forward(t), direct.forward(t), rtol=1e-12)
+    a, b = sep.gradient(t, lin, curvature=True), direct.gradient(t, lin, curvature=True)
+    assert a[0] == pytest.approx(b[0], rel=1e-10)
+    np.testing.assert_allclose(a[1], b[1], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(a[2], b[2], rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("geo_name", list(GEOMETRIES))
 def test_bilinear_transmittance_gradient_matches_finite_differences(geo_name, rng):
     d = small_display()
     layout = ray_layout(GEOMETRIES[geo_name], d, VIEWS, RES, "bilinear")
