@@ -10,7 +10,9 @@ in ``bench_solvers``; the bilinear-in-transmittance model with its own precondit
 
 ``nearest``, ``nearest×2``, ``nearest×3`` (``ray_samples`` 2 and 3: 4 and 9 rays per view
 pixel), ``bilinear`` (in absorbance, the project's default), ``box`` (footprint weights),
-``bilinear-t`` (bilinear in transmittance). Glass scenes add the exact-refraction kernels of
+``bilinear-t`` (bilinear in transmittance), ``nearest×3-mean`` (3×3 rays whose pixel shows
+their mean transmittance, :class:`optimize.solver_models.PixelMeanProjector`: the as-printed
+model itself with paraxial tables). Glass scenes add the exact-refraction kernels of
 the models that have them (``…/exact``); without that suffix a glass scene is solved with the
 paraxial tables.
 
@@ -70,7 +72,7 @@ from optimize.problem import prepare_problem  # noqa: E402
 from optimize.projector import make_projector  # noqa: E402
 from optimize.rays import ray_layout  # noqa: E402
 from optimize.scenes import SampleScene, displayable_scene, sample_scene  # noqa: E402
-from optimize.solver_models import pixel_squared_error, supersample  # noqa: E402
+from optimize.solver_models import PixelMeanProjector, pixel_squared_error, supersample  # noqa: E402
 from optimize.solvers.base import SolveResult, StopRules  # noqa: E402
 from optimize.solvers.transmittance import transmittance_solver  # noqa: E402
 from optimize.transmittance_model import solve_bilinear_transmittance, warm_up_model  # noqa: E402
@@ -88,6 +90,7 @@ class Candidate:
     ray_samples: int = 1
     transmittance_domain: bool = False  # bilinear in transmittance (not log-linear)
     refraction: str | None = None  # "exact" for the exact kernels; None: paraxial tables
+    pixel_mean: bool = False  # a view pixel shows the mean of its rays (PixelMeanProjector)
 
     @property
     def description(self) -> str:
@@ -96,7 +99,8 @@ class Candidate:
         k = self.ray_samples
         what = {"bilinear": "bilinear in absorbance", "nearest": "nearest",
                 "box": "box footprint"}[self.interpolation]
-        return f"{what}, {k * k} ray{'s' if k > 1 else ''}/px"
+        how = ", pixel = mean of its rays" if self.pixel_mean else ""
+        return f"{what}, {k * k} ray{'s' if k > 1 else ''}/px{how}"
 
 
 CANDIDATES = {c.name: c for c in (
@@ -106,6 +110,7 @@ CANDIDATES = {c.name: c for c in (
     Candidate("bilinear", "bilinear"),
     Candidate("box", "box"),
     Candidate("bilinear-t", "bilinear", transmittance_domain=True),
+    Candidate("nearest×3-mean", "nearest", 3, pixel_mean=True),
 )}
 EXACT_CANDIDATES = {c.name: c for c in (
     Candidate("nearest/exact", "nearest", refraction="exact"),
@@ -137,9 +142,11 @@ def solve(cand: Candidate, scene: SampleScene, rules: StopRules) -> tuple[SolveR
     k = cand.ray_samples
     proj = make_projector(lf.geometry, display, lf.views, lf.resolution, cand.interpolation,
                           refraction=refraction, ray_samples=k)
+    if cand.pixel_mean:
+        proj = PixelMeanProjector(proj, k)
     problem = prepare_problem(proj, supersample(lf.data, k))
     result = transmittance_solver(problem, rules=rules)
-    if k == 1:
+    if k == 1 or cand.pixel_mean:  # the history is per view pixel already
         return result, result.final.psnr_db
     sq = pixel_squared_error(proj, result.absorbance, lf.data.astype(np.float64), k)
     return result, psnr_from_mse(sq / lf.data.size)

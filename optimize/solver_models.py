@@ -17,8 +17,10 @@ The log-linear models (``exp(−P α)``, :mod:`optimize.projector`) differ in th
     ``K × K`` stratified rays per view pixel (the rays the as-printed model traces), each
     solved against its pixel's value (the light field replicated, :func:`supersample`).
 
-One model is not log-linear: bilinear interpolation of the *transmittance*
-(:mod:`optimize.transmittance_model`).
+Two models are not log-linear: bilinear interpolation of the *transmittance*
+(:mod:`optimize.transmittance_model`), and supersampled rays whose view pixel shows the *mean*
+of its rays' transmittances (:class:`PixelMeanProjector`: the as-printed model itself, up to
+the paraxial tables, for the ``transmittance`` solver).
 
 This module holds the helpers of the supersampled model: the replicated target, the mean of a
 pixel's rays, the per-view-pixel error of a supersampled solve (:class:`PixelHistory`).
@@ -31,7 +33,7 @@ import math
 import numpy as np
 
 from optimize.metrics import psnr_from_mse
-from optimize.projector import Projector
+from optimize.projector import PassResult, Projector, TransmittancePass
 from optimize.solvers.base import HistoryEntry, Step
 from optimize.validation import require_int_at_least
 
@@ -143,3 +145,84 @@ class PixelHistory:
     def history(self) -> list[HistoryEntry]:
         """The per-view-pixel history recorded so far."""
         return list(self.entries)
+
+
+class PixelMeanProjector(Projector):
+    """Supersampled rays whose view pixel shows the mean of its ``K × K`` rays' transmittance.
+
+    Wraps the projector of the fine rays (``make_projector(..., ray_samples=K)``) and changes
+    one thing: its transmittance pass (the ``transmittance`` solver's) minimises the error of
+    each **view pixel**, ``g = ½ Σ_pixels (ē − L)²`` with ``ē`` the mean of the pixel's
+    ``exp(−P α)``, instead of every ray's against the replicated target (which also charges the
+    spread of a pixel's rays, a spread the print does show inside the pixel). That is the
+    as-printed model (printed squares with nearest weights, stratified rays averaged per view
+    pixel), with the refraction model of the wrapped projector. Everything else (forward,
+    adjoint, sums, the log-domain pass of the warm start) is the wrapped projector's.
+
+    The pass runs unfused: a forward projection, the pixel means in numpy, one adjoint (two
+    with the curvature). ``∂g/∂α = −Pᵀ[(ē − L)_pixel ⊙ e / K²]``; the Gauss–Newton majorizer is
+    ``Pᵀ[e / K² ⊙ (Σ_k e_k r_k / K²)_pixel]`` (``r`` the row sums). The squared error it reports
+    is ``K² Σ_pixels (ē − L)²``, so that the problem's error (divided by the replicated light
+    field's size) is the per-pixel error.
+    """
+
+    def __init__(self, inner: Projector, k: int) -> None:
+        super().__init__(inner.layout, inner.dtype)
+        self.inner = inner
+        self.k = check_ray_samples(k)
+        self.model = inner.model
+        self._target: tuple[int, np.ndarray] | None = None
+
+    def forward(self, alpha: np.ndarray) -> np.ndarray:
+        return self.inner.forward(alpha)
+
+    def adjoint(self, rays: np.ndarray) -> np.ndarray:
+        return self.inner.adjoint(rays)
+
+    def row_sums(self) -> np.ndarray:
+        return self.inner.row_sums()
+
+    def column_sums(self) -> np.ndarray:
+        return self.inner.column_sums()
+
+    def missed_rays(self) -> int:
+        return self.inner.missed_rays()
+
+    def restrict_views(self, view_rows, view_cols) -> Projector:
+        return PixelMeanProjector(self.inner.restrict_views(view_rows, view_cols), self.k)
+
+    def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
+                                linear: np.ndarray) -> PassResult:
+        return self.inner.residual_backprojection(alpha, target, linear)
+
+    def _pixel_target(self, linear: np.ndarray) -> np.ndarray:
+        """The view pixels' values: the mean of the (replicated) light field's blocks, kept."""
+        if self._target is None or self._target[0] != id(linear):
+            self._target = (id(linear), pixel_mean(linear, self.k).astype(np.float64))
+        return self._target[1]
+
+    def transmittance_backprojection(self, alpha: np.ndarray, linear: np.ndarray, *,
+                                     weighted: bool = False,
+                                     curvature: bool = False) -> TransmittancePass:
+        if weighted:
+            raise ValueError("the pixel-mean model has no weighted transmittance pass")
+        a = self._check_pass(alpha, None, linear)[0]
+        k = self.k
+        k2 = self.dtype.type(1.0 / (k * k))
+        e = self.inner.forward(a)
+        np.negative(e, out=e)
+        np.exp(e, out=e)
+        mean = pixel_mean(e, k).astype(np.float64)
+        r = mean - self._pixel_target(linear)
+        sq = float(np.vdot(r, r))
+        d = supersample(r.astype(self.dtype), k) * e
+        d *= k2
+        back = self.inner.adjoint(d)
+        curv = None
+        if curvature:
+            rs = self.inner.row_sums()[..., None]
+            spread = pixel_mean(e * rs, k)  # Σ_k e_k r_k / K² per pixel
+            d = supersample(spread, k) * e
+            d *= k2
+            curv = self.inner.adjoint(d)
+        return TransmittancePass(back, sq * k * k, curv)

@@ -15,6 +15,7 @@ from optimize.rays import axis_tables, footprints, ray_layout
 from optimize.refraction import ParaxialError
 from optimize.solver_models import (
     PixelHistory,
+    PixelMeanProjector,
     pixel_mean,
     pixel_squared_error,
     supersample,
@@ -193,6 +194,34 @@ def test_supersampled_solve_reports_per_view_pixel_history(rng):
     assert pixels[-1].psnr_db > pixels[0].psnr_db + 10
     # per pixel the rays' spread does not count: at least as good as the per-ray error
     assert pixels[-1].psnr_db >= result.final.psnr_db - 1e-6
+
+
+def test_pixel_mean_pass_is_the_gradient_of_the_per_pixel_error(rng):
+    d = small_display()
+    geo = GEOMETRIES["perspective"]
+    k = 2
+    inner = make_projector(geo, d, VIEWS, RES, "nearest", dtype=np.float64, ray_samples=k)
+    proj = PixelMeanProjector(inner, k)
+    lf = rng.uniform(0.1, 1.0, (*VIEWS, *RES, 1))
+    fine = supersample(lf, k)
+    alpha = rng.uniform(0.0, 1.0, (3, 20, 24, 1))
+
+    def g(a: np.ndarray) -> float:
+        shown = pixel_mean(np.exp(-inner.forward(a)), k)
+        return 0.5 * float(np.sum((shown - lf) ** 2))
+
+    tp = proj.transmittance_backprojection(alpha, fine, curvature=True)
+    assert tp.squared_error == pytest.approx(2 * g(alpha) * k * k, rel=1e-10)
+    v = rng.standard_normal(alpha.shape)
+    h = 1e-6
+    fd = (g(alpha + h * v) - g(alpha - h * v)) / (2 * h)
+    assert -np.vdot(tp.backprojection, v) == pytest.approx(fd, rel=1e-6)  # backprojection = −∇g
+    assert np.all(tp.curvature >= 0)
+    # the print of masks is reproduced: zero error for the light field they show
+    t = rng.uniform(0.3, 1.0, (3, 20, 24, 1))
+    shown = simulate_as_printed(d, t, geo, VIEWS, RES, PrintModel(k)).data.astype(np.float64)
+    zero = proj.transmittance_backprojection(-np.log(t), supersample(shown, k))
+    assert zero.squared_error < 1e-9
 
 
 # ---------------------------------------------------------------------------- bilinear in transmittance
