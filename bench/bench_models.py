@@ -116,6 +116,7 @@ EXACT_CANDIDATES = {c.name: c for c in (
     Candidate("nearest/exact", "nearest", refraction="exact"),
     Candidate("nearest×2/exact", "nearest", 2, refraction="exact"),
     Candidate("bilinear/exact", "bilinear", refraction="exact"),
+    Candidate("nearest×3-mean/exact", "nearest", 3, refraction="exact", pixel_mean=True),
 )}
 
 

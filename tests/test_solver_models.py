@@ -136,9 +136,10 @@ def test_box_has_no_exact_kernels():
     from dataclasses import replace
 
     glass = replace(d, stack=Stack.uniform(3, 4.0, "glass"))
+    res = (24, 30)  # footprints below one layer px (no clamping warning)
     with pytest.raises(ValueError, match="box weights"):
-        make_projector(GEOMETRIES["oblique"], glass, VIEWS, RES, "box", refraction="exact")
-    make_projector(GEOMETRIES["oblique"], glass, VIEWS, RES, "box", refraction="paraxial")
+        make_projector(GEOMETRIES["oblique"], glass, VIEWS, res, "box", refraction="exact")
+    make_projector(GEOMETRIES["oblique"], glass, VIEWS, res, "box", refraction="paraxial")
     err = ParaxialError(max_mm=1.0, max_px=9.0, per_layer_mm=(1.0,), max_angle_deg=10.0)
     assert choose_refraction(None, err, "oblique", "box")[0] == "paraxial"
     with pytest.raises(ValueError, match="box"):
@@ -310,3 +311,27 @@ def test_bilinear_transmittance_solver_recovers_its_own_light_field(method, rng)
     psnr = [h.psnr_db for h in result.history]
     assert psnr[-1] > psnr[3] + 3 and psnr[-1] > 30
     assert result.final.iteration <= 60 and result.solver["name"] == "bilinear-transmittance"
+
+
+# ---------------------------------------------------------------------------- CLI
+
+
+def test_cli_solves_with_box_weights_and_supersampled_rays(tmp_path):
+    import csv
+    import json
+
+    from layered3d.cli import main
+
+    out = tmp_path / "res"
+    assert main(["optimize", "sample:oblique-grey", "--grid", "3", "3", "--resolution", "24",
+                 "--interp", "box", "--ray-samples", "2", "--solver", "transmittance",
+                 "--iterations", "6", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interpolation"] == "box" and m["ray_samples"] == 2
+    assert m["solver"]["ray_samples"] == 2
+    rows = list(csv.DictReader((out / "history.csv").open()))
+    assert len(rows) == 7
+    # the history is per view pixel: its last entry is the written views' error
+    assert float(rows[-1]["psnr_db"]) == pytest.approx(m["psnr_db"], abs=1e-3)
+    with pytest.raises(SystemExit):
+        main(["optimize", "sample:oblique-grey", "--ray-samples", "0", "--out", str(out)])
