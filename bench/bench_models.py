@@ -350,7 +350,10 @@ def main() -> int:
                     f"Command: `{cmdline.strip()}`  \nMachine: {machine()}  \n"
                     f"Problem: {args.views}×{args.views} views × {args.size}², 5 layers; "
                     f"equal time {args.budget:g} {args.clock} s per candidate (set-up excluded, kernels "
-                    f"warmed up), fixed {args.iterations} iterations; as printed: "
+                    f"warmed up), "
+                    + ("no fixed-iteration runs" if args.no_fixed
+                       else f"fixed {args.iterations} iterations")
+                    + f"; OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}; as printed: "
                     f"{DEFAULT_VIEW_SAMPLES}×{DEFAULT_VIEW_SAMPLES} stratified rays per view "
                     f"pixel, printed squares, exact refraction, no ink spread; glass scenes "
                     f"solved with the paraxial tables unless a candidate says /exact\n\n{text}")
