@@ -20,6 +20,7 @@ from optimize.formats.arrays import ArraySource
 from optimize.formats.selection import scale_geometry
 from optimize.lightfield import Geometry, LightField, geometry_from_dict
 from optimize.projector import PROJECTOR_KINDS
+from optimize.rays import INTERPOLATIONS
 from optimize.scenes import SCENE_NAMES, SampleScene, sample_scene
 from optimize.solvers.registry import SOLVER_NAMES
 from optimize.solvers.subsets import ORDERINGS
@@ -197,8 +198,11 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
     g.add_argument("--transmittance-method", choices=("fista", "lbfgsb"),
                    help="transmittance: Gauss–Newton-preconditioned FISTA (default) or scipy "
                         "L-BFGS-B")
-    g.add_argument("--interp", choices=("nearest", "bilinear"),
-                   help="ray–layer interpolation (default bilinear)")
+    g.add_argument("--interp", choices=INTERPOLATIONS,
+                   help="ray–layer weights of the solver's model: nearest, bilinear (default; "
+                        "the absorbance interpolated between pixel centres) or box (the overlap "
+                        "of the view pixel's footprint with each layer pixel; paraxial tables "
+                        "only)")
     g.add_argument("--projector", choices=PROJECTOR_KINDS, default="matrix-free",
                    help="projector implementation: matrix-free (default; 1-D row kernels when the "
                         "rows of a horizontal-only light field do not couple), matrix-free-2d "

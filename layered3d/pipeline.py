@@ -69,6 +69,13 @@ class SolveSettings:
 
     def __post_init__(self) -> None:
         require_int_at_least("ray_samples", self.ray_samples, 1)
+        if self.interpolation == "box" and self.ray_samples > 1:
+            raise ValueError("box weights model the whole view pixel's footprint on one ray; "
+                             "with several rays per view pixel (ray_samples > 1) use nearest or "
+                             "bilinear")
+        if self.interpolation == "box" and self.refraction == "exact":
+            raise ValueError("box weights have no exact-refraction kernels: use refraction "
+                             "paraxial (or auto) with box, or another interpolation")
         if self.print_model not in PRINT_MODEL_CHOICES:
             raise ValueError(f"print_model must be one of {', '.join(PRINT_MODEL_CHOICES)}, "
                              f"got {self.print_model!r}")

@@ -143,7 +143,7 @@ def measure_model_effects(geometry: Geometry, display: Display, views: tuple[int
     result = sart(prepare_problem(model, data), rules=StopRules(iterations=iterations))
     shown = model.emitted(result.absorbance)
     m_refraction = None
-    if display.refracting:
+    if display.refracting and interpolation != "box":  # box: paraxial tables only
         exact = make_projector(geo, display, sub, resolution, interpolation, refraction="exact")
         m_refraction = float(psnr(shown, exact.emitted(result.absorbance)))
     m_print = None
@@ -156,17 +156,25 @@ def measure_model_effects(geometry: Geometry, display: Display, views: tuple[int
 
 
 def choose_refraction(requested: str | None, err: ParaxialError, kind: str = "perspective",
-                      effects: ModelEffects | None = None) -> tuple[str, str]:
+                      effects: ModelEffects | None = None,
+                      interpolation: str = "bilinear") -> tuple[str, str]:
     """The ray model of a refracting stack and why.
 
     ``requested`` if given; else, with the probe's measured ``effects`` on the views, the exact
     model where the two models' views differ visibly for what the solve reaches
     (:attr:`ModelEffects.exact_needed`); without a measurement, where the paraxial error
     exceeds :data:`EXACT_ABOVE_PX` layer pixels. ``kind`` is the geometry's (for the cost).
+    ``interpolation`` ``"box"`` has no exact kernels: always paraxial (``ValueError`` if
+    ``"exact"`` is asked for).
     """
     where = (f"rays up to {err.max_angle_deg:.1f}° in air cross the layers within "
              f"{err.max_mm:.3g} mm ({err.max_px:.3g} layer px) of the exact Snell trace "
              "with the paraxial d/n model")
+    if interpolation == "box":
+        if requested == "exact":
+            raise ValueError("box weights have no exact-refraction kernels: use --refraction "
+                             "paraxial (or auto) with --interp box, or another --interp")
+        return "paraxial", f"box weights exist for the paraxial tables only; {where}"
     cost = f"about {EXACT_COST[kind]:.0f}× the iteration time of air"
     if requested is not None:
         return requested, f"asked for (--refraction {requested}); {where}"

@@ -251,7 +251,8 @@ def _model_choices(geometry: Geometry, display: Display, views: tuple[int, int],
         if use_print:
             model, why = "exact", "the print model traces every ray exactly"
         else:
-            model, why = choose_refraction(refraction_model, err, geometry.kind, effects)
+            model, why = choose_refraction(refraction_model, err, geometry.kind, effects,
+                                           interpolation)
         refraction = {"model": model, "requested": refraction_model or "auto", "reason": why,
                       "optical_layer_z_mm": [float(z) for z in display.optical_layer_z],
                       "paraxial_error": err.to_dict()}

@@ -574,10 +574,17 @@ def make_projector(geometry: Geometry, display: Display, views: tuple[int, int],
     ``kind`` is one of :data:`PROJECTOR_KINDS` (see :func:`projector_for_layout`);
     ``refraction`` the ray model of a refracting stack, ``"exact"`` or ``"paraxial"``
     (:func:`resolve_refraction`; ignored in air). The exact model's matrix-free projector is
-    :class:`ExactProjector` for both matrix-free kinds.
+    :class:`ExactProjector` for both matrix-free kinds; it has nearest and bilinear weights
+    only (``"box"`` needs the per-axis tables: air or paraxial). Several rays per view pixel:
+    :func:`optimize.supersample.pixel_average_projector`.
     """
+    model = resolve_refraction(display, refraction)
+    if model == "exact" and interpolation == "box":
+        raise ValueError("box weights exist for the per-axis ray tables only (air or paraxial "
+                         "refraction); the exact kernels have nearest and bilinear weights: use "
+                         "refraction='paraxial' or another interpolation")
     layout = ray_layout(geometry, display, views, resolution, interpolation)
-    if resolve_refraction(display, refraction) != "exact":
+    if model != "exact":
         return projector_for_layout(layout, kind, dtype)
     if kind in ("matrix-free", "matrix-free-2d"):
         return ExactProjector(layout, exact_rays(geometry, display, views, resolution,
