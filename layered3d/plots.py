@@ -32,7 +32,7 @@ def plot_dof(path: str | os.PathLike, display: Display, *, frequency: float,
              scaled_range_mm: tuple[float, float] | None = None) -> None:
     """``dof.png``: eqs. 4.7 and 4.8 against depth, the target frequency, the scene's range."""
     plt = _pyplot()
-    z = display.layer_z
+    z = display.optical_layer_z  # where the layers appear (their physical depth in air)
     lo = min(z[0], *(scene_range_mm or (z[0],))) - 5
     hi = max(z[-1], *(scene_range_mm or (z[-1],))) + 5
     zz = np.linspace(lo, hi, 400)
@@ -41,14 +41,18 @@ def plot_dof(path: str | os.PathLike, display: Display, *, frequency: float,
     ax.plot(zz, expected_bound(display, zz), "--", label="expected bound (eq. 4.8)")
     ax.axhline(frequency, color="grey", lw=0.8, label=f"target {frequency:.3g} cycles/mm")
     for n, zn in enumerate(z):
-        ax.axvline(zn, color="k", lw=0.5, alpha=0.4, label="layers" if n == 0 else None)
+        ax.axvline(zn, color="k", lw=0.5, alpha=0.4,
+                   label=("layers (apparent depth)" if display.refracting else "layers")
+                   if n == 0 else None)
     if scene_range_mm is not None:
         ax.axvspan(*scene_range_mm, color="tab:red", alpha=0.15, label="scene depth (estimated)")
     if scaled_range_mm is not None:
         ax.axvspan(*sorted(scaled_range_mm), color="tab:green", alpha=0.2, label="after baseline scale")
-    ax.set_xlabel("depth z (mm, toward the viewer)")
+    ax.axvline(display.image_plane_mm, color="tab:blue", lw=0.8, ls=":", label="image plane")
+    ax.set_xlabel("depth z (mm, air coordinates, toward the viewer)")
     ax.set_ylabel("spatial frequency (cycles/mm)")
-    ax.set_title(f"Depth of field: {display.layers} layers over {display.thickness_mm:g} mm")
+    glass = (f" (glass: apparent {z[-1] - z[0]:.3g} mm)" if display.refracting else "")
+    ax.set_title(f"Depth of field: {display.layers} layers over {display.thickness_mm:g} mm{glass}")
     ax.legend(fontsize=7, loc="upper right")
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -18,7 +18,7 @@ depth of field (:mod:`optimize.dof`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.ndimage import uniform_filter
@@ -238,6 +238,14 @@ def suggest_baseline(depth: DepthRange, geometry: Geometry, display: Display,
     dof = depth_of_field(display, freq, bound)
     if dof.half_mm <= 0:
         raise ValueError(f"the display shows {freq:.3g} cycles/mm at no depth; lower the frequency")
+    if not dof.near_mm < display.image_plane_mm < dof.far_mm:
+        rng = f"[{depth.z_min_mm:.1f}, {depth.z_max_mm:.1f}] mm"
+        return BaselineSuggestion(
+            1.0, (f"scene depth {rng}; the image plane (z = {display.image_plane_mm:+.3g} mm) lies "
+                  f"outside the depth of field [{dof.near_mm:.1f}, {dof.far_mm:.1f}] mm, so no "
+                  "baseline scale brings the scene into it (scaling compresses depth toward the "
+                  "image plane): put the image plane inside it (--image-plane-mm)"),
+            dof.to_dict(), (depth.z_min_mm, depth.z_max_mm))
     near_lim, far_lim = slope_of_depth(geometry, display, np.array([dof.far_mm, dof.near_mm]))
     k = 1.0
     if depth.slope_min < 0:
@@ -265,14 +273,14 @@ def scale_baseline(geometry: Geometry, scale: float, views: tuple[int, int]) -> 
         return geometry
     if isinstance(geometry, PerspectiveGeometry):
         cy, cx = geometry.positions(*views)
-        return PerspectiveGeometry(geometry.baseline_y_mm * scale, geometry.baseline_x_mm * scale,
-                                   geometry.camera_distance_mm, geometry.image_size_mm,
-                                   tuple(float(v * scale) for v in cy) if geometry.camera_y_mm else None,
-                                   tuple(float(v * scale) for v in cx) if geometry.camera_x_mm else None)
+        return replace(geometry, baseline_y_mm=geometry.baseline_y_mm * scale,
+                       baseline_x_mm=geometry.baseline_x_mm * scale,
+                       camera_y_mm=tuple(float(v * scale) for v in cy) if geometry.camera_y_mm else None,
+                       camera_x_mm=tuple(float(v * scale) for v in cx) if geometry.camera_x_mm else None)
     assert isinstance(geometry, ObliqueGeometry)
     ty, tx = geometry.tangents(*views)
     ay = tuple(math.degrees(math.atan(scale * t)) for t in ty)
     ax = tuple(math.degrees(math.atan(scale * t)) for t in tx)
     if max(abs(v) for v in (*ay, *ax)) >= 85:
         raise ValueError(f"baseline scale {scale:.3g} turns the views past 85 degrees")
-    return ObliqueGeometry(geometry.fov_y_deg, geometry.fov_x_deg, geometry.image_size_mm, ay, ax)
+    return replace(geometry, angle_y_deg=ay, angle_x_deg=ax)

@@ -6,7 +6,9 @@ The layers' spatial cut-off is ``ξ0 = 1 / (2 p)`` for a pixel pitch ``p``. A pl
 * eq. 4.7 (upper bound):    ``N ξ0 √((N+1)h² / ((N+1)h² + 12(N−1)(z_a − Z_s)²))``
 * eq. 4.8 (expected bound): ``ξ0 √(2(2N−1)h² / ((N+1)h² + 12(N−1)(z_a − Z_s)²))``
 
-with ``N`` layers, thickness ``h = z_N − z_1`` and image plane ``Z_s``. Frequencies are in
+with ``N`` layers, thickness ``h = z_N − z_1`` and image plane ``Z_s`` at the display's centre
+(:func:`display_centre_mm`; a light field whose image plane lies elsewhere does not move the
+display's depth of field, so the bounds are centred on the display). Frequencies are in
 cycles per mm, depths in mm. Both bounds need at least two layers (``h > 0``).
 
 Depths are *apparent* depths, in the air coordinates of the light field (where a scene point
@@ -42,10 +44,18 @@ def _stack(display: Display) -> tuple[int, float]:
     return n, float(z[-1] - z[0])
 
 
+def display_centre_mm(display: Display) -> float:
+    """Where the depth of field is centred: halfway between the (apparent) back and front
+    layers. The thesis' bounds put the image plane there; a light field whose image plane lies
+    elsewhere (``--image-plane-mm``) does not move the display's depth of field."""
+    z = display.optical_layer_z
+    return float(0.5 * (z[0] + z[-1]))
+
+
 def upper_bound(display: Display, z_mm: np.ndarray | float) -> np.ndarray:
     """Eq. 4.7: the highest spatial frequency (cycles/mm) a plane at ``z_mm`` can show."""
     n, h = _stack(display)
-    dz = np.asarray(z_mm, dtype=np.float64) - display.image_plane_mm
+    dz = np.asarray(z_mm, dtype=np.float64) - display_centre_mm(display)
     a = (n + 1) * h * h
     return n * cutoff_frequency(display) * np.sqrt(a / (a + 12.0 * (n - 1) * dz * dz))
 
@@ -53,7 +63,7 @@ def upper_bound(display: Display, z_mm: np.ndarray | float) -> np.ndarray:
 def expected_bound(display: Display, z_mm: np.ndarray | float) -> np.ndarray:
     """Eq. 4.8: the expected (conservative) frequency bound (cycles/mm) at depth ``z_mm``."""
     n, h = _stack(display)
-    dz = np.asarray(z_mm, dtype=np.float64) - display.image_plane_mm
+    dz = np.asarray(z_mm, dtype=np.float64) - display_centre_mm(display)
     a = (n + 1) * h * h
     return cutoff_frequency(display) * np.sqrt(2.0 * (2 * n - 1) * h * h / (a + 12.0 * (n - 1) * dz * dz))
 
@@ -117,8 +127,8 @@ def default_frequency(display: Display, image_pitch_mm: float) -> float:
 def depth_of_field(display: Display, frequency: float, bound: Bound = "expected") -> DepthOfField:
     """The ``z`` range in which the display shows ``frequency`` cycles/mm (eq. 4.7 or 4.8)."""
     half = half_depth_of_field(display, frequency, bound)
-    zs = display.image_plane_mm
-    return DepthOfField(frequency, bound, zs - half, zs + half)
+    zc = display_centre_mm(display)
+    return DepthOfField(frequency, bound, zc - half, zc + half)
 
 
 def emitted_epi_spectrum(layers: int, thickness_mm: float = 12.0, pixels: int = 64,

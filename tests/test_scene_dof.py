@@ -50,10 +50,34 @@ def test_hand_values_off_the_image_plane():
     np.testing.assert_allclose(upper_bound(d, -z), b)
 
 
-def test_image_plane_offset_moves_the_peak():
+def test_the_depth_of_field_is_the_display_s_not_the_image_plane_s():
+    # the bounds peak at the layers' centre; a light field's image plane elsewhere does not
+    # move what the layers can show
     d = Display(layers=3, rows=40, cols=40, height_mm=20.0, width_mm=20.0, thickness_mm=10.0,
                 image_plane_mm=2.0)
-    assert float(upper_bound(d, 2.0)) == pytest.approx(3.0)
+    assert float(upper_bound(d, 0.0)) == pytest.approx(3.0)
+    shifted = Display(layers=3, rows=40, cols=40, height_mm=20.0, width_mm=20.0,
+                      thickness_mm=10.0, depths_mm=(-3.0, 2.0, 7.0))
+    assert float(upper_bound(shifted, 2.0)) == pytest.approx(3.0)
+
+
+def test_glass_depth_of_field_in_apparent_depth():
+    from optimize.dof import display_centre_mm
+    from optimize.stack import Slab, Stack
+
+    st = Stack.uniform(3, 4.0, "glass", cover=Slab(2.0, "glass"))
+    glass = Display(layers=3, rows=40, cols=40, height_mm=20.0, width_mm=20.0, thickness_mm=8.0,
+                    stack=st, image_plane_mm=0.0)
+    air = Display(layers=3, rows=40, cols=40, height_mm=20.0, width_mm=20.0,
+                  thickness_mm=8.0 / 1.52)
+    # the layers appear 8/1.52 mm apart, centred 6 − 6/1.52 in front of the physical mid-plane
+    assert display_centre_mm(glass) == pytest.approx(6.0 - 6.0 / 1.52)
+    for dz in (0.0, 1.0, 3.0):
+        assert float(upper_bound(glass, display_centre_mm(glass) + dz)) == pytest.approx(
+            float(upper_bound(air, dz)), rel=1e-12)
+    dof_g = depth_of_field(glass, 1.0, "expected")
+    dof_a = depth_of_field(air, 1.0, "expected")
+    assert dof_g.half_mm == pytest.approx(dof_a.half_mm, rel=1e-12)
 
 
 @pytest.mark.parametrize("bound", ["upper", "expected"])
