@@ -8,12 +8,12 @@ With a refracting stack the exact crossing of a ray with a layer is not separabl
   compute every ray's crossing with every layer on the fly, one ray row ``(i, j, k)`` at a
   time, and interpolate (bilinear or nearest, the edge rules of
   :func:`optimize.rays.axis_tables`) in 2-D directly from ``alpha``: per distinct slab index
-  ``m`` the factor ``f_m(r) = tan θ_m / tan θ_air = 1 / sqrt(n_m² + (n_m² − 1) t(r)²)`` is read
-  from a table (linear interpolation on a grid fine enough that the crossing error stays below
-  1e-7 layer px, :func:`optimize.refraction.perspective_tables`); then per layer
-  ``g_n = 1 + Σ_m f_m (L[n, m] − L_s[m]) / Σ_m f_m L_s[m]`` (``L``: path length in medium
-  ``m`` from the camera plane to layer ``n``, ``L_s`` to the image plane; exactly 1 on the
-  image plane): one table read per ray and a multiply-add per medium and layer.
+  ``m`` the factor ``f_m = tan θ_m / tan θ_air = 1 / sqrt(n_m² + (n_m² − 1) r² / D²)`` is
+  computed per ray in closed form (one square root per medium and ray; no table, so the
+  crossings are exact to float64 rounding, :func:`optimize.refraction.perspective_media`);
+  then per layer ``g_n = 1 + Σ_m f_m (L[n, m] − L_s[m]) / Σ_m f_m L_s[m]`` (``L``: path length
+  in medium ``m`` from the camera plane to layer ``n``, ``L_s`` to the image plane; exactly 1
+  on the image plane): a multiply-add per medium and layer.
 * **Oblique** views: every ray of view ``(i, j)`` keeps one direction in every slab, so the
   crossing is a per-(view, layer) shift ``(o_y, o_x)`` (:func:`optimize.refraction.
   oblique_offsets`) that depends on both view indices: separable per view but not per axis.
@@ -22,8 +22,11 @@ With a refracting stack the exact crossing of a ray with a layer is not separabl
   per view instead of once per view column. (The 2-D kernels handle oblique views too: row
   sums use them.)
 
-Positions are computed in float64 (as the explicit exact matrix is), weights stored in the
-solve's dtype. The forward projection runs in parallel over ranges of ray rows; the back
+Positions are computed in float64 (as the explicit exact matrix is), weights in the solve's
+dtype; a ray's cell on a layer is an unsigned offset into the flat layer plus four weights, its
+steps to the neighbouring column and row are the same for every ray (:func:`_weights`), and
+offsets and weights are computed once per ray row and shared by the gather and the scatter of
+the fused passes. The forward projection runs in parallel over ranges of ray rows; the back
 projection over ``chunks`` contiguous ranges of image rows ``k``, chunk ``ch`` spreading into
 its own slice ``zt[ch]`` (layer rows ``base[ch, n] …``), which :func:`_reduce_chunks` adds into
 the result, so no two threads write the same memory.
@@ -55,12 +58,32 @@ PERSPECTIVE = 1
 
 
 @njit(cache=True, nogil=True)
-def _weights(n, py, px, rows, cols, chans, nearest, off, sx, sy, w00, w01, w10, w11):
+def _steps(axes, chans, nearest):
+    """The steps ``(sx, sy)`` (``uint32``) from a cell's top-left corner ``o`` to its right and
+    lower neighbours in a flat layer (``(H·W·C,)``): ``C`` and ``W·C``, or 0 where the layer has
+    a single column (row) or the weights are nearest."""
+    rows = np.int64(axes[2])
+    cols = np.int64(axes[5])
+    sx = np.uint32(chans if cols > 1 and not nearest else 0)
+    sy = np.uint32(cols * chans if rows > 1 and not nearest else 0)
+    return sx, sy
+
+
+@njit(cache=True, nogil=True)
+def _weights(n, py, px, rows, cols, chans, nearest, off, w00, w01, w10, w11):
     """Offsets and weights on layer ``n`` of the rays at the continuous pixel coordinates
     ``(py[l], px[l])``, by the rules of ``axis_tables``; a ray outside the layer on either axis
-    gets zero weights (and a valid offset). Ray ``l`` reads the flat layer ``a = alpha[n]``
-    (``(H·W·C,)``) as ``w00 a[o] + w01 a[o + sx] + w10 a[o + sy] + w11 a[o + sy + sx]``
-    (``+ c`` per channel), ``o = (y0 · W + x0) · C``. Branch-free, so the loop vectorises."""
+    gets zero weights (and a valid offset).
+
+    Bilinear: ray ``l`` reads the flat layer ``a = alpha[n]`` (``(H·W·C,)``) as
+    ``w00 a[o] + w01 a[o + sx] + w10 a[o + sy] + w11 a[o + sy + sx]`` (``+ c`` per channel;
+    ``o = (y0 · W + x0) · C``, steps from :func:`_steps`): the cell's corner ``(y0, x0)`` is kept
+    inside the layer (``y0 ≤ H − 2``), so a coordinate clamped to the edge pixel puts all its
+    weight on that pixel through the weight of the cell's far corner (``ry = 1``) instead of a
+    zero step — the same entries of ``P`` as ``axis_tables``' repeated index, and every cell
+    spans two rows and two columns (one where the layer has one). Nearest: ``w00`` only.
+    Branch-free, so the loop vectorises; the weights are computed in their own dtype.
+    """
     lo = -0.5 - 1e-9
     hi_y = rows - 0.5 + 1e-9
     hi_x = cols - 0.5 + 1e-9
@@ -68,118 +91,159 @@ def _weights(n, py, px, rows, cols, chans, nearest, off, sx, sy, w00, w01, w10, 
     top_x = cols - 1.0
     zero = w00.dtype.type(0)
     one = w00.dtype.type(1)
-    width = np.int32(cols)
-    ch = np.int32(chans)
-    row = width * ch
-    zero_i = np.int32(0)
+    row = np.uint32(cols) * np.uint32(chans)
+    ch = np.uint32(chans)
     if nearest:
         for l in range(py.size):
             y = py[l]
             x = px[l]
             hit = (y >= lo) & (y <= hi_y) & (x >= lo) & (x <= hi_x)
-            iy = np.int32(min(max(np.floor(y + 0.5), 0.0), top_y))
-            ix = np.int32(min(max(np.floor(x + 0.5), 0.0), top_x))
+            iy = np.uint32(min(max(np.floor(y + 0.5), 0.0), top_y))
+            ix = np.uint32(min(max(np.floor(x + 0.5), 0.0), top_x))
             off[n, l] = iy * row + ix * ch
-            sx[n, l] = 0
-            sy[n, l] = 0
             w00[n, l] = one if hit else zero
             w01[n, l] = zero
             w10[n, l] = zero
             w11[n, l] = zero
         return
+    cell_y = max(top_y - 1.0, 0.0)
+    cell_x = max(top_x - 1.0, 0.0)
     for l in range(py.size):
         y = py[l]
         x = px[l]
         hit = (y >= lo) & (y <= hi_y) & (x >= lo) & (x <= hi_x)
-        fy = np.floor(y)
-        fx = np.floor(x)
-        ry = y - fy
-        rx = x - fx
-        y0 = min(max(fy, 0.0), top_y)
-        x0 = min(max(fx, 0.0), top_x)
-        off[n, l] = np.int32(y0) * row + np.int32(x0) * ch
-        sy[n, l] = row if min(max(fy + 1.0, 0.0), top_y) > y0 else zero_i
-        sx[n, l] = ch if min(max(fx + 1.0, 0.0), top_x) > x0 else zero_i
-        h = 1.0 if hit else 0.0
-        a = h * (1.0 - ry)
+        yc = min(max(y, 0.0), top_y)
+        xc = min(max(x, 0.0), top_x)
+        y0 = min(np.floor(yc), cell_y)
+        x0 = min(np.floor(xc), cell_x)
+        ry = w00.dtype.type(yc - y0)
+        rx = w00.dtype.type(xc - x0)
+        off[n, l] = np.uint32(y0) * row + np.uint32(x0) * ch
+        h = one if hit else zero
+        a = h * (one - ry)
         b = h * ry
-        w00[n, l] = a * (1.0 - rx)
+        w00[n, l] = a * (one - rx)
         w01[n, l] = a * rx
-        w10[n, l] = b * (1.0 - rx)
+        w10[n, l] = b * (one - rx)
         w11[n, l] = b * rx
 
 
 @njit(cache=True, nogil=True)
-def _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, nearest,
-               chans, off, sx, sy, w00, w01, w10, w11, fbuf):
-    """Offsets and weights (:func:`_weights`) of ray row ``(i, j, k)`` on every layer,
-    ``(N, T)``, for layers of ``chans`` channels.
+def _ray_factors(mode, i, j, k, ys, xs, cy, cx, ls, n2, inv_d2, fbuf):
+    """Perspective ray row ``(i, j, k)``: per ray the factor of every slab medium in closed
+    form, ``f_m = 1 / sqrt(n_m² + (n_m² − 1) t²)`` with ``t² = |s − u|² / D²`` (``inv_d2 =
+    1 / D²``, ``n2`` the squared indices), into rows ``0 … M − 2`` of ``fbuf`` (air has
+    ``f = 1``), and ``1 / Σ_m f_m ls[m]`` into row ``M`` (``M = ls.size``). Oblique: nothing."""
+    if mode == OBLIQUE:
+        return
+    media = ls.size
+    t_count = xs.size
+    dy = ys[k] - cy[i]
+    dy2 = dy * dy
+    cxj = cx[j]
+    inv = fbuf[media]
+    for l in range(t_count):
+        dx = xs[l] - cxj
+        t2 = (dy2 + dx * dx) * inv_d2
+        den = ls[media - 1]
+        for m in range(media - 1):
+            f = 1.0 / math.sqrt(n2[m] + (n2[m] - 1.0) * t2)
+            fbuf[m, l] = f
+            den += f * ls[m]
+        inv[l] = 1.0 / den
+
+
+@njit(cache=True, nogil=True)
+def _layer_coordinates(mode, i, j, k, n, ys, xs, oy, ox, cy, cx, lz, ls, axes, fbuf):
+    """Continuous pixel coordinates of ray row ``(i, j, k)`` on layer ``n`` into rows
+    ``M + 1`` (``y``) and ``M + 2`` (``x``) of ``fbuf`` (after :func:`_ray_factors`).
 
     ``axes = (half_h, scale_y, rows, half_w, scale_x, cols)`` (float64): a position ``y`` mm
-    maps to the continuous pixel coordinate ``(y + half_h) · scale_y − 0.5``. A ray that misses
-    a layer (either axis) gets zero weights there. ``fbuf`` is ``(M + 3, T)`` float64 scratch.
+    maps to ``(y + half_h) · scale_y − 0.5``. Perspective: ``g_n = 1 + Σ_m f_m lz[n, m] /
+    Σ_m f_m ls[m]`` and the crossing ``u + (s − u) g_n``; oblique: ``s + (o_y, o_x)[i, j, n]``.
     """
-    n_layers, t_count = off.shape
-    half_h, scale_y, rows, half_w, scale_x, cols = axes
+    half_h, scale_y, _rows, half_w, scale_x, _cols = axes
     media = ls.size
+    t_count = xs.size
     py = fbuf[media + 1]
     px = fbuf[media + 2]
     if mode == OBLIQUE:
-        for n in range(n_layers):
-            y = (ys[k] + oy[i, j, n] + half_h) * scale_y - 0.5
-            o = ox[i, j, n]
-            for l in range(t_count):  # (x + W/2) · scale − 1/2, x = x_s + o: as axis_tables
-                py[l] = y
-                px[l] = ((xs[l] + o) + half_w) * scale_x - 0.5
-            _weights(n, py, px, rows, cols, chans, nearest, off, sx, sy, w00, w01, w10, w11)
+        y = (ys[k] + oy[i, j, n] + half_h) * scale_y - 0.5
+        o = ox[i, j, n]
+        for l in range(t_count):  # (x + W/2) · scale − 1/2, x = x_s + o: as axis_tables
+            py[l] = y
+            px[l] = ((xs[l] + o) + half_w) * scale_x - 0.5
         return
-    k_max = ftab.shape[1] - 2
     dy = ys[k] - cy[i]
     cyi = cy[i]
     cxj = cx[j]
     inv = fbuf[media]
-    # per ray: the table factors f_m (rows 0 … M−2 of fbuf; air has f = 1) and
-    # 1 / Σ f_m L_s[m] (row M)
-    for l in range(t_count):
-        dx = xs[l] - cx[j]
-        u = math.sqrt(dy * dy + dx * dx) * rinv
-        m0 = min(int(u), k_max)
-        fr = u - m0
-        den = ls[media - 1]
-        for m in range(media - 1):
-            f = ftab[m, m0] + fr * (ftab[m, m0 + 1] - ftab[m, m0])
-            fbuf[m, l] = f
-            den += f * ls[m]
-        inv[l] = 1.0 / den
+    air = lz[n, media - 1]
+    if media == 2:
+        glass = lz[n, 0]
+        f0 = fbuf[0]
+        for l in range(t_count):
+            g = 1.0 + (air + f0[l] * glass) * inv[l]
+            py[l] = ((cyi + dy * g) + half_h) * scale_y - 0.5
+            px[l] = ((cxj + (xs[l] - cxj) * g) + half_w) * scale_x - 0.5
+    else:
+        for l in range(t_count):
+            num = air
+            for m in range(media - 1):
+                num += fbuf[m, l] * lz[n, m]
+            g = 1.0 + num * inv[l]
+            py[l] = ((cyi + dy * g) + half_h) * scale_y - 0.5
+            px[l] = ((cxj + (xs[l] - cxj) * g) + half_w) * scale_x - 0.5
+
+
+@njit(cache=True, nogil=True)
+def _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest,
+               chans, off, w00, w01, w10, w11, fbuf):
+    """Offsets and weights (:func:`_weights`) of ray row ``(i, j, k)`` on every layer,
+    ``(N, T)``, for layers of ``chans`` channels, at the crossings of
+    :func:`_layer_coordinates`. A ray that misses a layer (either axis) gets zero weights
+    there. ``fbuf`` is ``(M + 3, T)`` float64 scratch."""
+    n_layers = off.shape[0]
+    rows, cols = axes[2], axes[5]
+    media = ls.size
+    _ray_factors(mode, i, j, k, ys, xs, cy, cx, ls, n2, inv_d2, fbuf)
     for n in range(n_layers):
-        air = lz[n, media - 1]
-        if media == 2:
-            glass = lz[n, 0]
-            f0 = fbuf[0]
+        _layer_coordinates(mode, i, j, k, n, ys, xs, oy, ox, cy, cx, lz, ls, axes, fbuf)
+        _weights(n, fbuf[media + 1], fbuf[media + 2], rows, cols, chans, nearest, off, w00, w01,
+                 w10, w11)
+
+
+@njit(cache=True, parallel=True)
+def crossings_kernel(mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, out_y, out_x):
+    """The continuous layer-pixel coordinates the kernels compute for every ray and layer,
+    ``out_y[i, j, k, l, n]`` and ``out_x`` (``(U, V, S, T, N)`` float64; pixel ``p``'s centre
+    is ``p``): the crossings behind every weight, for checks against the exact trace."""
+    u_count, v_count, s_count, t_count, n_layers = out_y.shape
+    media = ls.size
+    for ijk in prange(u_count * v_count * s_count):
+        i = ijk // (v_count * s_count)
+        rest = ijk - i * v_count * s_count
+        j = rest // s_count
+        k = rest - j * s_count
+        fbuf = np.zeros((media + 3, t_count), dtype=np.float64)
+        _ray_factors(mode, i, j, k, ys, xs, cy, cx, ls, n2, inv_d2, fbuf)
+        for n in range(n_layers):
+            _layer_coordinates(mode, i, j, k, n, ys, xs, oy, ox, cy, cx, lz, ls, axes, fbuf)
             for l in range(t_count):
-                g = 1.0 + (air + f0[l] * glass) * inv[l]
-                py[l] = ((cyi + dy * g) + half_h) * scale_y - 0.5
-                px[l] = ((cxj + (xs[l] - cxj) * g) + half_w) * scale_x - 0.5
-        else:
-            for l in range(t_count):
-                num = air
-                for m in range(media - 1):
-                    num += fbuf[m, l] * lz[n, m]
-                g = 1.0 + num * inv[l]
-                py[l] = ((cyi + dy * g) + half_h) * scale_y - 0.5
-                px[l] = ((cxj + (xs[l] - cxj) * g) + half_w) * scale_x - 0.5
-        _weights(n, py, px, rows, cols, chans, nearest, off, sx, sy, w00, w01, w10, w11)
+                out_y[i, j, k, l, n] = fbuf[media + 1, l]
+                out_x[i, j, k, l, n] = fbuf[media + 2, l]
 
 
 @njit(cache=True, nogil=True, fastmath=True)
 def _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs):
     """``q[l·C + c] = Σ_n`` the interpolated layer ``af[n]`` (flat ``(N, H·W·C)``) at the
     row's crossings; ``rs[l]`` the ray's row sum (``Σ`` of its weights: the layers it
-    crosses)."""
+    crosses). Offsets are unsigned, so no index needs a negative-wraparound check."""
     n_layers, t_count = off.shape
     q[:] = 0
     rs[:] = 0
     for n in range(n_layers):
+        a = af[n]
         for l in range(t_count):
             rs[l] += (w00[n, l] + w01[n, l]) + (w10[n, l] + w11[n, l])
         if nearest:
@@ -187,7 +251,7 @@ def _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs):
                 w = w00[n, l]
                 o = off[n, l]
                 for c in range(chans):
-                    q[l * chans + c] += w * af[n, o + c]
+                    q[l * chans + c] += w * a[o + c]
         elif chans == 3:
             for l in range(t_count):
                 wa = w00[n, l]
@@ -197,15 +261,15 @@ def _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs):
                 if (wa + wb) + (wc + wd) == 0:
                     continue  # a miss (also keeps the loop scalar: faster than AVX2 gathers)
                 o = off[n, l]
-                ox = o + sx[n, l]
-                oy = o + sy[n, l]
-                oxy = oy + sx[n, l]
+                ox = o + sx
+                oy = o + sy
+                oxy = oy + sx
                 m = 3 * l
-                q[m] += (wa * af[n, o] + wb * af[n, ox]) + (wc * af[n, oy] + wd * af[n, oxy])
-                q[m + 1] += ((wa * af[n, o + 1] + wb * af[n, ox + 1])
-                             + (wc * af[n, oy + 1] + wd * af[n, oxy + 1]))
-                q[m + 2] += ((wa * af[n, o + 2] + wb * af[n, ox + 2])
-                             + (wc * af[n, oy + 2] + wd * af[n, oxy + 2]))
+                q[m] += (wa * a[o] + wb * a[ox]) + (wc * a[oy] + wd * a[oxy])
+                q[m + 1] += ((wa * a[o + 1] + wb * a[ox + 1])
+                             + (wc * a[oy + 1] + wd * a[oxy + 1]))
+                q[m + 2] += ((wa * a[o + 2] + wb * a[ox + 2])
+                             + (wc * a[oy + 2] + wd * a[oxy + 2]))
         else:
             for l in range(t_count):
                 wa = w00[n, l]
@@ -213,19 +277,33 @@ def _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs):
                 wc = w10[n, l]
                 wd = w11[n, l]
                 o = off[n, l]
-                ox = o + sx[n, l]
-                oy = o + sy[n, l]
-                oxy = oy + sx[n, l]
+                ox = o + sx
+                oy = o + sy
+                oxy = oy + sx
                 for c in range(chans):
-                    q[l * chans + c] += ((wa * af[n, o + c] + wb * af[n, ox + c])
-                                         + (wc * af[n, oy + c] + wd * af[n, oxy + c]))
+                    q[l * chans + c] += ((wa * a[o + c] + wb * a[ox + c])
+                                         + (wc * a[oy + c] + wd * a[oxy + c]))
 
 
 @njit(cache=True, nogil=True, fastmath=True)
 def _scatter(res, chans, off, sx, sy, w00, w01, w10, w11, nearest, zf, shift):
     """Spread ``res[l·C + c]`` onto the flat chunk rows ``zf[n]`` (``(N, rows·W·C)``, layer
     row ``base[n]`` first; ``shift[n] = base[n]·W·C``): the transpose of :func:`_gather`
-    (rays with zero weight on a layer leave it untouched)."""
+    (rays with zero weight on a layer leave it untouched).
+
+    Bilinear with 1 or 3 channels: neighbouring rays of a row cross a layer about one pixel
+    apart, so ray ``l``'s right column is usually ray ``l + 1``'s left one. A plain scatter then
+    adds into memory it has just written (each add waits for the previous store); instead the
+    two columns of the current cell are held in registers and a column is written once no later
+    ray of the run reads it (:func:`_scatter_carry3`, :func:`_scatter_carry1`): half the stores,
+    no store-to-load chain.
+    """
+    if not nearest and chans == 3:
+        _scatter_carry3(res, off, sx, sy, w00, w01, w10, w11, zf, shift)
+        return
+    if not nearest and chans == 1:
+        _scatter_carry1(res, off, sx, sy, w00, w01, w10, w11, zf, shift)
+        return
     n_layers, t_count = off.shape
     for n in range(n_layers):
         zn = zf[n]
@@ -242,9 +320,9 @@ def _scatter(res, chans, off, sx, sy, w00, w01, w10, w11, nearest, zf, shift):
                 for c in range(chans):
                     zn[o + c] += wa * res[l * chans + c]
             else:
-                ox = o + sx[n, l]
-                oy = o + sy[n, l]
-                oxy = oy + sx[n, l]
+                ox = o + sx
+                oy = o + sy
+                oxy = oy + sx
                 for c in range(chans):
                     v = res[l * chans + c]
                     zn[o + c] += wa * v
@@ -253,17 +331,163 @@ def _scatter(res, chans, off, sx, sy, w00, w01, w10, w11, nearest, zf, shift):
                     zn[oxy + c] += wd * v
 
 
+@njit(cache=True, nogil=True, fastmath=True)
+def _scatter_carry3(res, off, sx, sy, w00, w01, w10, w11, zf, shift):
+    """:func:`_scatter` for 3 channels, bilinear: the pending cell (offset ``p``) holds its left
+    column in ``a`` (row ``y0``) and ``b`` (row ``y0 + 1``), its right column in ``c`` and
+    ``d``. A ray on the same cell adds to all four; a ray one column on writes the left column
+    and shifts the right one over; any other ray writes the whole cell."""
+    n_layers, t_count = off.shape
+    zero = res.dtype.type(0)
+    for n in range(n_layers):
+        zn = zf[n]
+        b = shift[n]
+        p = np.uint32(0) - b  # (unsigned, like the offsets; set with live)
+        live = False
+        a0 = a1 = a2 = b0 = b1 = b2 = zero
+        c0 = c1 = c2 = d0 = d1 = d2 = zero
+        for l in range(t_count):
+            wa = w00[n, l]
+            wb = w01[n, l]
+            wc = w10[n, l]
+            wd = w11[n, l]
+            if (wa + wb) + (wc + wd) == 0:
+                continue
+            o = off[n, l] - b
+            v0 = res[3 * l]
+            v1 = res[3 * l + 1]
+            v2 = res[3 * l + 2]
+            if live and o == p:
+                a0 += wa * v0
+                a1 += wa * v1
+                a2 += wa * v2
+                b0 += wc * v0
+                b1 += wc * v1
+                b2 += wc * v2
+                c0 += wb * v0
+                c1 += wb * v1
+                c2 += wb * v2
+                d0 += wd * v0
+                d1 += wd * v1
+                d2 += wd * v2
+                continue
+            if live:  # write the left column
+                pd = p + sy
+                zn[p] += a0
+                zn[p + 1] += a1
+                zn[p + 2] += a2
+                zn[pd] += b0
+                zn[pd + 1] += b1
+                zn[pd + 2] += b2
+            if live and o == p + sx:  # one column on: the right column becomes the left one
+                a0 = c0 + wa * v0
+                a1 = c1 + wa * v1
+                a2 = c2 + wa * v2
+                b0 = d0 + wc * v0
+                b1 = d1 + wc * v1
+                b2 = d2 + wc * v2
+            else:
+                if live:  # and the right one
+                    pr = p + sx
+                    pdr = pr + sy
+                    zn[pr] += c0
+                    zn[pr + 1] += c1
+                    zn[pr + 2] += c2
+                    zn[pdr] += d0
+                    zn[pdr + 1] += d1
+                    zn[pdr + 2] += d2
+                a0 = wa * v0
+                a1 = wa * v1
+                a2 = wa * v2
+                b0 = wc * v0
+                b1 = wc * v1
+                b2 = wc * v2
+            c0 = wb * v0
+            c1 = wb * v1
+            c2 = wb * v2
+            d0 = wd * v0
+            d1 = wd * v1
+            d2 = wd * v2
+            p = o
+            live = True
+        if live:
+            pd = p + sy
+            pr = p + sx
+            pdr = pr + sy
+            zn[p] += a0
+            zn[p + 1] += a1
+            zn[p + 2] += a2
+            zn[pd] += b0
+            zn[pd + 1] += b1
+            zn[pd + 2] += b2
+            zn[pr] += c0
+            zn[pr + 1] += c1
+            zn[pr + 2] += c2
+            zn[pdr] += d0
+            zn[pdr + 1] += d1
+            zn[pdr + 2] += d2
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _scatter_carry1(res, off, sx, sy, w00, w01, w10, w11, zf, shift):
+    """:func:`_scatter_carry3` for one channel."""
+    n_layers, t_count = off.shape
+    zero = res.dtype.type(0)
+    for n in range(n_layers):
+        zn = zf[n]
+        b = shift[n]
+        p = np.uint32(0) - b
+        live = False
+        a0 = b0 = c0 = d0 = zero
+        for l in range(t_count):
+            wa = w00[n, l]
+            wb = w01[n, l]
+            wc = w10[n, l]
+            wd = w11[n, l]
+            if (wa + wb) + (wc + wd) == 0:
+                continue
+            o = off[n, l] - b
+            v = res[l]
+            if live and o == p:
+                a0 += wa * v
+                b0 += wc * v
+                c0 += wb * v
+                d0 += wd * v
+                continue
+            if live:
+                zn[p] += a0
+                zn[p + sy] += b0
+            if live and o == p + sx:
+                a0 = c0 + wa * v
+                b0 = d0 + wc * v
+            else:
+                if live:
+                    zn[p + sx] += c0
+                    zn[p + sx + sy] += d0
+                a0 = wa * v
+                b0 = wc * v
+            c0 = wb * v
+            d0 = wd * v
+            p = o
+            live = True
+        if live:
+            zn[p] += a0
+            zn[p + sy] += b0
+            zn[p + sx] += c0
+            zn[p + sx + sy] += d0
+
+
 @njit(cache=True, nogil=True)
-def _scratch(n_layers, t_count, dtype_like, media):
-    """Per-thread scratch of one ray row: offsets, steps, weights and the table factors."""
-    off = np.zeros((n_layers, t_count), dtype=np.int32)
-    sx = np.zeros((n_layers, t_count), dtype=np.int32)
-    sy = np.zeros((n_layers, t_count), dtype=np.int32)
+def _scratch(n_layers, t_count, dtype_like, media, axes, chans, nearest):
+    """Per-thread scratch of one ray row: offsets, weights and the slab factors, and the cell
+    steps (:func:`_steps`)."""
+    off = np.zeros((n_layers, t_count), dtype=np.uint32)
     w00 = np.zeros((n_layers, t_count), dtype=dtype_like.dtype)
     w01 = np.zeros((n_layers, t_count), dtype=dtype_like.dtype)
     w10 = np.zeros((n_layers, t_count), dtype=dtype_like.dtype)
     w11 = np.zeros((n_layers, t_count), dtype=dtype_like.dtype)
     fbuf = np.zeros((media + 3, t_count), dtype=np.float64)
+    sx, sy = _steps(axes, chans, nearest)
     return off, sx, sy, w00, w01, w10, w11, fbuf
 
 
@@ -271,7 +495,7 @@ def _scratch(n_layers, t_count, dtype_like, media):
 
 
 @njit(cache=True, parallel=True)
-def chunk_rows(mode, views, s_count, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, nearest,
+def chunk_rows(mode, views, s_count, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest,
                n_layers, chunks):
     """Layer rows touched by each chunk of image rows: ``(base, stop)``, each ``(chunks, N)``.
 
@@ -281,24 +505,25 @@ def chunk_rows(mode, views, s_count, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv,
     """
     u_count, v_count = views
     t_count = xs.size
-    width = np.int32(axes[5])
+    width = np.int64(axes[5])
     base = np.zeros((chunks, n_layers), dtype=np.int32)
     stop = np.zeros((chunks, n_layers), dtype=np.int32)
     dummy = np.zeros(1, dtype=np.float32)
     for ch in prange(chunks):
-        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, dummy, ls.size)
+        off, _sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, dummy, ls.size,
+                                                           axes, 1, nearest)
         first = np.full(n_layers, np.iinfo(np.int32).max, dtype=np.int64)
         last = np.zeros(n_layers, dtype=np.int64)
         for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
             for i in range(u_count):
                 for j in range(v_count):
-                    _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
-                               nearest, 1, off, sx, sy, w00, w01, w10, w11, fbuf)
+                    _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
+                               nearest, 1, off, w00, w01, w10, w11, fbuf)
                     for n in range(n_layers):
                         for l in range(t_count):
                             if (w00[n, l] + w01[n, l]) + (w10[n, l] + w11[n, l]) > 0:
-                                y0 = off[n, l] // width
-                                y1 = y0 + (1 if sy[n, l] > 0 else 0)
+                                y0 = np.int64(off[n, l]) // width
+                                y1 = y0 + (1 if sy > 0 else 0)  # a cell spans both rows
                                 first[n] = min(first[n], y0)
                                 last[n] = max(last[n], y1 + 1)
         for n in range(n_layers):
@@ -318,7 +543,7 @@ def default_tasks(rows: int) -> int:
 
 
 @njit(cache=True, parallel=True)
-def forward_kernel(alpha, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, nearest, tasks,
+def forward_kernel(alpha, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest, tasks,
                    out):
     """``out[i, j, k, l, c] = (P alpha)`` for every ray, in parallel over ``tasks`` ranges of
     ray rows ``(i, j, k)``."""
@@ -327,35 +552,37 @@ def forward_kernel(alpha, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes
     af = alpha.reshape(n_layers, alpha.size // n_layers)
     rows = u_count * v_count * s_count
     for task in prange(tasks):
-        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, alpha, ls.size)
+        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, alpha, ls.size, axes,
+                                                           chans, nearest)
         rs = np.empty(t_count, dtype=alpha.dtype)
         for ijk in range(task * rows // tasks, (task + 1) * rows // tasks):
             i = ijk // (v_count * s_count)
             rest = ijk - i * v_count * s_count
             j = rest // s_count
             k = rest - j * s_count
-            _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, nearest,
-                       chans, off, sx, sy, w00, w01, w10, w11, fbuf)
+            _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest,
+                       chans, off, w00, w01, w10, w11, fbuf)
             row = out[i, j, k]
             _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest,
                     row.reshape(t_count * chans), rs)
 
 
 @njit(cache=True, parallel=True)
-def row_sums_kernel(mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, nearest, n_layers,
+def row_sums_kernel(mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest, n_layers,
                     tasks, out):
     """``out[i, j, k, l]``: the sum of ``P``'s entries of every ray (the layers it crosses)."""
     u_count, v_count, s_count, t_count = out.shape
     rows = u_count * v_count * s_count
     for task in prange(tasks):
-        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, out, ls.size)
+        off, _sx, _sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, out, ls.size,
+                                                             axes, 1, nearest)
         for ijk in range(task * rows // tasks, (task + 1) * rows // tasks):
             i = ijk // (v_count * s_count)
             rest = ijk - i * v_count * s_count
             j = rest // s_count
             k = rest - j * s_count
-            _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, nearest,
-                       1, off, sx, sy, w00, w01, w10, w11, fbuf)
+            _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest,
+                       1, off, w00, w01, w10, w11, fbuf)
             for l in range(t_count):
                 acc = out.dtype.type(0)
                 for n in range(n_layers):
@@ -384,42 +611,43 @@ def _chunk_view(zt, ch, base):
     zc[:] = 0
     n_layers = zc.shape[0]
     row = zc.shape[2] * zc.shape[3]
-    shift = np.empty(n_layers, dtype=np.int32)
+    shift = np.empty(n_layers, dtype=np.uint32)
     for n in range(n_layers):
         shift[n] = base[ch, n] * row
     return zc.reshape(n_layers, zc.size // n_layers), shift
 
 
 @njit(cache=True, parallel=True)
-def _adjoint_chunks(res, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, nearest, base,
+def _adjoint_chunks(res, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest, base,
                     zt):
     """Spread every ray row of ``res`` onto its chunk's slice ``zt[ch]``."""
     chunks = zt.shape[0]
     u_count, v_count, s_count, t_count, chans = res.shape
     n_layers = zt.shape[1]
     for ch in prange(chunks):
-        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, zt, ls.size)
+        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, zt, ls.size, axes,
+                                                           chans, nearest)
         zf, shift = _chunk_view(zt, ch, base)
         for i in range(u_count):  # view rows outermost: rows (k, j) of one i share layer rows
             for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
                 for j in range(v_count):
-                    _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
-                               nearest, chans, off, sx, sy, w00, w01, w10, w11, fbuf)
+                    _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
+                               nearest, chans, off, w00, w01, w10, w11, fbuf)
                     row = res[i, j, k]
                     _scatter(row.reshape(t_count * chans), chans, off, sx, sy, w00, w01, w10,
                              w11, nearest, zf, shift)
 
 
 @njit(cache=True)
-def adjoint_kernel(res, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, nearest, base,
+def adjoint_kernel(res, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest, base,
                    stop, zt, g):
     """``g = Pᵀ res``; ``zt`` (``(chunks, N, rows, W, C)``) is the chunks' scratch."""
-    _adjoint_chunks(res, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes, nearest, base, zt)
+    _adjoint_chunks(res, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest, base, zt)
     _reduce_chunks(zt, base, stop, g)
 
 
 @njit(cache=True, parallel=True)
-def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
+def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
                  nearest, reduction, taylor, log_bits, series, amax, base, zt, bits, stats):
     """The fused SART work, chunk by chunk (see :func:`sart_pass_kernel`)."""
     chunks = zt.shape[0]
@@ -428,7 +656,8 @@ def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ft
     af = alpha.reshape(n_layers, alpha.size // n_layers)
     size = t_count * chans
     for ch in prange(chunks):
-        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, alpha, ls.size)
+        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, alpha, ls.size, axes,
+                                                           chans, nearest)
         q = np.empty(size, dtype=alpha.dtype)
         e = np.empty(size, dtype=alpha.dtype)
         inv = np.empty(size, dtype=alpha.dtype)
@@ -442,8 +671,8 @@ def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ft
         for i in range(u_count):  # view rows outermost: rows (k, j) of one i share layer rows
             for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
                 for j in range(v_count):
-                    _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
-                               nearest, chans, off, sx, sy, w00, w01, w10, w11, fbuf)
+                    _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
+                               nearest, chans, off, w00, w01, w10, w11, fbuf)
                     _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs)
                     lin = linear[i, j, k].reshape(size)
                     exp_neg(q, reduction, taylor, e, bits[ch])
@@ -464,7 +693,7 @@ def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ft
 
 
 @njit(cache=True)
-def sart_pass_kernel(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv,
+def sart_pass_kernel(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2,
                      axes, nearest, reduction, taylor, log_bits, series, amax, base, stop, zt,
                      bits, g, stats):
     """One fused SART pass over all rays with the exact crossings.
@@ -475,13 +704,13 @@ def sart_pass_kernel(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls
     ``None`` derives every ray's target from ``linear``.
     """
     stats[:] = 0
-    _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
+    _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
                  nearest, reduction, taylor, log_bits, series, amax, base, zt, bits, stats)
     _reduce_chunks(zt, base, stop, g)
 
 
 @njit(cache=True, parallel=True)
-def _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
+def _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
                           nearest, reduction, taylor, weighted, base, zt, zt_curv, bits, stats):
     """The fused transmittance work, chunk by chunk (see :func:`transmittance_pass_kernel`)."""
     chunks = zt.shape[0]
@@ -490,7 +719,8 @@ def _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, f
     af = alpha.reshape(n_layers, alpha.size // n_layers)
     size = t_count * chans
     for ch in prange(chunks):
-        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, alpha, ls.size)
+        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, alpha, ls.size, axes,
+                                                           chans, nearest)
         q = np.empty(size, dtype=alpha.dtype)
         e = np.empty(size, dtype=alpha.dtype)
         inv = np.empty(size, dtype=alpha.dtype)
@@ -505,8 +735,8 @@ def _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, f
         for i in range(u_count):
             for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
                 for j in range(v_count):
-                    _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
-                               nearest, chans, off, sx, sy, w00, w01, w10, w11, fbuf)
+                    _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
+                               nearest, chans, off, w00, w01, w10, w11, fbuf)
                     _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs)
                     exp_neg(q, reduction, taylor, e, bits[ch])
                     for l in range(t_count):
@@ -524,7 +754,7 @@ def _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, f
 
 
 @njit(cache=True)
-def transmittance_pass_kernel(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv,
+def transmittance_pass_kernel(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2,
                               axes, nearest, reduction, taylor, weighted, base, stop, zt, zt_curv,
                               bits, g, h, stats):
     """One fused transmittance-domain pass with the exact crossings (as
@@ -532,7 +762,7 @@ def transmittance_pass_kernel(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, l
     ``stats[:, 0]`` the squared error, and with ``h`` (scratch ``zt_curv``) not ``None`` also
     ``h = Pᵀ [w ⊙ e² ⊙ r]``; ``w = 1/r`` if ``weighted``, else 1."""
     stats[:] = 0
-    _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, ftab, rinv, axes,
+    _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
                           nearest, reduction, taylor, weighted, base, zt, zt_curv, bits, stats)
     _reduce_chunks(zt, base, stop, g)
     if h is not None:

@@ -24,8 +24,8 @@ as fast as air), whose error :func:`paraxial_error` reports, and the *exact* one
 :func:`exact_matrix` builds the exact ``P`` as a ``scipy.sparse`` matrix (explicit projector),
 :func:`exact_rays` describes the rays for the matrix-free kernels
 (:mod:`optimize.exact_kernels`): per-view offsets for oblique views
-(:func:`oblique_offsets`), the tabulated radial warp for perspective ones
-(:func:`perspective_tables`).
+(:func:`oblique_offsets`), the radial warp's path lengths and indices for perspective ones
+(:func:`perspective_media`).
 
 Worked example (``tests/test_refract_trace.py``): a 2 mm glass cover (n = 1.52) and two
 4 mm glass gaps, layers at z = −4, 0, +4 mm, front surface at z = 6 mm, image plane at the
@@ -341,16 +341,15 @@ class ExactRays:
         Perspective: path length (mm) in each distinct medium (air last) from the camera plane
         to every layer minus that to the image plane ``(N, M)``, and to the image plane
         ``(M,)``: ``g_n = 1 + Σ_m f_m lz[n, m] / Σ_m f_m ls[m]``.
-    ftab, rinv
-        Perspective: ``f_m(r) = tan θ_m / tan θ_air`` of every medium ``(M, K + 2)`` at
-        ``r = q / rinv`` mm (``q = 0 … K + 1``); read with linear interpolation.
+    n2, inv_d2
+        Perspective: squared refractive index of every slab medium ``(M − 1,)`` (at least one
+        entry) and ``1 / D²`` (``D`` the camera distance): per ray the kernels compute
+        ``f_m = tan θ_m / tan θ_air = 1 / sqrt(n_m² + (n_m² − 1) |s − u|² / D²)`` in closed
+        form (:func:`perspective_media`).
     axes
         ``(H/2, rows/H, rows, W/2, cols/W, cols)`` of the layers.
     nearest
         Nearest-neighbour instead of bilinear weights.
-    table_error_px
-        Largest crossing error (layer px) of the interpolated table, measured at the
-        midpoints of the grid (where linear interpolation errs most); 0 for oblique views.
     """
 
     mode: int
@@ -362,20 +361,15 @@ class ExactRays:
     cx: np.ndarray
     lz: np.ndarray
     ls: np.ndarray
-    ftab: np.ndarray
-    rinv: float
+    n2: np.ndarray
+    inv_d2: float
     axes: np.ndarray
     nearest: bool
-    table_error_px: float
 
     def args(self) -> tuple:
         """The geometry arguments of the kernels, in their order."""
         return (self.mode, self.ys, self.xs, self.oy, self.ox, self.cy, self.cx, self.lz,
-                self.ls, self.ftab, self.rinv, self.axes, self.nearest)
-
-
-#: Largest crossing error (layer px) allowed to the interpolated tables of ``f_m(r)``.
-TABLE_TOLERANCE_PX = 1e-7
+                self.ls, self.n2, self.inv_d2, self.axes, self.nearest)
 
 
 def _media(display: Display, z: np.ndarray, z_u: float) -> tuple[np.ndarray, np.ndarray]:
@@ -387,19 +381,19 @@ def _media(display: Display, z: np.ndarray, z_u: float) -> tuple[np.ndarray, np.
     return grouped, np.asarray(distinct)
 
 
-def perspective_tables(display: Display, r_max: float, camera_distance_mm: float,
-                       tolerance_px: float = TABLE_TOLERANCE_PX
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
-    """Tables of the exact perspective crossings: ``(lz, ls, ftab, rinv, error_px)``.
+def perspective_media(display: Display, camera_distance_mm: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the kernels need for the exact perspective crossings: ``(lz, ls, n2)``.
 
     A perspective ray from camera ``u`` through image-plane point ``s`` (``r = |s − u|``, air
     tangent ``t = r / D`` with ``D`` the camera distance) crosses layer ``n`` at
     ``u + (s − u) · g_n(r)``, ``g_n = 1 + Σ_m f_m (L[n, m] − L_s[m]) / Σ_m f_m L_s[m]``
     with ``f_m = 1 / sqrt(n_m² + (n_m² − 1) t²)`` (``f = 1`` in air), ``L[n, m]`` the path
-    length in medium ``m`` from the camera plane to layer ``n`` and ``L_s`` that of the straight
-    air line to the image plane (``D`` in air). ``f_m`` is tabulated over ``[0, r_max]``; the
-    grid is refined (doubling, from 1024 intervals) until the crossing error at the grid
-    midpoints is below ``tolerance_px`` layer pixels, which the returned ``error_px`` reports.
+    length in medium ``m`` (distinct indices, air last) from the camera plane to layer ``n``
+    and ``L_s`` that of the straight air line to the image plane (``D`` in air). Returns
+    ``lz = L − L_s`` ``(N, M)``, ``ls = L_s`` ``(M,)`` and the squared indices of the slab
+    media ``n2`` ``(M − 1,)`` (at least one entry): the kernels evaluate ``f_m`` per ray in
+    closed form, so the crossings carry no approximation (float64 rounding only).
     """
     dist = float(camera_distance_mm)
     z_u = float(display.image_plane_mm) + dist
@@ -407,30 +401,8 @@ def perspective_tables(display: Display, r_max: float, camera_distance_mm: float
     ls = np.zeros(n.size)
     ls[-1] = dist  # the air line to the image plane, all in air
     lz = lz - ls[None, :]  # relative to the image plane: g_n = 1 + Σ f L / Σ f L_s
-    scale = max(display.rows / display.height_mm, display.cols / display.width_mm)
-    n2 = (n * n)[:, None]
-
-    def factors(r: np.ndarray) -> np.ndarray:
-        t = r / dist
-        return 1.0 / np.sqrt(n2 + (n2 - 1.0) * (t * t)[None, :])  # (M, len(r))
-
-    def crossing(f: np.ndarray, r: np.ndarray) -> np.ndarray:
-        return (1.0 + (lz @ f) / (ls @ f)[None, :]) * r[None, :]  # from the camera foot, mm
-
-    r_max = max(float(r_max), 1e-6)
-    intervals = 1024
-    while True:
-        h = r_max / intervals
-        grid = np.arange(intervals + 2, dtype=np.float64) * h
-        ftab = factors(grid)
-        mid = grid[:-1] + h / 2.0
-        exact = crossing(factors(mid), mid)
-        approx = crossing(0.5 * (ftab[:, :-1] + ftab[:, 1:]), mid)
-        error = float(np.max(np.abs(exact - approx))) * scale
-        if error <= tolerance_px or intervals >= 2**20:
-            return (np.ascontiguousarray(lz), np.ascontiguousarray(ls), np.ascontiguousarray(ftab),
-                    1.0 / h, error)
-        intervals *= 2
+    n2 = (n[:-1] ** 2) if n.size > 1 else np.ones(1)
+    return np.ascontiguousarray(lz), np.ascontiguousarray(ls), np.ascontiguousarray(n2)
 
 
 def exact_rays(geometry: Geometry, display: Display, views: tuple[int, int],
@@ -455,15 +427,13 @@ def exact_rays(geometry: Geometry, display: Display, views: tuple[int, int],
             raise ValueError(f"camera plane (z = {z_u} mm) must lie in air in front of the stack "
                              f"(front surface at z = {display.front_surface_mm} mm)")
         cy, cx = geometry.positions(u_count, v_count)
-        dy = np.max(np.abs(ys[:, None] - cy[None, :]))
-        dx = np.max(np.abs(xs[:, None] - cx[None, :]))
-        lz, ls, ftab, rinv, err = perspective_tables(display, float(np.hypot(dy, dx)),
-                                                     geometry.camera_distance_mm)
-        return ExactRays(PERSPECTIVE, ys, xs, none3, none3, cy, cx, lz, ls, ftab, rinv, axes,
-                         interpolation == "nearest", err)
+        lz, ls, n2 = perspective_media(display, geometry.camera_distance_mm)
+        dist = float(geometry.camera_distance_mm)
+        return ExactRays(PERSPECTIVE, ys, xs, none3, none3, cy, cx, lz, ls, n2, 1.0 / dist**2,
+                         axes, interpolation == "nearest")
     if isinstance(geometry, ObliqueGeometry):
         ty, tx = geometry.tangents(u_count, v_count)
         oy, ox = oblique_offsets(ty, tx, display)
         return ExactRays(OBLIQUE, ys, xs, oy, ox, none1, none1, np.zeros((1, 1)), none1,
-                         np.ones((1, 2)), 1.0, axes, interpolation == "nearest", 0.0)
+                         np.ones(1), 0.0, axes, interpolation == "nearest")
     raise ValueError(f"unsupported geometry {geometry!r}")

@@ -121,6 +121,40 @@ def test_oblique_exact_offsets_depend_on_both_view_indices():
     assert np.abs(np.transpose(py, (0, 2, 1))[:, None] - ey[:, :, :, 0, :]).max() > 1e-3
 
 
+def _kernel_crossings(geo, d, views, res):
+    """The layer-pixel coordinates behind the exact kernels' weights, and the exact trace's."""
+    from optimize.exact_kernels import crossings_kernel
+    from optimize.refraction import exact_rays
+
+    rays = exact_rays(geo, d, views, res)
+    ky = np.zeros((*views, *res, d.layers))
+    kx = np.zeros_like(ky)
+    crossings_kernel(*rays.args()[:-1], ky, kx)
+    ey, ex = exact_crossings(geo, d, views, res)  # mm
+    ty = (ey + d.height_mm / 2) * (d.rows / d.height_mm) - 0.5
+    tx = (ex + d.width_mm / 2) * (d.cols / d.width_mm) - 0.5
+    return ky, kx, ty, tx
+
+
+@pytest.mark.parametrize("case", ["test", "core"])
+def test_kernel_crossings_match_the_trace_within_1e_6_px(case):
+    """The crossings the matrix-free kernels interpolate at (closed-form slab factors, no table)
+    are the exact trace's (``trace_perspective``) to within 1e-6 layer px, at every ray and
+    layer; oblique views too (``trace_oblique``)."""
+    if case == "test":  # two distinct indices (pmma cover, glass gaps), steep rays
+        d, cases = _glass(), [(GEOS["perspective"], VIEWS, RES), (GEOS["oblique"], VIEWS, RES)]
+    else:  # the core benchmark's geometry (rays up to ~15°) through the thesis-like stack
+        st = Stack.uniform(5, 4.0, "glass", cover=Slab(2.0, "glass"))
+        d = Display(layers=5, rows=512, cols=512, height_mm=60.0, width_mm=60.0,
+                    thickness_mm=st.thickness_mm, stack=st)
+        cases = [(PerspectiveGeometry(50.0, 50.0, 300.0), (9, 9), (64, 64))]
+    for geo, views, res in cases:
+        ky, kx, ty, tx = _kernel_crossings(geo, d, views, res)
+        err = max(np.abs(ky - ty).max(), np.abs(kx - tx).max())
+        assert err < 1e-6, (geo, err)
+        assert np.ptp(ty) > 10 and np.ptp(tx) > 10  # a real spread of crossings, not one point
+
+
 def test_refraction_option_resolution():
     d = _glass()
     air = Display(layers=3, rows=20, cols=24, height_mm=30.0, width_mm=36.0, thickness_mm=8.0)
