@@ -108,6 +108,8 @@ def _weights(n, py, px, rows, cols, chans, nearest, off, w00, w01, w10, w11):
         return
     cell_y = max(top_y - 1.0, 0.0)
     cell_x = max(top_x - 1.0, 0.0)
+    irow = np.int32(row)
+    ich = np.int32(ch)
     for l in range(py.size):
         y = py[l]
         x = px[l]
@@ -118,7 +120,7 @@ def _weights(n, py, px, rows, cols, chans, nearest, off, w00, w01, w10, w11):
         x0 = min(np.floor(xc), cell_x)
         ry = w00.dtype.type(yc - y0)
         rx = w00.dtype.type(xc - x0)
-        off[n, l] = np.uint32(y0) * row + np.uint32(x0) * ch
+        off[n, l] = np.uint32(np.int32(y0) * irow + np.int32(x0) * ich)  # int32: vectorises
         h = one if hit else zero
         a = h * (one - ry)
         b = h * ry
@@ -174,26 +176,28 @@ def _layer_coordinates(mode, i, j, k, n, ys, xs, oy, ox, cy, cx, lz, ls, axes, f
             py[l] = y
             px[l] = ((xs[l] + o) + half_w) * scale_x - 0.5
         return
-    dy = ys[k] - cy[i]
-    cyi = cy[i]
     cxj = cx[j]
     inv = fbuf[media]
     air = lz[n, media - 1]
+    # (u + (s − u) g + half) · scale − 0.5 as base + ((s − u) · scale) · g
+    y_base = (cy[i] + half_h) * scale_y - 0.5
+    x_base = (cxj + half_w) * scale_x - 0.5
+    dys = (ys[k] - cy[i]) * scale_y
     if media == 2:
         glass = lz[n, 0]
         f0 = fbuf[0]
         for l in range(t_count):
             g = 1.0 + (air + f0[l] * glass) * inv[l]
-            py[l] = ((cyi + dy * g) + half_h) * scale_y - 0.5
-            px[l] = ((cxj + (xs[l] - cxj) * g) + half_w) * scale_x - 0.5
+            py[l] = y_base + dys * g
+            px[l] = x_base + ((xs[l] - cxj) * scale_x) * g
     else:
         for l in range(t_count):
             num = air
             for m in range(media - 1):
                 num += fbuf[m, l] * lz[n, m]
             g = 1.0 + num * inv[l]
-            py[l] = ((cyi + dy * g) + half_h) * scale_y - 0.5
-            px[l] = ((cxj + (xs[l] - cxj) * g) + half_w) * scale_x - 0.5
+            py[l] = y_base + dys * g
+            px[l] = x_base + ((xs[l] - cxj) * scale_x) * g
 
 
 @njit(cache=True, nogil=True)
@@ -315,7 +319,7 @@ def _scatter(res, chans, off, sx, sy, w00, w01, w10, w11, nearest, zf, shift):
             wd = w11[n, l]
             if (wa + wb) + (wc + wd) == 0:
                 continue
-            o = off[n, l] - b
+            o = np.uint32(off[n, l] - b)  # ≥ 0: no wraparound checks
             if nearest:
                 for c in range(chans):
                     zn[o + c] += wa * res[l * chans + c]
@@ -342,7 +346,7 @@ def _scatter_carry3(res, off, sx, sy, w00, w01, w10, w11, zf, shift):
     for n in range(n_layers):
         zn = zf[n]
         b = shift[n]
-        p = np.uint32(0) - b  # (unsigned, like the offsets; set with live)
+        p = np.uint32(0)  # (set with live)
         live = False
         a0 = a1 = a2 = b0 = b1 = b2 = zero
         c0 = c1 = c2 = d0 = d1 = d2 = zero
@@ -353,7 +357,7 @@ def _scatter_carry3(res, off, sx, sy, w00, w01, w10, w11, zf, shift):
             wd = w11[n, l]
             if (wa + wb) + (wc + wd) == 0:
                 continue
-            o = off[n, l] - b
+            o = np.uint32(off[n, l] - b)  # ≥ 0: no wraparound checks
             v0 = res[3 * l]
             v1 = res[3 * l + 1]
             v2 = res[3 * l + 2]
@@ -436,7 +440,7 @@ def _scatter_carry1(res, off, sx, sy, w00, w01, w10, w11, zf, shift):
     for n in range(n_layers):
         zn = zf[n]
         b = shift[n]
-        p = np.uint32(0) - b
+        p = np.uint32(0)
         live = False
         a0 = b0 = c0 = d0 = zero
         for l in range(t_count):
@@ -446,7 +450,7 @@ def _scatter_carry1(res, off, sx, sy, w00, w01, w10, w11, zf, shift):
             wd = w11[n, l]
             if (wa + wb) + (wc + wd) == 0:
                 continue
-            o = off[n, l] - b
+            o = np.uint32(off[n, l] - b)  # ≥ 0: no wraparound checks
             v = res[l]
             if live and o == p:
                 a0 += wa * v
