@@ -130,7 +130,7 @@ def _weights(n, py, px, rows, cols, chans, nearest, off, w00, w01, w10, w11):
         w11[n, l] = b * rx
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")  # no zero-division branch: vectorises
 def _ray_factors(mode, i, j, k, ys, xs, cy, cx, ls, n2, inv_d2, fbuf):
     """Perspective ray row ``(i, j, k)``: per ray the factor of every slab medium in closed
     form, ``f_m = 1 / sqrt(n_m² + (n_m² − 1) t²)`` with ``t² = |s − u|² / D²`` (``inv_d2 =
@@ -144,15 +144,34 @@ def _ray_factors(mode, i, j, k, ys, xs, cy, cx, ls, n2, inv_d2, fbuf):
     dy2 = dy * dy
     cxj = cx[j]
     inv = fbuf[media]
+    if media == 2:  # one slab medium (and air): one flat loop, which vectorises
+        n2_0 = n2[0]
+        n2_1 = n2[0] - 1.0
+        ls_0 = ls[0]
+        ls_air = ls[1]
+        f0 = fbuf[0]
+        for l in range(t_count):
+            dx = xs[l] - cxj
+            f = 1.0 / math.sqrt(n2_0 + n2_1 * ((dy2 + dx * dx) * inv_d2))
+            f0[l] = f
+            inv[l] = 1.0 / (ls_air + f * ls_0)
+        return
+    t2 = fbuf[media + 1]  # scratch here (the coordinates overwrite it)
     for l in range(t_count):
         dx = xs[l] - cxj
-        t2 = (dy2 + dx * dx) * inv_d2
-        den = ls[media - 1]
-        for m in range(media - 1):
-            f = 1.0 / math.sqrt(n2[m] + (n2[m] - 1.0) * t2)
-            fbuf[m, l] = f
-            den += f * ls[m]
-        inv[l] = 1.0 / den
+        t2[l] = (dy2 + dx * dx) * inv_d2
+        inv[l] = ls[media - 1]
+    for m in range(media - 1):  # medium by medium, each loop flat
+        fm = fbuf[m]
+        a = n2[m]
+        b = n2[m] - 1.0
+        lm = ls[m]
+        for l in range(t_count):
+            f = 1.0 / math.sqrt(a + b * t2[l])
+            fm[l] = f
+            inv[l] += f * lm
+    for l in range(t_count):
+        inv[l] = 1.0 / inv[l]
 
 
 @njit(cache=True, nogil=True)
@@ -481,6 +500,26 @@ def _scatter_carry1(res, off, sx, sy, w00, w01, w10, w11, zf, shift):
             zn[p + sx + sy] += d0
 
 
+@njit(cache=True, nogil=True, error_model="numpy")  # no zero-division branch: vectorises
+def _inverse_sums(rs, chans, inv):
+    """``inv[l·C + c] = 1 / rs[l]`` where ``rs[l] > 0``, else 0 (rays that cross no layer)."""
+    one = rs.dtype.type(1)
+    zero = rs.dtype.type(0)
+    if chans == 3:
+        for l in range(rs.size):
+            r = rs[l]
+            w = one / r if r > 0 else zero
+            inv[3 * l] = w
+            inv[3 * l + 1] = w
+            inv[3 * l + 2] = w
+        return
+    for l in range(rs.size):
+        r = rs[l]
+        w = one / r if r > 0 else zero
+        for c in range(chans):
+            inv[l * chans + c] = w
+
+
 @njit(cache=True, nogil=True)
 def _scratch(n_layers, t_count, dtype_like, media, axes, chans, nearest):
     """Per-thread scratch of one ray row: offsets, weights and the slab factors, and the cell
@@ -667,8 +706,6 @@ def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2
         inv = np.empty(size, dtype=alpha.dtype)
         tg = np.empty(size, dtype=alpha.dtype)
         rs = np.empty(t_count, dtype=alpha.dtype)
-        one = alpha.dtype.type(1)
-        zero = alpha.dtype.type(0)
         zf, shift = _chunk_view(zt, ch, base)
         sse = 0.0
         wres = 0.0
@@ -681,11 +718,7 @@ def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2
                     lin = linear[i, j, k].reshape(size)
                     exp_neg(q, reduction, taylor, e, bits[ch])
                     sse += _squared_error(e, lin)
-                    for l in range(t_count):
-                        r = rs[l]
-                        w = one / r if r > 0 else zero
-                        for c in range(chans):
-                            inv[l * chans + c] = w
+                    _inverse_sums(rs, chans, inv)
                     if target is None:
                         log_target(lin, inv, amax, log_bits, series, tg, bits[ch])
                         wres += _weighted_residual(q, tg, inv)
@@ -729,8 +762,6 @@ def _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n
         e = np.empty(size, dtype=alpha.dtype)
         inv = np.empty(size, dtype=alpha.dtype)
         rs = np.empty(t_count, dtype=alpha.dtype)
-        one = alpha.dtype.type(1)
-        zero = alpha.dtype.type(0)
         zf, shift = _chunk_view(zt, ch, base)
         zc = zf
         if zt_curv is not None:
@@ -743,11 +774,7 @@ def _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n
                                nearest, chans, off, w00, w01, w10, w11, fbuf)
                     _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs)
                     exp_neg(q, reduction, taylor, e, bits[ch])
-                    for l in range(t_count):
-                        r = rs[l]
-                        w = one / r if r > 0 else zero
-                        for c in range(chans):
-                            inv[l * chans + c] = w
+                    _inverse_sums(rs, chans, inv)
                     if zt_curv is not None:
                         _curvature_rows(e, inv, weighted, q)
                         _scatter(q, chans, off, sx, sy, w00, w01, w10, w11, nearest, zc, shift)
