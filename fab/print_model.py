@@ -83,7 +83,8 @@ def print_model(profile: PrinterProfile | None, display: Display,
                                     (display.rows * m, display.cols * m))
         spread = blur.apply
     desc = (f"{view_samples * view_samples} rays per view pixel (stratified N-rooks), printed squares, "
-            f"exact refraction, printer {profile.name}"
+            f"{'exact refraction' if display.refracting else 'straight rays (no glass)'}, "
+            f"printer {profile.name}"
             + (f" ink spread σ = {sigma:.3g} layer px (print raster ×{m})" if spread else
                " (no ink spread)")
             + ", 8-bit values through its tone curve")

@@ -100,7 +100,8 @@ td, th {{ padding: 3px 10px; text-align: right; }} td:first-child {{ text-align:
 <img src="compare.png" style="max-width:800px">
 <h2>Time to reach a target PSNR</h2>
 <p>PSNR of the solver's model (the curves and the targets) and, per solver, of its final
-layers as printed (printed squares, exact refraction, several rays per view pixel).</p>
+layers as printed (printed squares, several rays per view pixel, refracted exactly by any
+glass in the stack).</p>
 <table><tr><th>solver</th><th>final PSNR, solver model (dB)</th><th>final PSNR as printed (dB)</th>
 <th>seconds</th><th>iterations</th>
 <th>stopped by</th>{head}</tr>

@@ -345,7 +345,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "rmse_as_printed": printed_rmse,
         "psnr_model_db": model_psnr,
         "rmse_model": model_rmse,
-        "as_printed": pm.summary(),
+        "as_printed": pm.summary(display),
         "solver_model": model_description(settings, proj.model, printer),
         "seconds": final.seconds,
         "setup_seconds": setup_seconds,

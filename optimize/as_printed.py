@@ -51,6 +51,14 @@ DEFAULT_VIEW_SAMPLES = 4
 MAX_VIEW_SAMPLES = 16
 
 
+def _refraction(display: Display | None, words: bool = False) -> str:
+    """How the model bends the rays of ``display``: exactly through its glass, or not at all
+    (straight air rays) where it has none (``None``: a display not named, with glass)."""
+    if display is not None and not display.refracting:
+        return "straight rays (no glass)" if words else "none (no glass)"
+    return "exact refraction" if words else "exact (Snell)"
+
+
 @dataclass(frozen=True)
 class PrintModel:
     """How the print is modelled (see the module docstring).
@@ -88,20 +96,21 @@ class PrintModel:
             raise ValueError("oversample > 1 needs an ink spread (spread); without one the "
                              "squares are read exactly at the layer resolution")
 
-    def summary(self) -> dict:
-        """JSON-ready description (``metrics.json`` → ``as_printed``)."""
+    def summary(self, display: Display | None = None) -> dict:
+        """JSON-ready description (``metrics.json`` → ``as_printed``) of the model of
+        ``display``'s print (its stack decides the refraction entry)."""
         k = self.view_samples
         return {"view_samples": k, "rays_per_view_pixel": k * k, "sampling": "stratified N-rooks",
-                "printed_pixels": "constant squares", "refraction": "exact (Snell)",
+                "printed_pixels": "constant squares", "refraction": _refraction(display),
                 "ink_spread": self.spread is not None, "print_raster_oversample": self.oversample,
                 "tone_curve_quantised": self.realised is not None,
-                "description": self.description or self.default_description()}
+                "description": self.description or self.default_description(display)}
 
-    def default_description(self) -> str:
-        """The model in words."""
+    def default_description(self, display: Display | None = None) -> str:
+        """The model of ``display``'s print in words."""
         k = self.view_samples
         parts = [f"{k * k} rays per view pixel (stratified N-rooks)", "printed squares",
-                 "exact refraction"]
+                 _refraction(display, words=True)]
         if self.spread is not None:
             parts.append(f"ink spread (print raster ×{self.oversample})")
         if self.realised is not None:

@@ -103,7 +103,7 @@ class Problem:
         stop rule from ``recorder``, ``solver`` (name and parameters), and ``info`` with what was
         left out (``unreached_pixels``, ``missed_rays``) plus the solver's own ``info``."""
         return SolveResult(
-            transmittance=self.transmittance(alpha), absorbance=alpha, history=recorder.history,
+            transmittance=self.transmittance(alpha), absorbance=alpha, history=list(recorder.history),
             stopped_by=recorder.stopped_by, solver=solver,
             info={"unreached_pixels": self.unreached_pixels, "missed_rays": self.missed_rays, **info},
         )

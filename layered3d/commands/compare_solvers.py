@@ -146,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
             "display": display.to_dict(), "interpolation": settings.interpolation,
             "ray_samples": settings.ray_samples, "solver_model": plan.solver_model,
             "projector": args.projector, "ray_model": model or "air",
-            "as_printed": pm.summary(), "time_budget": args.time_budget,
+            "as_printed": pm.summary(display), "time_budget": args.time_budget,
             "iterations": args.iterations, "relaxation": args.relaxation,
             "solvers": {n: r.solver for n, r in results.items()}}
     write_json(out / "compare.json", {"problem": desc, "targets": targets, "table": rows})

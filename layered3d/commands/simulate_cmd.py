@@ -171,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
     model, note = _print_model(stored, display, args.view_samples)
     what = (f"solver model ({interp}, one ray per pixel, "
             f"{args.refraction if display.refracting else 'air'})" if args.model
-            else f"as printed ({model.description or model.default_description()})")
+            else f"as printed ({model.description or model.default_description(display)})")
     key = "psnr_model_db" if args.model else "psnr_as_printed_db"
     summary: dict = {"views": {}, "cameras": {}, "rendered": what,
                      "refraction": (args.refraction if args.model else "exact")

@@ -1,17 +1,30 @@
-"""What every solver shares: history, stopping rules, callbacks and the result."""
+"""What every solver shares: history, stopping rules, callbacks, the result, and the
+:class:`Solver` base class whose one :meth:`Solver.run` drives every solver.
+
+A solver is an object with a set-up (:meth:`Solver.setup`, untimed: scratch, compiled
+kernels), an update (:meth:`Solver.step`, one iteration) and an objective
+(:meth:`Solver.objective`, the displayed error of the current iterate). :meth:`Solver.run`
+owns everything around them (the clock, the history, the stopping rules, the callbacks and
+cancellation), so a solve can be stepped by hand, stopped, resumed (run again, or
+:meth:`Solver.state` into a new solver with :meth:`Solver.restore`) and observed.
+"""
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 import math
+import os
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 import numpy as np
 
+from optimize.atomic import atomic_path
 from optimize.validation import require_int_at_least
 
 if TYPE_CHECKING:
@@ -123,18 +136,24 @@ class SolveResult:
 
 
 class Recorder:
-    """Records history, calls the callback and applies the stopping rules for a solver loop."""
+    """Records history, calls the callback and applies the stopping rules for a solver loop.
 
-    def __init__(self, rules: StopRules, callback: Callback | None = None) -> None:
+    ``history`` and ``offset`` (seconds already spent) continue an earlier run of the same
+    solve: the clock then reads ``offset`` plus the time since this recorder was created.
+    """
+
+    def __init__(self, rules: StopRules, callback: Callback | None = None,
+                 history: list[HistoryEntry] | None = None, offset: float = 0.0) -> None:
         self.rules = rules
         self.callback = callback
-        self.history: list[HistoryEntry] = []
+        self.history: list[HistoryEntry] = history if history is not None else []
+        self.offset = float(offset)
         self.start = time.perf_counter()
         self.stopped_by = "iterations"
 
     def elapsed(self) -> float:
-        """Seconds since the recorder was created."""
-        return time.perf_counter() - self.start
+        """Seconds of the solve so far: ``offset`` plus those since the recorder was created."""
+        return self.offset + time.perf_counter() - self.start
 
     def record(self, iteration: int, seconds: float, rmse: float, psnr_db: float,
                alpha: np.ndarray, change: float | None = None) -> bool:
@@ -142,11 +161,16 @@ class Recorder:
         if not (math.isfinite(rmse) and math.isfinite(psnr_db)):
             raise FloatingPointError(f"non-finite error at iteration {iteration}: rmse={rmse}")
         self.history.append(HistoryEntry(iteration, seconds, rmse, psnr_db))
-        r = self.rules
         step = Step(iteration, seconds, rmse, psnr_db, alpha)
         if self.callback is not None and self.callback(step) is True:
             self.stopped_by = "callback"
             return True
+        return self.check(iteration, psnr_db, change)
+
+    def check(self, iteration: int, psnr_db: float, change: float | None = None) -> bool:
+        """Apply the stopping rules to the iterate just measured (without recording it);
+        return ``True`` if the solve must stop, with the rule in ``stopped_by``."""
+        r = self.rules
         if r.target_psnr is not None and psnr_db >= r.target_psnr:
             self.stopped_by = "target_psnr"
             return True
@@ -194,3 +218,250 @@ def relative_change(current: np.ndarray, previous: np.ndarray,
     if norm > 0:
         return change / norm
     return 0.0 if change == 0 else math.inf
+
+
+class Cancel(Protocol):
+    """What :meth:`Solver.run` accepts as ``cancel`` (a :class:`threading.Event` is one)."""
+
+    def is_set(self) -> bool:
+        """``True`` once the solve must stop."""
+        ...
+
+
+#: ``(low, high, high_included)``: the open or half-open interval of a relaxation parameter.
+Interval = tuple[float, float, bool]
+
+
+def check_relaxation(solver: str, value: object, interval: Interval) -> float:
+    """Return ``value`` as float if it lies in ``interval``, else raise ``ValueError`` naming
+    the solver and the interval (the one relaxation check of every solver)."""
+    low, high, closed = interval
+    ok = (isinstance(value, int | float) and not isinstance(value, bool)
+          and math.isfinite(value) and low < value and (value <= high if closed else value < high))
+    if not ok:
+        right = "]" if closed else ")"
+        raise ValueError(f"relaxation of {solver} must lie in ({low:g}, {high:g}{right}, "
+                         f"got {value!r}")
+    return float(value)
+
+
+class Solver(ABC):
+    """An iterative solver of a :class:`~optimize.problem.Problem`, one update per step.
+
+    Subclasses set :attr:`name` (and :attr:`relaxation_interval`, :attr:`default_relaxation`)
+    and implement :meth:`_setup`, :meth:`evaluate`, :meth:`update`, :attr:`iterate` and
+    :meth:`describe`; optionally :meth:`info`, :meth:`final_absorbance`, :meth:`adapt_rules`,
+    :meth:`ended_by` and :meth:`_state` / :meth:`_restore` (resuming).
+
+    Parameters
+    ----------
+    problem
+        From :func:`optimize.problem.prepare_problem`.
+    relaxation
+        The relaxation or step parameter in :attr:`relaxation_interval` (``None``: the default).
+    initial
+        Starting absorbance ``(N, H, W, C)``; default all zero (clear layers).
+
+    Attributes
+    ----------
+    iteration
+        Updates done so far (0: the starting point).
+    seconds
+        Solve time (set-up excluded) at which the current iterate existed, over all runs.
+    history
+        One :class:`HistoryEntry` per iterate measured by :meth:`run`, over all runs.
+    stopped_by
+        The rule that ended the last :meth:`run` (``None`` before one).
+    """
+
+    #: Registry name.
+    name: ClassVar[str] = ""
+    #: Interval of the relaxation parameter, ``None`` if the solver takes none.
+    relaxation_interval: ClassVar[Interval | None] = (0.0, 2.0, False)
+    #: The relaxation used when none is given.
+    default_relaxation: ClassVar[float | None] = 1.0
+
+    def __init__(self, problem: Problem, *, relaxation: float | None = None,
+                 initial: np.ndarray | None = None) -> None:
+        self.problem = problem
+        if self.relaxation_interval is None:
+            if relaxation is not None:
+                raise ValueError(f"solver {self.name} takes no relaxation, got {relaxation!r}")
+            self.relaxation: float | None = None
+        else:
+            value = self.default_relaxation if relaxation is None else relaxation
+            self.relaxation = check_relaxation(self.name, value, self.relaxation_interval)
+        self.initial = initial
+        self.iteration = 0
+        self.seconds = 0.0
+        self.history: list[HistoryEntry] = []
+        self.stopped_by: str | None = None
+        self._ready = False
+
+    # ------------------------------------------------------------------ what a solver is
+
+    @abstractmethod
+    def _setup(self) -> None:
+        """Allocate the iterate and scratch, compile kernels (not timed)."""
+
+    @abstractmethod
+    def evaluate(self) -> float:
+        """Sum of squared linear-domain errors of :attr:`iterate` (the displayed light field
+        against the input). May keep the pass it ran for the next :meth:`update`."""
+
+    @abstractmethod
+    def update(self) -> bool:
+        """One iteration: replace :attr:`iterate` by the next one. Return ``False`` (and
+        change nothing) where the solver has ended by itself (converged)."""
+
+    @property
+    @abstractmethod
+    def iterate(self) -> np.ndarray:
+        """The absorbance ``(N, H, W, C)`` the history measures (do not modify)."""
+
+    @abstractmethod
+    def describe(self) -> dict:
+        """Solver name and parameters (``SolveResult.solver``)."""
+
+    def info(self) -> dict:
+        """The solver's own entries of ``SolveResult.info``."""
+        return {}
+
+    def final_absorbance(self) -> np.ndarray:
+        """The layers a result returns (a copy: the solve may go on)."""
+        return self.iterate.copy()
+
+    def adapt_rules(self, rules: StopRules) -> StopRules:
+        """The rules :meth:`run` applies, given the caller's (a solver may read some itself)."""
+        return rules
+
+    def ended_by(self, rule: str) -> str:
+        """``stopped_by`` of the result, given the rule that ended the loop."""
+        return rule
+
+    def _state(self) -> dict:
+        """The solver's own state: arrays and JSON values (see :meth:`state`)."""
+        return {"alpha": self.iterate.copy()}
+
+    def _restore(self, state: dict) -> None:
+        """Load :meth:`_state`'s output (after :meth:`_setup`)."""
+        np.copyto(self.iterate, state["alpha"])
+
+    # ------------------------------------------------------------------ driving it
+
+    def setup(self) -> None:
+        """Set the solver up once (idempotent; :meth:`run` and :meth:`step` call it)."""
+        if not self._ready:
+            self._setup()
+            self._ready = True
+
+    def objective(self) -> tuple[float, float]:
+        """RMSE and PSNR (dB) of the displayed light field of the current iterate."""
+        self.setup()
+        return self.problem.error(self.evaluate())
+
+    def step(self) -> bool:
+        """Advance one iteration; ``False`` where the solver had ended by itself."""
+        self.setup()
+        if not self.update():
+            return False
+        self.iteration += 1
+        return True
+
+    def run(self, rules: StopRules | None = None, callback: Callback | None = None,
+            cancel: Cancel | None = None) -> SolveResult:
+        """Step until a stopping rule holds; a later call resumes where this one stopped.
+
+        Parameters
+        ----------
+        rules
+            Stopping rules (default: 50 iterations); ``iterations`` and ``time_budget`` count
+            from the start of the solve, over all runs.
+        callback
+            Called with a :class:`Step` after every iteration (and for the first iterate of
+            the solve); returning ``True`` stops the solve (``stopped_by == "callback"``).
+        cancel
+            Checked after every measured iterate; once set, the solve stops
+            (``stopped_by == "cancelled"``) with the layers of the last iterate measured.
+
+        Returns
+        -------
+        SolveResult
+            The layers of the last iterate and the whole history.
+        """
+        rules = self.adapt_rules(rules or StopRules())
+        self.setup()
+        rec = Recorder(rules, callback, self.history, self.seconds)
+        track = rules.tolerance is not None  # the relative change costs three passes: only if asked
+        previous = np.empty_like(self.iterate) if track else None
+        change: float | None = None
+        # resumed: the iterate was measured by the run that stopped here
+        measured = bool(self.history) and self.history[-1].iteration == self.iteration
+        while True:
+            rmse, psnr_db = self.problem.error(self.evaluate())
+            if measured:
+                measured = False
+                if not (math.isfinite(rmse) and math.isfinite(psnr_db)):
+                    raise FloatingPointError(f"non-finite error at iteration {self.iteration}")
+                stop = rec.check(self.iteration, psnr_db)
+            else:
+                stop = rec.record(self.iteration, self.seconds, rmse, psnr_db, self.iterate,
+                                  change)
+            if stop:
+                break
+            if cancel is not None and cancel.is_set():
+                rec.stopped_by = "cancelled"
+                break
+            if previous is not None:
+                np.copyto(previous, self.iterate)
+            if not self.step():
+                rec.stopped_by = "converged"
+                break
+            self.seconds = rec.elapsed()
+            if previous is not None:
+                change = relative_change(self.iterate, previous, scratch=previous)
+        self.stopped_by = rec.stopped_by = self.ended_by(rec.stopped_by)
+        return self.problem.result(self.final_absorbance(), rec, self.describe(), **self.info())
+
+    # ------------------------------------------------------------------ resuming
+
+    def state(self) -> dict:
+        """Everything a new solver of the same problem and options needs to go on exactly
+        where this one is: counters, history and the solver's own arrays and values."""
+        self.setup()
+        return {"solver": self.name, "iteration": self.iteration, "seconds": self.seconds,
+                "history": [asdict(h) for h in self.history], **self._state()}
+
+    def restore(self, state: dict) -> None:
+        """Continue from ``state`` (:meth:`state` of a solver of the same problem and
+        options); ``ValueError`` if it is another solver's."""
+        if state.get("solver") != self.name:
+            raise ValueError(f"solver state is of {state.get('solver')!r}, not {self.name!r}")
+        self.setup()
+        self.iteration = int(state["iteration"])
+        self.seconds = float(state["seconds"])
+        self.history = [HistoryEntry(**h) for h in state["history"]]
+        self._restore(state)
+
+
+def save_state(state: dict, path: str | os.PathLike) -> None:
+    """Write a :meth:`Solver.state` to ``path`` (``.npz``: the arrays, and the other values
+    as JSON), atomically."""
+    arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
+    values = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
+    if "_values" in arrays:
+        raise ValueError("solver state must not hold an entry named '_values'")
+    with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, _values=np.array(json.dumps(values)), **arrays)
+
+
+def load_state(path: str | os.PathLike) -> dict:
+    """Read a state written by :func:`save_state`; ``ValueError`` naming the file if it is
+    not one."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            state = json.loads(str(data["_values"]))
+            state.update({k: data[k] for k in data.files if k != "_values"})
+    except (OSError, KeyError, ValueError) as exc:
+        raise ValueError(f"{path}: not a solver state file ({exc})") from exc
+    return state

@@ -24,14 +24,8 @@ import numpy as np
 from numba import njit, prange
 
 from optimize.problem import Problem
-from optimize.solvers.base import (
-    Callback,
-    Recorder,
-    SolveResult,
-    StopRules,
-    initial_absorbance,
-    relative_change,
-)
+from optimize.projector import PassResult
+from optimize.solvers.base import Callback, Solver, SolveResult, StopRules, initial_absorbance
 
 
 @njit(cache=True, parallel=True, fastmath=True)
@@ -75,17 +69,95 @@ def warm_up_updates(dtype: np.dtype) -> None:
     _extrapolate(a, a, dtype.type(0.5), dtype.type(1), a.copy())
 
 
-def validate_step(step: float) -> float:
-    """Return ``step`` if it lies in (0, 1], else raise ``ValueError``."""
-    if not isinstance(step, int | float) or not math.isfinite(step) or not 0.0 < step <= 1.0:
-        raise ValueError(f"FISTA step must lie in (0, 1], got {step!r}")
-    return float(step)
+class FISTA(Solver):
+    """SART-preconditioned FISTA with adaptive restart as a
+    :class:`~optimize.solvers.base.Solver` (see the module docstring).
+
+    Parameters
+    ----------
+    problem, relaxation, initial
+        As :class:`~optimize.solvers.base.Solver`; the relaxation is the step ``s`` in (0, 1].
+    restart
+        Restart the momentum when it opposes the gradient step (default ``True``).
+    """
+
+    name = "fista"
+    relaxation_interval = (0.0, 1.0, True)
+
+    def __init__(self, problem: Problem, *, relaxation: float | None = None,
+                 initial: np.ndarray | None = None, restart: bool = True) -> None:
+        super().__init__(problem, relaxation=relaxation, initial=initial)
+        self.restart = bool(restart)
+
+    def _setup(self) -> None:
+        proj = self.problem.projector
+        self.x = initial_absorbance(self.problem, self.initial)
+        self.y = self.x.copy()
+        self._x_new = np.empty_like(self.x)
+        self._diff = np.empty_like(self.x)
+        self._step = (self.relaxation * self.problem.inverse_column_sums).astype(proj.dtype)
+        self._amax = proj.dtype.type(self.problem.max_absorbance)
+        self._pass: PassResult | None = None
+        self.t = 1.0
+        self.weighted: list[float] = []
+        self.restarts: list[int] = []
+        warm_up_updates(np.dtype(proj.dtype))
+
+    @property
+    def iterate(self) -> np.ndarray:
+        return self.y
+
+    def _flat(self, a: np.ndarray) -> np.ndarray:
+        return a.reshape(-1, self.x.shape[3])
+
+    def evaluate(self) -> float:
+        self._pass = self.problem.residual_backprojection(self.y)
+        self.weighted.append(self._pass.weighted_residual)
+        return self._pass.squared_error
+
+    def update(self) -> bool:
+        pr = self._pass if self._pass is not None else \
+            self.problem.residual_backprojection(self.y)
+        self._pass = None
+        flat = self._flat
+        # gradient step from the extrapolated point, fused with the restart test
+        # ⟨y − x_new, x_new − x⟩ > 0: the step opposes the momentum
+        test = _gradient_step(flat(self.y), self._step.reshape(-1, 1), flat(pr.backprojection),
+                              flat(self.x), self._amax, flat(self._x_new), flat(self._diff))
+        if self.restart and self.iteration > 0 and test > 0.0:
+            self.t = 1.0
+            self.restarts.append(self.iteration)
+        t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * self.t * self.t))
+        beta = (self.t - 1.0) / t_next
+        self.t = t_next
+        _extrapolate(flat(self._x_new), flat(self._diff), self.y.dtype.type(beta), self._amax,
+                     flat(self.y))
+        self.x, self._x_new = self._x_new, self.x
+        return True
+
+    def describe(self) -> dict:
+        return {"name": "fista", "step": self.relaxation, "restart": self.restart}
+
+    def info(self) -> dict:
+        return {"weighted_residual": list(self.weighted), "restarts": list(self.restarts)}
+
+    def _state(self) -> dict:
+        return {"x": self.x.copy(), "y": self.y.copy(), "t": self.t,
+                "weighted": list(self.weighted), "restarts": list(self.restarts)}
+
+    def _restore(self, state: dict) -> None:
+        np.copyto(self.x, state["x"])
+        np.copyto(self.y, state["y"])
+        self.t = float(state["t"])
+        self.weighted = [float(w) for w in state["weighted"]]
+        self.restarts = [int(r) for r in state["restarts"]]
 
 
 def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float = 1.0,
           initial: np.ndarray | None = None, callback: Callback | None = None,
           restart: bool = True) -> SolveResult:
-    """Solve ``problem`` with SART-preconditioned FISTA and adaptive restart.
+    """Solve ``problem`` with SART-preconditioned FISTA and adaptive restart (:class:`FISTA`
+    run to its stopping rules).
 
     Parameters
     ----------
@@ -109,54 +181,5 @@ def fista(problem: Problem, *, rules: StopRules | None = None, relaxation: float
         ``info["weighted_residual"]``: ``Σ (b − P y_k)² / r`` per iteration;
         ``info["restarts"]``: the iterations at which the momentum restarted.
     """
-    s = validate_step(relaxation)
-    rules = rules or StopRules()
-    proj = problem.projector
-    x = initial_absorbance(problem, initial)
-    y = x.copy()
-    x_new = np.empty_like(x)
-    diff = np.empty_like(x)
-    track = rules.tolerance is not None  # the relative change costs three passes: only if asked
-    previous_y = np.empty_like(x) if track else None
-    step = (s * problem.inverse_column_sums).astype(proj.dtype)
-    chans = x.shape[3]
-    flat_step = step.reshape(-1, 1)
-    amax = proj.dtype.type(problem.max_absorbance)
-
-    def flat(a: np.ndarray) -> np.ndarray:
-        return a.reshape(-1, chans)
-
-    warm_up_updates(np.dtype(proj.dtype))
-    rec = Recorder(rules, callback)
-    weighted: list[float] = []
-    restarts: list[int] = []
-    t = 1.0
-    iteration = 0
-    seconds = 0.0
-    change: float | None = None
-    while True:
-        pr = problem.residual_backprojection(y)
-        weighted.append(pr.weighted_residual)
-        rmse, psnr_db = problem.error(pr.squared_error)
-        if rec.record(iteration, seconds, rmse, psnr_db, y, change):
-            break
-        # gradient step from the extrapolated point, fused with the restart test
-        # ⟨y − x_new, x_new − x⟩ > 0: the step opposes the momentum
-        test = _gradient_step(flat(y), flat_step, flat(pr.backprojection), flat(x), amax,
-                              flat(x_new), flat(diff))
-        if restart and iteration > 0 and test > 0.0:
-            t = 1.0
-            restarts.append(iteration)
-        t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
-        beta = (t - 1.0) / t_next
-        t = t_next
-        if track:
-            np.copyto(previous_y, y)
-        _extrapolate(flat(x_new), flat(diff), proj.dtype.type(beta), amax, flat(y))
-        x, x_new = x_new, x
-        iteration += 1
-        seconds = rec.elapsed()
-        if track:
-            change = relative_change(y, previous_y, scratch=previous_y)
-    return problem.result(y, rec, {"name": "fista", "step": s, "restart": restart},
-                          weighted_residual=weighted, restarts=restarts)
+    return FISTA(problem, relaxation=relaxation, initial=initial, restart=restart).run(
+        rules, callback)

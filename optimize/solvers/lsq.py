@@ -17,7 +17,7 @@ from scipy.sparse.linalg import LinearOperator
 
 from optimize.problem import Problem
 from optimize.projector import log_target
-from optimize.solvers.base import Callback, Recorder, SolveResult, StopRules
+from optimize.solvers.base import Callback, Solver, SolveResult, StopRules
 from optimize.validation import require_int_at_least, require_positive
 
 #: Largest problem ``lsq`` accepts by default: layer pixels per channel.
@@ -45,6 +45,100 @@ def _weighted_operator(problem: Problem) -> tuple[LinearOperator, np.ndarray]:
         return base.rmatvec(yy).astype(np.float64)
 
     return LinearOperator(base.shape, matvec=matvec, rmatvec=rmatvec, dtype=np.float64), w
+
+
+class LSQ(Solver):
+    """``lsq`` as a :class:`~optimize.solvers.base.Solver`: a step solves one colour channel
+    with ``lsq_linear`` (see :func:`lsq`)."""
+
+    name = "lsq"
+    relaxation_interval = None
+    default_relaxation = None
+
+    def __init__(self, problem: Problem, *, relaxation: float | None = None,
+                 initial: np.ndarray | None = None, tol: float = 1e-10,
+                 max_unknowns: int = LSQ_MAX_UNKNOWNS) -> None:
+        if relaxation is not None:
+            raise ValueError("lsq takes no relaxation (lsq_linear has no step size)")
+        if initial is not None:
+            raise ValueError("lsq takes no initial absorbance (lsq_linear chooses its start)")
+        super().__init__(problem)
+        require_int_at_least("max_unknowns", max_unknowns, 1)
+        self.tol = require_positive("tol", tol)
+        self.max_iter = 50
+        self.rays, n_unknowns = problem.projector.shape
+        if n_unknowns > max_unknowns:
+            raise ProblemTooLargeError(
+                f"lsq (scipy lsq_linear) is an exactness reference for small problems: this one "
+                f"has {n_unknowns:,} layer pixels per channel, more than the limit of "
+                f"{max_unknowns:,}; use fista or sart, or fewer/smaller layers")
+
+    def adapt_rules(self, rules: StopRules) -> StopRules:
+        """``iterations`` caps the trust-region iterations per channel and ``tolerance`` is
+        ``lsq_linear``'s; the solve itself has one step per channel."""
+        self.max_iter = max(rules.iterations, 1)
+        if rules.tolerance is not None:
+            self.tol = require_positive("tolerance", rules.tolerance)
+        return replace(rules, iterations=self.problem.channels, tolerance=None)
+
+    def _setup(self) -> None:
+        problem = self.problem
+        self._operator, self._w = _weighted_operator(problem)
+        self.alpha = np.zeros(problem.layer_array_shape, dtype=problem.projector.dtype)
+        self._unreached = problem.inverse_column_sums[..., 0] == 0
+        # the log-domain target, built here and not through problem.target, which would keep
+        # it on the shared problem and hand it to every later solver's passes
+        self._target = log_target(problem.linear, problem.projector.row_sums(),
+                                  problem.max_absorbance)
+        self.statuses: list[int] = []
+        self.trf_iterations: list[int] = []
+        self._weighted = 0.0
+
+    @property
+    def iterate(self) -> np.ndarray:
+        return self.alpha
+
+    def evaluate(self) -> float:
+        pr = self.problem.residual_backprojection(self.alpha)
+        self._weighted = pr.weighted_residual
+        return pr.squared_error
+
+    def update(self) -> bool:
+        c = len(self.statuses)
+        if c >= self.problem.channels:
+            return False
+        b = self._w * self._target[..., c].astype(np.float64).ravel()
+        res = lsq_linear(self._operator, b, bounds=(0.0, self.problem.max_absorbance),
+                         method="trf", tol=self.tol, lsq_solver="lsmr", max_iter=self.max_iter)
+        x = res.x.reshape(self.problem.projector.layer_shape)
+        x[self._unreached] = 0.0  # columns no ray reaches do not enter the objective: clear
+        self.alpha[..., c] = x
+        self.problem.clamp(self.alpha)
+        self.statuses.append(int(res.status))
+        self.trf_iterations.append(int(res.nit))
+        return True
+
+    def ended_by(self, rule: str) -> str:
+        done = len(self.statuses) == self.problem.channels
+        if done and rule in ("iterations", "converged") and all(s > 0 for s in self.statuses):
+            return "converged"
+        return rule
+
+    def describe(self) -> dict:
+        return {"name": "lsq", "method": "trf", "tol": self.tol}
+
+    def info(self) -> dict:
+        return {"objective": self._weighted, "status": list(self.statuses),
+                "trf_iterations": list(self.trf_iterations), "rays": self.rays}
+
+    def _state(self) -> dict:
+        return {"alpha": self.alpha.copy(), "statuses": list(self.statuses),
+                "trf_iterations": list(self.trf_iterations)}
+
+    def _restore(self, state: dict) -> None:
+        np.copyto(self.alpha, state["alpha"])
+        self.statuses = [int(v) for v in state["statuses"]]
+        self.trf_iterations = [int(v) for v in state["trf_iterations"]]
 
 
 def lsq(problem: Problem, *, rules: StopRules | None = None, relaxation: float | None = None,
@@ -81,48 +175,6 @@ def lsq(problem: Problem, *, rules: StopRules | None = None, relaxation: float |
     ProblemTooLargeError
         If the problem has more than ``max_unknowns`` unknowns per channel.
     """
-    if relaxation is not None:
-        raise ValueError("lsq takes no relaxation (lsq_linear has no step size)")
-    if initial is not None:
-        raise ValueError("lsq takes no initial absorbance (lsq_linear chooses its start)")
-    require_int_at_least("max_unknowns", max_unknowns, 1)
-    rules = rules or StopRules()
-    tol = require_positive("tol", rules.tolerance if rules.tolerance is not None else tol)
-    n_rays, n_unknowns = problem.projector.shape
-    if n_unknowns > max_unknowns:
-        raise ProblemTooLargeError(
-            f"lsq (scipy lsq_linear) is an exactness reference for small problems: this one has "
-            f"{n_unknowns:,} layer pixels per channel, more than the limit of {max_unknowns:,}; "
-            f"use fista or sart, or fewer/smaller layers")
-    proj = problem.projector
-    operator, w = _weighted_operator(problem)
-    alpha = np.zeros(problem.layer_array_shape, dtype=proj.dtype)
-    unreached = (problem.inverse_column_sums[..., 0] == 0)
-    rec = Recorder(replace(rules, iterations=problem.channels), callback)
-    pr = problem.residual_backprojection(alpha)
-    statuses: list[int] = []
-    iterations: list[int] = []
-    stop = rec.record(0, 0.0, *problem.error(pr.squared_error), alpha)
-    # the log-domain target, built here and not through problem.target, which would keep it on
-    # the shared problem and hand it to every later solver's passes
-    target = log_target(problem.linear, problem.projector.row_sums(), problem.max_absorbance)
-    for c in range(problem.channels):
-        if stop:
-            break
-        b = w * target[..., c].astype(np.float64).ravel()
-        res = lsq_linear(operator, b, bounds=(0.0, problem.max_absorbance), method="trf",
-                         tol=tol, lsq_solver="lsmr", max_iter=max(rules.iterations, 1))
-        x = res.x.reshape(problem.projector.layer_shape)
-        x[unreached] = 0.0  # columns no ray reaches do not enter the objective; keep them clear
-        alpha[..., c] = x
-        problem.clamp(alpha)
-        statuses.append(int(res.status))
-        iterations.append(int(res.nit))
-        pr = problem.residual_backprojection(alpha)
-        stop = rec.record(c + 1, rec.elapsed(), *problem.error(pr.squared_error), alpha)
-    if len(statuses) == problem.channels and rec.stopped_by == "iterations" and \
-            all(s > 0 for s in statuses):
-        rec.stopped_by = "converged"
-    return problem.result(alpha, rec, {"name": "lsq", "method": "trf", "tol": tol},
-                          objective=pr.weighted_residual, status=statuses,
-                          trf_iterations=iterations, rays=n_rays)
+    solver = LSQ(problem, relaxation=relaxation, initial=initial, tol=tol,
+                 max_unknowns=max_unknowns)
+    return solver.run(rules, callback)

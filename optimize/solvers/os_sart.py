@@ -10,22 +10,93 @@ extra pass over ``(S − 1)/S`` of the views. That measurement is the price of a
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from optimize.problem import Problem
-from optimize.solvers.base import (
-    Callback,
-    Recorder,
-    SolveResult,
-    StopRules,
-    initial_absorbance,
-    relative_change,
-)
-from optimize.solvers.sart import validate_relaxation
+from optimize.projector import PassResult
+from optimize.solvers.base import Callback, Solver, SolveResult, StopRules, initial_absorbance
 from optimize.solvers.subsets import split_problem
 
 #: Default number of subsets (at most the number of view rows).
 DEFAULT_SUBSETS = 3
+
+
+class OSSART(Solver):
+    """OS-SART as a :class:`~optimize.solvers.base.Solver`: an iteration is one cycle over all
+    subsets (see the module docstring and :func:`os_sart` for the options)."""
+
+    name = "os-sart"
+    relaxation_interval = (0.0, 2.0, False)
+
+    def __init__(self, problem: Problem, *, relaxation: float | None = None,
+                 initial: np.ndarray | None = None, subsets: int | None = None,
+                 ordering: str = "angular-distance", seed: int = 0, decay: float = 1.0) -> None:
+        super().__init__(problem, relaxation=relaxation, initial=initial)
+        if not isinstance(decay, int | float) or not 0.0 < decay <= 1.0:
+            raise ValueError(f"OS-SART relaxation decay must lie in (0, 1], got {decay!r}")
+        u_count, v_count = problem.projector.layout.views
+        if subsets is None:
+            subsets = max(1, min(DEFAULT_SUBSETS, u_count if u_count > 1 else v_count))
+        self.subsets = subsets
+        self.ordering = ordering
+        self.seed = seed
+        self.decay = float(decay)
+        self._rng = np.random.default_rng(seed)
+        self.parts, self.axis = split_problem(problem, subsets, ordering, self._rng)
+
+    def _setup(self) -> None:
+        dtype = self.problem.projector.dtype
+        self._steps = [(self.relaxation * p.inverse_column_sums).astype(dtype) for p in self.parts]
+        self.alpha = initial_absorbance(self.problem, self.initial)
+        self.order = list(range(len(self.parts)))
+        self._pass: PassResult | None = None
+
+    @property
+    def iterate(self) -> np.ndarray:
+        return self.alpha
+
+    def _subset_pass(self, m: int) -> PassResult:
+        p = self.parts[m]
+        return p.projector.residual_backprojection(self.alpha, p.target, p.linear)
+
+    def evaluate(self) -> float:
+        self._pass = self._subset_pass(self.order[0])
+        squared = self._pass.squared_error
+        for m in self.order[1:]:  # the error of the same iterate on the other views
+            squared += self._subset_pass(m).squared_error
+        return squared
+
+    def update(self) -> bool:
+        pr = self._pass if self._pass is not None else self._subset_pass(self.order[0])
+        self._pass = None
+        factor = self.alpha.dtype.type(self.decay ** self.iteration)
+        self.alpha += factor * self._steps[self.order[0]] * pr.backprojection
+        self.problem.clamp(self.alpha)
+        for m in self.order[1:]:
+            self.alpha += factor * self._steps[m] * self._subset_pass(m).backprojection
+            self.problem.clamp(self.alpha)
+        if self.ordering == "random":  # the next cycle's order
+            self.order = [int(m) for m in self._rng.permutation(len(self.parts))]
+        return True
+
+    def describe(self) -> dict:
+        return {"name": "os-sart", "relaxation": self.relaxation, "subsets": len(self.parts),
+                "ordering": self.ordering, "seed": self.seed, "decay": self.decay}
+
+    def info(self) -> dict:
+        return {"subsets": {"axis": "view rows" if self.axis == 0 else "view columns",
+                            "lines": [p.lines.tolist() for p in self.parts]}}
+
+    def _state(self) -> dict:
+        return {"alpha": self.alpha.copy(), "order": list(self.order),
+                "rng": json.dumps(self._rng.bit_generator.state)}
+
+    def _restore(self, state: dict) -> None:
+        np.copyto(self.alpha, state["alpha"])
+        self.order = [int(m) for m in state["order"]]
+        self._rng.bit_generator.state = json.loads(state["rng"])
 
 
 def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: float = 1.0,
@@ -64,51 +135,5 @@ def os_sart(problem: Problem, *, rules: StopRules | None = None, relaxation: flo
     SolveResult
         ``info["subsets"]``: the view lines of each subset and the axis they index.
     """
-    lam = validate_relaxation(relaxation)
-    if not isinstance(decay, int | float) or not 0.0 < decay <= 1.0:
-        raise ValueError(f"OS-SART relaxation decay must lie in (0, 1], got {decay!r}")
-    rules = rules or StopRules()
-    u_count, v_count = problem.projector.layout.views
-    if subsets is None:
-        subsets = max(1, min(DEFAULT_SUBSETS, u_count if u_count > 1 else v_count))
-    rng = np.random.default_rng(seed)
-    parts, axis = split_problem(problem, subsets, ordering, rng)
-    steps = [(lam * p.inverse_column_sums).astype(problem.projector.dtype) for p in parts]
-    alpha = initial_absorbance(problem, initial)
-    track = rules.tolerance is not None  # the relative change costs three passes: only if asked
-    previous = np.empty_like(alpha) if track else None
-    order = list(range(len(parts)))
-    rec = Recorder(rules, callback)
-    iteration = 0
-    seconds = 0.0
-    change: float | None = None
-    while True:
-        if ordering == "random" and iteration > 0:
-            order = list(rng.permutation(len(parts)))
-        first = parts[order[0]]
-        pr = first.projector.residual_backprojection(alpha, first.target, first.linear)
-        squared = pr.squared_error
-        for m in order[1:]:  # the error of the same iterate on the other views
-            p = parts[m]
-            squared += p.projector.residual_backprojection(alpha, p.target, p.linear).squared_error
-        rmse, psnr_db = problem.error(squared)
-        if rec.record(iteration, seconds, rmse, psnr_db, alpha, change):
-            break
-        if track:
-            np.copyto(previous, alpha)
-        factor = alpha.dtype.type(decay ** iteration)
-        alpha += factor * steps[order[0]] * pr.backprojection
-        problem.clamp(alpha)
-        for m in order[1:]:
-            p = parts[m]
-            pr = p.projector.residual_backprojection(alpha, p.target, p.linear)
-            alpha += factor * steps[m] * pr.backprojection
-            problem.clamp(alpha)
-        iteration += 1
-        seconds = rec.elapsed()
-        if track:
-            change = relative_change(alpha, previous, scratch=previous)
-    return problem.result(alpha, rec, {"name": "os-sart", "relaxation": lam, "subsets": len(parts),
-                                       "ordering": ordering, "seed": seed, "decay": decay},
-                          subsets={"axis": "view rows" if axis == 0 else "view columns",
-                                   "lines": [p.lines.tolist() for p in parts]})
+    return OSSART(problem, relaxation=relaxation, initial=initial, subsets=subsets,
+                  ordering=ordering, seed=seed, decay=decay).run(rules, callback)

@@ -1,29 +1,29 @@
-"""The solver registry: name → solver function with one signature, shared by the CLI,
-the pipeline and ``compare-solvers``.
+"""The solver registry: name → solver class, shared by the CLI, the pipeline and
+``compare-solvers``.
 
-Every solver is called as ``function(problem, *, rules, relaxation, initial, callback,
-**options)`` and returns a :class:`~optimize.solvers.base.SolveResult` whose history holds
-the error of the displayed light field against the input, with wall seconds from the start of
-the solve (set-up excluded), iteration 0 being the starting point.
+Every solver is made as ``factory(problem, *, relaxation, initial, **options)``
+(:func:`make_solver`), a :class:`~optimize.solvers.base.Solver` that can be stepped, run,
+stopped and resumed; :func:`run_solver` makes one and runs it. The result's history holds the
+error of the displayed light field against the input, with wall seconds from the start of the
+solve (set-up excluded), iteration 0 being the starting point.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from optimize.problem import Problem
-from optimize.solvers.base import Callback, SolveResult, StopRules
-from optimize.solvers.fista import fista
-from optimize.solvers.lsq import lsq
-from optimize.solvers.os_sart import os_sart
-from optimize.solvers.sart import sart
-from optimize.solvers.transmittance import transmittance_solver
+from optimize.solvers.base import Callback, Cancel, Interval, Solver, SolveResult, StopRules, check_relaxation
+from optimize.solvers.fista import FISTA
+from optimize.solvers.lsq import LSQ
+from optimize.solvers.os_sart import OSSART
+from optimize.solvers.sart import SART
+from optimize.solvers.transmittance import transmittance_solver_object
 
-SolverFunction = Callable[..., SolveResult]
+SolverFactory = Callable[..., Solver]
 
 
 @dataclass(frozen=True)
@@ -34,8 +34,8 @@ class SolverSpec:
     ----------
     name
         Registry name (``--solver NAME``).
-    function
-        The solver.
+    factory
+        Makes the solver: ``factory(problem, *, relaxation, initial, **options)``.
     summary
         One line for help texts.
     relaxation
@@ -46,9 +46,9 @@ class SolverSpec:
     """
 
     name: str
-    function: SolverFunction
+    factory: SolverFactory
     summary: str
-    relaxation: tuple[float, float, bool] | None
+    relaxation: Interval | None
     options: tuple[str, ...] = ()
 
     def check_relaxation(self, value: float | None) -> float | None:
@@ -57,27 +57,22 @@ class SolverSpec:
             return None
         if self.relaxation is None:
             raise ValueError(f"solver {self.name} takes no relaxation, got {value!r}")
-        low, high, closed = self.relaxation
-        ok = isinstance(value, int | float) and math.isfinite(value) and low < value and (
-            value <= high if closed else value < high)
-        if not ok:
-            interval = f"({low:g}, {high:g}{']' if closed else ')'}"
-            raise ValueError(f"relaxation of {self.name} must lie in {interval}, got {value!r}")
-        return float(value)
+        return check_relaxation(self.name, value, self.relaxation)
 
 
 SOLVERS: dict[str, SolverSpec] = {
     s.name: s for s in (
-        SolverSpec("sart", sart, "SART, thesis eq. 3.16 (the reference)", (0.0, 2.0, False)),
-        SolverSpec("os-sart", os_sart, "SART over ordered subsets of view rows",
-                   (0.0, 2.0, False), ("subsets", "ordering", "seed", "decay")),
-        SolverSpec("fista", fista, "accelerated projected gradient (FISTA, restart) on "
-                   "SART's weighted problem", (0.0, 1.0, True), ("restart",)),
-        SolverSpec("transmittance", transmittance_solver, "the displayed error "
+        SolverSpec("sart", SART, "SART, thesis eq. 3.16 (the reference)",
+                   SART.relaxation_interval),
+        SolverSpec("os-sart", OSSART, "SART over ordered subsets of view rows",
+                   OSSART.relaxation_interval, ("subsets", "ordering", "seed", "decay")),
+        SolverSpec("fista", FISTA, "accelerated projected gradient (FISTA, restart) on "
+                   "SART's weighted problem", FISTA.relaxation_interval, ("restart",)),
+        SolverSpec("transmittance", transmittance_solver_object, "the displayed error "
                    "‖exp(−Pα) − L‖²: Gauss–Newton-preconditioned FISTA after a few log-domain "
                    "FISTA iterations (or method lbfgsb: L-BFGS-B after SART)", (0.0, 2.0, False),
                    ("warm_start", "method", "memory")),
-        SolverSpec("lsq", lsq, "scipy lsq_linear (trust-region reflective), small problems "
+        SolverSpec("lsq", LSQ, "scipy lsq_linear (trust-region reflective), small problems "
                    "only", None, ("tol", "max_unknowns")),
     )
 }
@@ -107,10 +102,9 @@ def check_options(name: str, options: dict | None) -> dict:
     return opts
 
 
-def run_solver(name: str, problem: Problem, *, rules: StopRules | None = None,
-               relaxation: float | None = None, initial: np.ndarray | None = None,
-               callback: Callback | None = None, options: dict | None = None) -> SolveResult:
-    """Run the solver ``name`` on ``problem``.
+def make_solver(name: str, problem: Problem, *, relaxation: float | None = None,
+                initial: np.ndarray | None = None, options: dict | None = None) -> Solver:
+    """The solver ``name`` on ``problem``, set to go (not yet set up or run).
 
     Parameters
     ----------
@@ -118,15 +112,11 @@ def run_solver(name: str, problem: Problem, *, rules: StopRules | None = None,
         A key of :data:`SOLVERS`.
     problem
         From :func:`optimize.problem.prepare_problem`.
-    rules
-        Stopping rules (default: 50 iterations).
     relaxation
         The solver's relaxation / step; ``None`` uses its default (and is the only value
         solvers without one accept).
     initial
         Starting absorbance, where the solver takes one.
-    callback
-        Receives every :class:`~optimize.solvers.base.Step`; ``True`` stops the solve.
     options
         Solver-specific keyword options (see :attr:`SolverSpec.options`).
     """
@@ -135,4 +125,30 @@ def run_solver(name: str, problem: Problem, *, rules: StopRules | None = None,
     kwargs = check_options(name, options)
     if lam is not None:
         kwargs["relaxation"] = lam
-    return spec.function(problem, rules=rules, initial=initial, callback=callback, **kwargs)
+    return spec.factory(problem, initial=initial, **kwargs)
+
+
+def run_solver(name: str, problem: Problem, *, rules: StopRules | None = None,
+               relaxation: float | None = None, initial: np.ndarray | None = None,
+               callback: Callback | None = None, options: dict | None = None,
+               cancel: Cancel | None = None) -> SolveResult:
+    """Run the solver ``name`` on ``problem`` to its stopping rules.
+
+    Parameters
+    ----------
+    name, problem, relaxation, initial, options
+        As :func:`make_solver`.
+    rules
+        Stopping rules (default: 50 iterations).
+    callback
+        Receives every :class:`~optimize.solvers.base.Step`; ``True`` stops the solve.
+    cancel
+        Once set (a :class:`threading.Event`), the solve stops after the iteration in progress.
+    """
+    solver = make_solver(name, problem, relaxation=relaxation, initial=initial, options=options)
+    try:
+        return solver.run(rules, callback, cancel)
+    finally:
+        close = getattr(solver, "close", None)
+        if close is not None:
+            close()

@@ -8,32 +8,66 @@ descent with step ≤ 2/L, since ``‖R^½ P C^½‖ ≤ 1``). All colour channe
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from optimize.problem import Problem
-from optimize.solvers.base import (
-    Callback,
-    Recorder,
-    SolveResult,
-    StopRules,
-    initial_absorbance,
-    relative_change,
-)
+from optimize.projector import PassResult
+from optimize.solvers.base import Callback, Solver, SolveResult, StopRules, initial_absorbance
 
 
-def validate_relaxation(relaxation: float) -> float:
-    """Return ``relaxation`` if it lies in (0, 2), else raise ``ValueError``."""
-    if not isinstance(relaxation, int | float) or not math.isfinite(relaxation) \
-            or not 0.0 < relaxation < 2.0:
-        raise ValueError(f"relaxation λ must lie in (0, 2), got {relaxation!r}")
-    return float(relaxation)
+class SART(Solver):
+    """SART as a :class:`~optimize.solvers.base.Solver`: one fused pass per iteration (forward
+    projection, error, back projection), ``alpha += λ C · (back projection)``, clamped.
+
+    ``info["weighted_residual"]``: the weighted residual of every iterate measured (before
+    each update).
+    """
+
+    name = "sart"
+    relaxation_interval = (0.0, 2.0, False)
+
+    def _setup(self) -> None:
+        proj = self.problem.projector
+        self.alpha = initial_absorbance(self.problem, self.initial)
+        self._step = (self.relaxation * self.problem.inverse_column_sums).astype(proj.dtype)
+        self._update = np.empty_like(self.alpha)
+        self._pass: PassResult | None = None
+        self.weighted: list[float] = []
+
+    @property
+    def iterate(self) -> np.ndarray:
+        return self.alpha
+
+    def evaluate(self) -> float:
+        self._pass = self.problem.residual_backprojection(self.alpha)
+        self.weighted.append(self._pass.weighted_residual)
+        return self._pass.squared_error
+
+    def update(self) -> bool:
+        pr = self._pass if self._pass is not None else \
+            self.problem.residual_backprojection(self.alpha)
+        self._pass = None
+        self.alpha += np.multiply(self._step, pr.backprojection, out=self._update)
+        self.problem.clamp(self.alpha)
+        return True
+
+    def describe(self) -> dict:
+        return {"name": "sart", "relaxation": self.relaxation}
+
+    def info(self) -> dict:
+        return {"weighted_residual": list(self.weighted)}
+
+    def _state(self) -> dict:
+        return {"alpha": self.alpha.copy(), "weighted": list(self.weighted)}
+
+    def _restore(self, state: dict) -> None:
+        np.copyto(self.alpha, state["alpha"])
+        self.weighted = [float(w) for w in state["weighted"]]
 
 
 def sart(problem: Problem, *, rules: StopRules | None = None, relaxation: float = 1.0,
          initial: np.ndarray | None = None, callback: Callback | None = None) -> SolveResult:
-    """Solve ``problem`` with SART.
+    """Solve ``problem`` with SART (:class:`SART` run to its stopping rules).
 
     Parameters
     ----------
@@ -54,31 +88,4 @@ def sart(problem: Problem, *, rules: StopRules | None = None, relaxation: float 
     SolveResult
         With ``info["weighted_residual"]``: the weighted residual before each update.
     """
-    lam = validate_relaxation(relaxation)
-    rules = rules or StopRules()
-    proj = problem.projector
-    alpha = initial_absorbance(problem, initial)
-    step = (lam * problem.inverse_column_sums).astype(proj.dtype)
-    rec = Recorder(rules, callback)
-    weighted: list[float] = []
-    iteration = 0
-    seconds = 0.0
-    change: float | None = None
-    track = rules.tolerance is not None  # the relative change costs three passes: only if asked
-    previous = np.empty_like(alpha) if track else None
-    update = np.empty_like(alpha)
-    while True:
-        pr = problem.residual_backprojection(alpha)
-        weighted.append(pr.weighted_residual)
-        rmse, psnr_db = problem.error(pr.squared_error)
-        if rec.record(iteration, seconds, rmse, psnr_db, alpha, change):
-            break
-        if track:
-            np.copyto(previous, alpha)
-        alpha += np.multiply(step, pr.backprojection, out=update)
-        problem.clamp(alpha)
-        iteration += 1
-        seconds = rec.elapsed()
-        if track:
-            change = relative_change(alpha, previous, scratch=previous)
-    return problem.result(alpha, rec, {"name": "sart", "relaxation": lam}, weighted_residual=weighted)
+    return SART(problem, relaxation=relaxation, initial=initial).run(rules, callback)

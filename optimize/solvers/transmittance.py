@@ -38,21 +38,17 @@ of the time). Layer pixels no ray reaches are fixed at 0.
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 
 import numpy as np
 from scipy.optimize import minimize
 
 from optimize.problem import Problem
-from optimize.solvers.base import (
-    Callback,
-    Recorder,
-    SolveResult,
-    StopRules,
-    initial_absorbance,
-    relative_change,
-)
-from optimize.solvers.fista import _extrapolate, _gradient_step, fista, warm_up_updates
-from optimize.solvers.sart import sart, validate_relaxation
+from optimize.projector import TransmittancePass
+from optimize.solvers.base import Callback, Solver, SolveResult, StopRules
+from optimize.solvers.fista import FISTA, _extrapolate, _gradient_step, warm_up_updates
+from optimize.solvers.paused import PausedIterations
+from optimize.solvers.sart import SART
 from optimize.validation import require_int_at_least
 
 #: Log-domain iterations (FISTA, or SART for L-BFGS-B) before the transmittance stage (default;
@@ -99,6 +95,315 @@ class _Objective:
         return value, grad.ravel()
 
 
+class _WarmStarted(Solver):
+    """A transmittance solver that first runs ``warm_start`` iterations of a log-domain solver
+    (``_warm``, on the same problem and starting point), then its own updates (:meth:`_begin`
+    when the warm start is done, :meth:`_evaluate_main` / :meth:`_update_main` after)."""
+
+    name = "transmittance"
+    relaxation_interval = (0.0, 2.0, False)
+
+    def __init__(self, problem: Problem, *, relaxation: float | None = None,
+                 initial: np.ndarray | None = None, warm_start: int = DEFAULT_WARM_START) -> None:
+        super().__init__(problem, relaxation=relaxation, initial=initial)
+        self.warm_start = require_int_at_least("warm_start", warm_start, 0)
+        self.reached = problem.inverse_column_sums > 0  # (N, H, W, 1)
+        self.warming = True
+
+    @abstractmethod
+    def _make_warm(self) -> Solver:
+        """The log-domain solver of the warm start."""
+
+    def _setup(self) -> None:
+        self._warm = self._make_warm()
+        self._warm.setup()
+
+    @property
+    def warm_iterations(self) -> int:
+        """Log-domain iterations run first (so far)."""
+        return self.iteration if self.warming else self.warm_start
+
+    def evaluate(self) -> float:
+        return self._warm.evaluate() if self.warming else self._evaluate_main()
+
+    def update(self) -> bool:
+        if self.warming:
+            if self.iteration < self.warm_start:
+                return self._warm.step()
+            self.warming = False
+            self._begin(np.where(self.reached, self._warm.iterate, 0).astype(self._warm.iterate.dtype))
+        return self._update_main()
+
+    def final_absorbance(self) -> np.ndarray:
+        if self.warming:  # layer pixels no ray reaches are fixed at 0
+            return np.where(self.reached, self._warm.iterate, 0).astype(self._warm.iterate.dtype)
+        return self.iterate.copy()
+
+    def _warm_state(self) -> dict:
+        return {"warming": True, **{f"warm_{k}": v for k, v in self._warm._state().items()}}
+
+    def _restore(self, state: dict) -> None:
+        if state["warming"]:
+            self._warm._restore({k[5:]: v for k, v in state.items() if k.startswith("warm_")})
+            self._warm.iteration = self.iteration
+            return
+        self.warming = False
+        self._restore_main(state)
+
+    @abstractmethod
+    def _begin(self, alpha: np.ndarray) -> None:
+        """Start the transmittance stage at ``alpha`` (the warm start's layers)."""
+
+    @abstractmethod
+    def _evaluate_main(self) -> float:
+        """:meth:`evaluate` in the transmittance stage."""
+
+    @abstractmethod
+    def _update_main(self) -> bool:
+        """:meth:`update` in the transmittance stage."""
+
+    @abstractmethod
+    def _restore_main(self, state: dict) -> None:
+        """:meth:`_restore` of a state saved in the transmittance stage."""
+
+
+class GaussNewtonTransmittance(_WarmStarted):
+    """``method="fista"`` (see the module docstring): log-domain FISTA warm start, then
+    Gauss–Newton-preconditioned FISTA on the displayed error, one fused transmittance pass
+    per iteration."""
+
+    def _make_warm(self) -> Solver:
+        return FISTA(self.problem, initial=self.initial)
+
+    def _setup(self) -> None:
+        super()._setup()
+        dtype = np.dtype(self.problem.projector.dtype)
+        warm_up_updates(dtype)
+        self._dtype = dtype
+        self._amax = dtype.type(self.problem.max_absorbance)
+        column_sums = np.divide(1.0, self.problem.inverse_column_sums,
+                                out=np.zeros(self.problem.inverse_column_sums.shape),
+                                where=self.reached)
+        self._floor = (CURVATURE_FLOOR * column_sums).astype(dtype)
+        self.s = float(self.relaxation)
+        self.restarts: list[int] = []
+        self.reductions: list[int] = []
+
+    @property
+    def iterate(self) -> np.ndarray:
+        return self._warm.iterate if self.warming else self.y
+
+    def _steps_from(self, curvature: np.ndarray, size: float) -> np.ndarray:
+        d = np.maximum(curvature, self._floor)
+        out = np.zeros(curvature.shape, dtype=self._dtype)
+        np.divide(self._dtype.type(size), d, out=out, where=np.broadcast_to(self.reached, d.shape))
+        return out.reshape(-1, d.shape[3])
+
+    def _flat(self, a: np.ndarray) -> np.ndarray:
+        return a.reshape(-1, a.shape[3])
+
+    def _begin(self, alpha: np.ndarray) -> None:
+        self.x = alpha
+        self.y = alpha.copy()
+        self._x_new = np.empty_like(alpha)
+        self._diff = np.empty_like(alpha)
+        self._tp: TransmittancePass | None = self.problem.transmittance_backprojection(
+            self.y, curvature=True)
+        self.step_sizes = self._steps_from(self._tp.curvature, self.s)
+        self.t = 1.0
+        self.refresh = False
+        self.last_rise = -OSCILLATION_WINDOW - 1  # iteration of the last rise of the error
+        self.previous_error = self._tp.squared_error
+        self._rise_test = False  # the first update follows the warm start's error
+
+    def _evaluate_main(self) -> float:
+        self._tp = self.problem.transmittance_backprojection(self.y, curvature=self.refresh)
+        if self.refresh:  # the majorizer at the current iterate, for the reduced step
+            self.step_sizes = self._steps_from(self._tp.curvature, self.s)
+            self.refresh = False
+        return self._tp.squared_error
+
+    def _update_main(self) -> bool:
+        if self._tp is None:
+            self._evaluate_main()
+        tp = self._tp
+        self._tp = None
+        k = self.iteration
+        if self._rise_test and tp.squared_error > self.previous_error * (1.0 + INCREASE_TOLERANCE):
+            # function restart: the error went up, the next step is a plain one
+            self.t = 1.0
+            self.restarts.append(k)
+            if k - self.last_rise <= OSCILLATION_WINDOW:  # rising again: the step is too long
+                self.s *= 0.5
+                self.step_sizes *= self._dtype.type(0.5)
+                self.reductions.append(k)
+                self.refresh = True
+            self.last_rise = k
+        if self._rise_test:
+            self.previous_error = tp.squared_error
+        self._rise_test = True
+        flat = self._flat
+        test = _gradient_step(flat(self.y), self.step_sizes, flat(tp.backprojection),
+                              flat(self.x), self._amax, flat(self._x_new), flat(self._diff))
+        if test > 0.0:  # gradient restart: the step opposes the momentum
+            self.t = 1.0
+            if not self.restarts or self.restarts[-1] != k:
+                self.restarts.append(k)
+        t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * self.t * self.t))
+        beta = (self.t - 1.0) / t_next
+        self.t = t_next
+        _extrapolate(flat(self._x_new), flat(self._diff), self._dtype.type(beta), self._amax,
+                     flat(self.y))
+        self.x, self._x_new = self._x_new, self.x
+        return True
+
+    def describe(self) -> dict:
+        return {"name": "transmittance", "method": "fista", "warm_start": self.warm_start,
+                "step": float(self.relaxation)}
+
+    def info(self) -> dict:
+        return {"warm_start": self.warm_iterations, "restarts": list(self.restarts),
+                "step_reductions": list(self.reductions), "step": self.s}
+
+    def _state(self) -> dict:
+        common = {"s": self.s, "restarts": list(self.restarts),
+                  "reductions": list(self.reductions)}
+        if self.warming:
+            return {**self._warm_state(), **common}
+        return {"warming": False, **common, "x": self.x.copy(), "y": self.y.copy(),
+                "step_sizes": self.step_sizes.copy(), "t": self.t, "refresh": self.refresh,
+                "last_rise": self.last_rise, "previous_error": self.previous_error,
+                "rise_test": self._rise_test}
+
+    def _restore(self, state: dict) -> None:
+        self.s = float(state["s"])
+        self.restarts = [int(r) for r in state["restarts"]]
+        self.reductions = [int(r) for r in state["reductions"]]
+        super()._restore(state)
+
+    def _restore_main(self, state: dict) -> None:
+        self._begin(np.array(state["x"], dtype=self._dtype))
+        np.copyto(self.y, state["y"])
+        self.step_sizes = np.array(state["step_sizes"], dtype=self._dtype)
+        self._tp = None
+        self.t = float(state["t"])
+        self.refresh = bool(state["refresh"])
+        self.last_rise = int(state["last_rise"])
+        self.previous_error = float(state["previous_error"])
+        self._rise_test = bool(state["rise_test"])
+
+
+class LbfgsbTransmittance(_WarmStarted):
+    """``method="lbfgsb"`` (see the module docstring): SART warm start, then scipy's L-BFGS-B on
+    scaled variables, paused at every one of its iterations
+    (:class:`~optimize.solvers.paused.PausedIterations`).
+
+    L-BFGS-B keeps its curvature pairs inside scipy: :meth:`state` records the iterate, and a
+    solver restored from it starts a fresh L-BFGS-B there (the same layers as where it stopped;
+    the following iterations differ from an uninterrupted run's).
+    """
+
+    def __init__(self, problem: Problem, *, relaxation: float | None = None,
+                 initial: np.ndarray | None = None, warm_start: int = DEFAULT_WARM_START,
+                 memory: int = 10) -> None:
+        super().__init__(problem, relaxation=relaxation, initial=initial, warm_start=warm_start)
+        self.memory = require_int_at_least("memory", memory, 1)
+
+    def _make_warm(self) -> Solver:
+        return SART(self.problem, relaxation=self.relaxation, initial=self.initial)
+
+    def _setup(self) -> None:
+        super()._setup()
+        inv = self.problem.inverse_column_sums.astype(np.float64)
+        self._scale = np.broadcast_to(np.sqrt(inv), self.problem.layer_array_shape).copy()
+        self._objective = _Objective(self.problem, self._scale)
+        self._iterations: PausedIterations | None = None
+        self.message: str | None = None
+
+    @property
+    def iterate(self) -> np.ndarray:
+        return self._warm.iterate if self.warming else self.alpha
+
+    def _begin(self, alpha: np.ndarray) -> None:
+        self.alpha = alpha
+        self._fun: float | None = None
+        scale = self._scale
+        reached = scale > 0
+        x0 = np.zeros(scale.shape)
+        np.divide(alpha, scale, out=x0, where=reached)
+        upper = np.zeros(scale.shape)
+        np.divide(self.problem.max_absorbance, scale, out=upper, where=reached)
+        bounds = np.stack([np.zeros(x0.size), upper.ravel()], axis=1)
+        objective, memory = self._objective, self.memory
+
+        def run(callback) -> object:
+            return minimize(objective, x0.ravel(), jac=True, method="L-BFGS-B", bounds=bounds,
+                            callback=callback,
+                            options={"maxiter": 10**9, "maxcor": memory, "ftol": 1e-15,
+                                     "gtol": 0.0, "maxls": 30, "maxfun": 10**9})
+
+        if self._iterations is not None:
+            self._iterations.close()
+        self._iterations = PausedIterations(run)
+
+    def _evaluate_main(self) -> float:
+        if self._fun is None:  # the iterate L-BFGS-B starts from (a restored state)
+            return self.problem.transmittance_backprojection(self.alpha).squared_error
+        return 2.0 * self._fun
+
+    def _update_main(self) -> bool:
+        step = self._iterations.next()
+        if step is None:  # L-BFGS-B ended by itself (converged or line search failed)
+            self.message = str(self._iterations.result.message)
+            return False
+        self.alpha = self._objective.alpha(step.x)
+        self._fun = float(step.fun)
+        return True
+
+    def ended_by(self, rule: str) -> str:
+        if rule == "converged" or self._iterations is None or not self._iterations.finished:
+            return rule
+        return "converged"
+
+    def describe(self) -> dict:
+        return {"name": "transmittance", "method": "lbfgsb", "warm_start": self.warm_start,
+                "relaxation": float(self.relaxation), "memory": self.memory}
+
+    def info(self) -> dict:
+        extra = {"message": self.message} if self.message is not None else {}
+        return {**extra, "evaluations": self._objective.evaluations,
+                "warm_start": self.warm_iterations}
+
+    def _state(self) -> dict:
+        if self.warming:
+            return self._warm_state()
+        return {"warming": False, "alpha": self.alpha.copy()}
+
+    def _restore_main(self, state: dict) -> None:
+        self._begin(np.array(state["alpha"], dtype=self.problem.projector.dtype))
+
+    def close(self) -> None:
+        """Stop L-BFGS-B's worker thread (a later step starts none: the solve is over)."""
+        if self._ready and self._iterations is not None:
+            self._iterations.close()
+
+
+def transmittance_solver_object(problem: Problem, *, relaxation: float | None = None,
+                                initial: np.ndarray | None = None,
+                                warm_start: int = DEFAULT_WARM_START, method: str = "fista",
+                                memory: int = 10) -> Solver:
+    """The :class:`~optimize.solvers.base.Solver` of :func:`transmittance_solver`'s ``method``
+    (the registry's ``transmittance``)."""
+    if method not in METHODS:
+        raise ValueError(f"transmittance method must be one of {', '.join(METHODS)}, "
+                         f"got {method!r}")
+    if method == "fista":
+        return GaussNewtonTransmittance(problem, relaxation=relaxation, initial=initial,
+                                        warm_start=warm_start)
+    return LbfgsbTransmittance(problem, relaxation=relaxation, initial=initial,
+                               warm_start=warm_start, memory=memory)
+
+
 def transmittance_solver(problem: Problem, *, rules: StopRules | None = None,
                          relaxation: float = 1.0, initial: np.ndarray | None = None,
                          callback: Callback | None = None, warm_start: int = DEFAULT_WARM_START,
@@ -138,186 +443,10 @@ def transmittance_solver(problem: Problem, *, rules: StopRules | None = None,
         one transmittance pass) and ``info["message"]`` (scipy's, when L-BFGS-B
         stopped by itself).
     """
-    if method not in METHODS:
-        raise ValueError(f"transmittance method must be one of {', '.join(METHODS)}, "
-                         f"got {method!r}")
-    if method == "fista":
-        return _fista_method(problem, rules=rules, relaxation=relaxation, initial=initial,
-                             callback=callback, warm_start=warm_start)
-    return _lbfgsb_method(problem, rules=rules, relaxation=relaxation, initial=initial,
-                          callback=callback, warm_start=warm_start, memory=memory)
-
-
-def _warm_recorder(rec: Recorder, track: bool) -> tuple[Callback, dict]:
-    """A callback that records the warm start's steps in ``rec`` (with the relative change
-    of its iterates when ``track``); ``state["stopped"]`` tells whether ``rec`` said stop."""
-    state: dict = {"stopped": False, "previous": None}
-
-    def on_step(step) -> bool | None:
-        change = None
-        if track:
-            if state["previous"] is not None:
-                change = relative_change(step.alpha, state["previous"])
-            state["previous"] = step.alpha.copy()
-        seconds = rec.elapsed() if step.iteration > 0 else 0.0
-        if rec.record(step.iteration, seconds, step.rmse, step.psnr_db, step.alpha, change):
-            state["stopped"] = True
-            return True
-        return None
-
-    return on_step, state
-
-
-def _fista_method(problem: Problem, *, rules: StopRules | None, relaxation: float,
-                  initial: np.ndarray | None, callback: Callback | None,
-                  warm_start: int) -> SolveResult:
-    """``method="fista"``: log-domain FISTA warm start, then Gauss–Newton-preconditioned FISTA
-    on the displayed error (see the module docstring)."""
-    s = validate_relaxation(relaxation)
-    require_int_at_least("warm_start", warm_start, 0)
-    rules = rules or StopRules()
-    proj = problem.projector
-    dtype = np.dtype(proj.dtype)
-    alpha0 = initial_absorbance(problem, initial)
-    warm_up_updates(dtype)
-    rec = Recorder(rules, callback)
-    track = rules.tolerance is not None
-    solver_desc = {"name": "transmittance", "method": "fista", "warm_start": warm_start,
-                   "step": s}
-
-    # 1. log-domain FISTA, recorded as this solver's first iterations
-    on_step, warm_state = _warm_recorder(rec, track)
-    warm = fista(problem, rules=StopRules(iterations=warm_start), initial=alpha0,
-                 callback=on_step)
-    done = warm.final.iteration
-    reached = problem.inverse_column_sums > 0  # (N, H, W, 1)
-    x = np.where(reached, warm.absorbance, 0).astype(dtype)
-    if warm_state["stopped"]:
-        return problem.result(x, rec, solver_desc, warm_start=done, restarts=[],
-                              step_reductions=[], step=s)
-
-    # 2. FISTA on the displayed error, step s / D
-    chans = x.shape[3]
-    amax = dtype.type(problem.max_absorbance)
-    column_sums = np.divide(1.0, problem.inverse_column_sums,
-                            out=np.zeros(problem.inverse_column_sums.shape, dtype=np.float64),
-                            where=reached)
-    floor = (CURVATURE_FLOOR * column_sums).astype(dtype)
-
-    def steps_from(curvature: np.ndarray, size: float) -> np.ndarray:
-        d = np.maximum(curvature, floor)
-        out = np.zeros(curvature.shape, dtype=dtype)
-        np.divide(dtype.type(size), d, out=out, where=np.broadcast_to(reached, d.shape))
-        return out.reshape(-1, chans)
-
-    def flat(a: np.ndarray) -> np.ndarray:
-        return a.reshape(-1, chans)
-
-    y = x.copy()
-    x_new = np.empty_like(x)
-    diff = np.empty_like(x)
-    previous_y = np.empty_like(x) if track else None
-    tp = problem.transmittance_backprojection(y, curvature=True)
-    step = steps_from(tp.curvature, s)
-    restarts: list[int] = []
-    reductions: list[int] = []
-    t = 1.0
-    refresh = False
-    last_rise = -OSCILLATION_WINDOW - 1  # iteration of the last rise of the error
-    previous_error = tp.squared_error
-    iteration = done
-    while True:
-        test = _gradient_step(flat(y), step, flat(tp.backprojection), flat(x), amax,
-                              flat(x_new), flat(diff))
-        if test > 0.0:  # gradient restart: the step opposes the momentum
-            t = 1.0
-            if not restarts or restarts[-1] != iteration:
-                restarts.append(iteration)
-        t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
-        beta = (t - 1.0) / t_next
-        t = t_next
-        if track:
-            np.copyto(previous_y, y)
-        _extrapolate(flat(x_new), flat(diff), dtype.type(beta), amax, flat(y))
-        x, x_new = x_new, x
-        iteration += 1
-        seconds = rec.elapsed()
-        change = relative_change(y, previous_y, scratch=previous_y) if track else None
-        tp = problem.transmittance_backprojection(y, curvature=refresh)
-        if refresh:  # the majorizer at the current iterate, for the reduced step
-            step = steps_from(tp.curvature, s)
-            refresh = False
-        rmse, psnr_db = problem.error(tp.squared_error)
-        if rec.record(iteration, seconds, rmse, psnr_db, y, change):
-            break
-        if tp.squared_error > previous_error * (1.0 + INCREASE_TOLERANCE):
-            # function restart: the error went up, the next step is a plain one
-            t = 1.0
-            restarts.append(iteration)
-            if iteration - last_rise <= OSCILLATION_WINDOW:  # rising again: the step is too long
-                s *= 0.5
-                step *= dtype.type(0.5)
-                reductions.append(iteration)
-                refresh = True
-            last_rise = iteration
-        previous_error = tp.squared_error
-    return problem.result(y, rec, solver_desc, warm_start=done, restarts=restarts,
-                          step_reductions=reductions, step=s)
-
-
-def _lbfgsb_method(problem: Problem, *, rules: StopRules | None, relaxation: float,
-                   initial: np.ndarray | None, callback: Callback | None, warm_start: int,
-                   memory: int) -> SolveResult:
-    """``method="lbfgsb"``: SART warm start, then scipy's L-BFGS-B on scaled variables."""
-    lam = validate_relaxation(relaxation)
-    require_int_at_least("warm_start", warm_start, 0)
-    require_int_at_least("memory", memory, 1)
-    rules = rules or StopRules()
-    alpha0 = initial_absorbance(problem, initial)
-    rec = Recorder(rules, callback)
-    solver_desc = {"name": "transmittance", "method": "lbfgsb", "warm_start": warm_start,
-                   "relaxation": lam, "memory": memory}
-    info: dict = {}
-
-    # 1. the SART warm start, recorded as this solver's first iterations
-    warm_step, warm_state = _warm_recorder(rec, rules.tolerance is not None)
-    warm = sart(problem, rules=StopRules(iterations=warm_start), relaxation=lam,
-                initial=alpha0, callback=warm_step)
-    alpha = warm.absorbance
-    done = warm.final.iteration
-    if warm_state["stopped"]:
-        return problem.result(alpha, rec, solver_desc, evaluations=0, warm_start=done)
-
-    # 2. L-BFGS-B on the scaled variables
-    inv = problem.inverse_column_sums.astype(np.float64)
-    scale = np.broadcast_to(np.sqrt(inv), problem.layer_array_shape).copy()
-    reached = scale > 0
-    objective = _Objective(problem, scale)
-    x0 = np.zeros(scale.shape)
-    np.divide(alpha, scale, out=x0, where=reached)
-    upper = np.zeros(scale.shape)
-    np.divide(problem.max_absorbance, scale, out=upper, where=reached)
-    bounds = np.stack([np.zeros(x0.size), upper.ravel()], axis=1)
-    state = {"iteration": done, "alpha": alpha, "stopped": False}
-
-    def on_iteration(intermediate_result) -> None:
-        a = objective.alpha(intermediate_result.x)
-        state["iteration"] += 1
-        change = relative_change(a, state["alpha"])
-        state["alpha"] = a
-        rmse, psnr_db = problem.error(2.0 * float(intermediate_result.fun))
-        if rec.record(state["iteration"], rec.elapsed(), rmse, psnr_db, a, change):
-            state["stopped"] = True
-            raise StopIteration
-
-    remaining = rules.iterations - done
-    result = minimize(objective, x0.ravel(), jac=True, method="L-BFGS-B", bounds=bounds,
-                      callback=on_iteration,
-                      options={"maxiter": remaining + 1, "maxcor": memory, "ftol": 1e-15,
-                               "gtol": 0.0, "maxls": 30, "maxfun": 10 * remaining + 20})
-    if not state["stopped"]:  # L-BFGS-B ended by itself (converged or line search failed)
-        rec.stopped_by = "converged"
-        info["message"] = str(result.message)
-    alpha = state["alpha"]
-    return problem.result(alpha, rec, solver_desc, **info, evaluations=objective.evaluations,
-                          warm_start=done)
+    solver = transmittance_solver_object(problem, relaxation=relaxation, initial=initial,
+                                         warm_start=warm_start, method=method, memory=memory)
+    try:
+        return solver.run(rules, callback)
+    finally:
+        if isinstance(solver, LbfgsbTransmittance):
+            solver.close()
