@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 from scipy.interpolate import PchipInterpolator
 
 from fab.errors import ProfileError
@@ -239,40 +240,30 @@ class PrinterProfile:
         return out
 
     def to_toml(self) -> str:
-        """The profile as TOML text (readable back by :func:`parse_profile`)."""
-        lines = [
-            "# layered3d printer profile; format documented in fab/README.md",
-            f"format = {_q(PROFILE_FORMAT)}",
-            f"version = {PROFILE_VERSION}",
-            f"name = {_q(self.name)}",
-            f"description = {_q(self.description)}",
-            f"calibrated = {_b(self.calibrated)}",
-            f"printer = {_q(self.printer)}",
-            f"media = {_q(self.media)}",
-            f"dpi = {_f(self.dpi)}",
-            f"min_transmission = {_f(self.min_transmission)}",
-            f"mirror = {_b(self.mirror)}",
-            f"double_print = {_b(self.double_print)}",
-        ]
+        """The profile as TOML text (readable back by :func:`parse_profile`; written by
+        tomli-w, so any string, control characters included, reads back unchanged)."""
+        data: dict[str, Any] = {
+            "format": PROFILE_FORMAT, "version": PROFILE_VERSION, "name": self.name,
+            "description": self.description, "calibrated": bool(self.calibrated),
+            "printer": self.printer, "media": self.media, "dpi": float(self.dpi),
+            "min_transmission": float(self.min_transmission), "mirror": bool(self.mirror),
+            "double_print": bool(self.double_print),
+        }
         if self.created:
-            lines.append(f"created = {_q(self.created)}")
-        lines += ["", "[psf]", f"model = {_q(self.psf.model)}"]
+            data["created"] = self.created
+        psf: dict[str, Any] = {"model": self.psf.model}
         if self.psf.model == "gaussian":
-            lines.append(f"sigma_px = {_f(self.psf.sigma_px)}")
+            psf["sigma_px"] = float(self.psf.sigma_px)
         if self.psf.kernel is not None:
-            rows = ",\n  ".join("[" + ", ".join(_f(x) for x in r) + "]" for r in self.psf.kernel)
-            lines.append(f"kernel = [\n  {rows},\n]")
-        for name in CHANNELS:
-            if name not in self.tone_curves:
-                continue
-            c = self.tone_curves[name]
-            lines += [
-                "",
-                f"[tone_curve.{name}]",
-                "value = [" + ", ".join(_f(x) for x in c.value) + "]",
-                "transmittance = [" + ", ".join(_f(x) for x in c.transmittance) + "]",
-            ]
-        return "\n".join(lines) + "\n"
+            psf["kernel"] = [[float(x) for x in row] for row in self.psf.kernel]
+        data["psf"] = psf
+        curves = {name: {"value": [float(x) for x in self.tone_curves[name].value],
+                         "transmittance": [float(x) for x in self.tone_curves[name].transmittance]}
+                  for name in CHANNELS if name in self.tone_curves}
+        if curves:
+            data["tone_curve"] = curves
+        header = "# layered3d printer profile; format documented in fab/README.md\n"
+        return header + tomli_w.dumps(data)
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the profile to ``path`` atomically."""
@@ -281,19 +272,6 @@ class PrinterProfile:
     def with_changes(self, **changes: Any) -> PrinterProfile:
         """A copy with some fields replaced (validated again)."""
         return replace(self, **changes)
-
-
-def _q(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
-
-
-def _b(x: bool) -> str:
-    return "true" if x else "false"
-
-
-def _f(x: float) -> str:
-    r = repr(float(x))
-    return r if ("." in r or "e" in r or "inf" in r or "nan" in r) else r + ".0"
 
 
 def _check_curve(value: Sequence[float], transmittance: Sequence[float], where: str) -> None:

@@ -15,6 +15,7 @@ import sys
 from collections.abc import Sequence
 
 from layered3d.errors import REPORTED_ERRORS
+from layered3d.jobfile import prepare_job
 
 #: Subcommand modules, in the order ``layered3d --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -22,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "layered3d.commands.info",
     "layered3d.commands.convert",
     "layered3d.commands.optimize_cmd",
+    "layered3d.commands.rerun",
     "layered3d.commands.compare_solvers",
     "layered3d.commands.plan_cmd",
     "layered3d.commands.refocus_cmd",
@@ -47,7 +49,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
+    for command in sub.choices.values():
+        command.add_argument("--config", metavar="JOB.toml",
+                             help="job file: any of these options as TOML keys named like the "
+                                  "long options (input = \"views/\", layers = 5); options given "
+                                  "here override it (see README, Job files)")
     return parser
+
+
+def command_parser(parser: argparse.ArgumentParser, command: str) -> argparse.ArgumentParser | None:
+    """The parser of subcommand ``command`` of :func:`build_parser`'s parser (``None`` if it
+    has none)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action.choices.get(command)
+    return None
 
 
 def limit_heap_growth() -> None:
@@ -72,7 +88,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the process exit code."""
     limit_heap_growth()
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = argv[0] if argv else ""
+    sub = command_parser(parser, command)
+    try:
+        job = prepare_job(sub, command, argv[1:]) if sub is not None else None
+    except REPORTED_ERRORS as exc:
+        print(f"layered3d {command}: error: {exc}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
+    args.job = job
     try:
         return int(args.func(args) or 0)
     except REPORTED_ERRORS as exc:

@@ -17,6 +17,7 @@ from fab.printed_projector import PrintedProjector
 from fab.profile import PrinterProfile
 from fab.psf import InkBlur
 from layered3d import images
+from layered3d.jobfile import job_toml
 from layered3d.report import write_report
 from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, as_printed_views, printed_layers
 from optimize.atomic import write_json, write_text
@@ -265,7 +266,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
                  printer: PrinterProfile | None = None, plan: Plan | None = None,
                  executor=None, workers: int = 1,
                  on_tile: Callable[[int, int, object], object] | None = None,
-                 print_model: PrintModel | None = None) -> dict:
+                 print_model: PrintModel | None = None, job: dict | None = None) -> dict:
     """Solve for the layers of ``lf`` on ``display`` and write every output to ``out_dir``.
 
     Returns the metrics written to ``metrics.json``. ``on_step`` receives every solver step
@@ -281,7 +282,8 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     grid, selection; see :func:`layered3d.options.input_options`) are stored in
     ``result.json`` so that ``simulate`` can load the same input again. ``print_model`` is the
     as-printed model of the views written and of ``psnr_as_printed_db`` (default: the
-    printer's, :func:`fab.print_model.print_model`, with the default view samples).
+    printer's, :func:`fab.print_model.print_model`, with the default view samples). ``job``
+    (:meth:`layered3d.jobfile.Job.to_dict`) is recorded in ``result.json`` for ``rerun``.
     """
     stage = on_stage or (lambda _text: None)
     t_start = time.perf_counter()
@@ -393,8 +395,11 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "ray_samples": settings.ray_samples,
         "view_samples": pm.view_samples,
         **({"input_options": input_options} if input_options else {}),
+        **({"job": job} if job else {}),
     }
     write_result_json(out / RESULT_FILE, meta)
+    if job:  # the same job as a file to edit and run with --config
+        write_text(out / "job.toml", job_toml(job))
     write_report(out, meta=meta, metrics=metrics, history=history,
                  views=report_views(lf.views), transmittance=transmittance)
     return metrics

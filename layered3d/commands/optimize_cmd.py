@@ -54,7 +54,8 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
 def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str, input_desc: str,
                      printer=None, plan=None, executor=None, workers: int = 1, *,
                      input_options: dict | None = None, geometry_source: str | None = None,
-                     notes: tuple[str, ...] = (), view_samples: int = DEFAULT_VIEW_SAMPLES) -> dict:
+                     notes: tuple[str, ...] = (), view_samples: int = DEFAULT_VIEW_SAMPLES,
+                     job: dict | None = None) -> dict:
     """Print the plan, run the pipeline with progress, print the outcome; returns metrics."""
     if geometry_source:
         u, v = lf.views
@@ -89,7 +90,7 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str, scene: str,
                                input_options=input_options, on_step=on_step,
                                on_stage=lambda text: print(f"  {text} …", file=sys.stderr, flush=True),
                                printer=printer, plan=plan, executor=executor, workers=workers,
-                               on_tile=on_tile, print_model=print_model)
+                               on_tile=on_tile, print_model=print_model, job=job)
     finally:
         close()
     print(f"done: {metrics['psnr_as_printed_db']:.2f} dB PSNR as printed (RMSE "
@@ -116,5 +117,6 @@ def run(args: argparse.Namespace) -> int:
                          plan=plan, executor=executor if plan.grid is not None else None,
                          workers=in_flight, input_options=loaded.options,
                          geometry_source=loaded.geometry_source, notes=loaded.notes,
-                         view_samples=args.view_samples)
+                         view_samples=args.view_samples,
+                         job=args.job.to_dict() if getattr(args, "job", None) else None)
     return 0

@@ -30,6 +30,14 @@ def test_round_trip(tmp_path):
     assert q.with_changes(source="x") == p.with_changes(source="x")
 
 
+def test_control_characters_in_names_round_trip(tmp_path):
+    p = load_profile("generic-inkjet").with_changes(name="line\r\nfeed\ttab \\ \x7f",
+                                                   media="\x01film")
+    p.save(tmp_path / "c.toml")
+    q = load_profile(tmp_path / "c.toml")
+    assert (q.name, q.media) == (p.name, p.media)
+
+
 def test_kernel_psf_round_trip(tmp_path):
     text = BUILTIN_TEXT.replace('model = "gaussian"\nsigma_px = 1.0',
                                 'model = "kernel"\nkernel = [[0, 1, 0], [1, 4, 1], [0, 1, 0]]')
