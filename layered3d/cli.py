@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="layered3d",
         description="Layered 3D light field displays: masks, printing, alignment, backlight.",
     )
+    parser.add_argument("--version", action="version", version=f"layered3d {package_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:
@@ -55,6 +56,17 @@ def build_parser() -> argparse.ArgumentParser:
                                   "long options (input = \"views/\", layers = 5); options given "
                                   "here override it (see README, Job files)")
     return parser
+
+
+def package_version() -> str:
+    """The installed package's version (``pyproject.toml``), or ``unknown`` where the package
+    is not installed (run from a source tree)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("layered3d")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def command_parser(parser: argparse.ArgumentParser, command: str) -> argparse.ArgumentParser | None:
@@ -89,7 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     limit_heap_growth()
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
-    command = argv[0] if argv else ""
+    command = argv[0] if argv and not argv[0].startswith("-") else ""
     sub = command_parser(parser, command)
     try:
         job = prepare_job(sub, command, argv[1:]) if sub is not None else None

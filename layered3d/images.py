@@ -68,3 +68,45 @@ def ensure_dir(path: str | os.PathLike) -> Path:
         raise NotADirectoryError(f"{p}: exists and is not a folder")
     p.mkdir(parents=True, exist_ok=True)
     return p
+
+
+#: Longest side of a parallax animation frame (larger views are shrunk by area averaging).
+PARALLAX_MAX_SIDE = 512
+#: Milliseconds per frame of a parallax animation.
+PARALLAX_FRAME_MS = 110
+
+
+def parallax_path(views: tuple[int, int]) -> list[tuple[int, int]]:
+    """Views a viewer passes moving across the display: along the centre view row and back,
+    then down the centre view column and back (where the grid has more than one)."""
+    u, v = views
+    path: list[tuple[int, int]] = []
+    for line in ([(u // 2, j) for j in range(v)], [(i, v // 2) for i in range(u)]):
+        if len(line) > 1:
+            path += line + line[-2:0:-1]
+    return path
+
+
+def write_parallax(path: str | os.PathLike, views_dir: str | os.PathLike,
+                   views: tuple[int, int], prefix: str = "sim") -> Path | None:
+    """Write an animated PNG (APNG, every browser shows it) of the views ``{prefix}_rII_cJJ.png``
+    in ``views_dir`` along :func:`parallax_path`; ``None`` (nothing written) for one view."""
+    import imageio.v3 as iio
+
+    order = parallax_path(views)
+    if not order:
+        return None
+    frames = []
+    for i, j in order:
+        f = Path(views_dir) / f"{prefix}_{view_name(i, j)}.png"
+        img = cv2.imread(str(f), cv2.IMREAD_COLOR)
+        if img is None:
+            raise OSError(f"{f}: could not read the view for the parallax animation")
+        scale = PARALLAX_MAX_SIDE / max(img.shape[:2])
+        if scale < 1:
+            size = (max(1, round(img.shape[1] * scale)), max(1, round(img.shape[0] * scale)))
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        frames.append(img[..., ::-1])
+    with atomic_path(path) as tmp:
+        iio.imwrite(tmp, np.stack(frames), extension=".png", duration=PARALLAX_FRAME_MS, loop=0)
+    return Path(path)

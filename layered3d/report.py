@@ -59,6 +59,14 @@ def _plot_view_psnr(path: Path, per_view: list[list[float]]) -> None:
     plt.close(fig)
 
 
+def _parallax_html(parallax: Path | None) -> str:
+    if parallax is None:
+        return ""
+    return ("<h2>The display as printed, walking past it</h2>\n<p>Every view along the centre "
+            "view row and back, then down the centre column (<code>views/parallax.png</code>, "
+            "an animated PNG).</p>\n<img src='views/parallax.png' style='max-width:420px'>")
+
+
 def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryEntry],
                  views: list[tuple[int, int]], transmittance: np.ndarray) -> Path:
     """Write ``out/report.html`` (and its plots and layer previews) for a finished
@@ -67,6 +75,8 @@ def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryE
     _plot_view_psnr(out / "psnr_views.png", metrics["per_view_psnr_as_printed_db"])
     images.write_many([(images.write_srgb_png, out / f"preview_layer_{n:02d}.png", transmittance[n])
                        for n in range(transmittance.shape[0])])
+    parallax = images.write_parallax(out / "views" / "parallax.png", out / "views",
+                                     tuple(meta["views"]))
     d = meta["display"]
     display = Display.from_dict(d)
     e = html.escape
@@ -116,6 +126,7 @@ figure {{ display: inline-block; margin: 0 8px 8px 0; width: 220px; }}
 <table class="info">{table}</table>
 <h2>Error against run time</h2>
 <img src="psnr_time.png" style="max-width:640px"> <img src="psnr_views.png" style="max-width:420px">
+{_parallax_html(parallax)}
 <h2>Views: input, the display as printed, error (per-pixel RMSE over channels, 0–{images.ERROR_MAP_MAX})</h2>
 <table class="views"><tr><th></th><th>input</th><th>as printed</th><th>error</th></tr>
 {''.join(cells)}</table>

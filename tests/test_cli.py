@@ -48,6 +48,14 @@ def test_demo_writes_masks_views_and_report(tmp_path, capsys):
                 "views/error_r06_c06.png", "preview_layer_04.png"):
         assert ref in html and (out / ref).is_file()
     assert len(list((out / "views").glob("sim_*.png"))) == 49
+    # the parallax animation: centre row there and back, then the centre column
+    import imageio.v3 as iio
+
+    frames = iio.imread(out / "views" / "parallax.png", index=None)
+    assert frames.shape == (24, 128, 128, 3) and "views/parallax.png" in html
+    first = cv2.imread(str(out / "views" / "sim_r03_c00.png"))[..., ::-1]
+    np.testing.assert_array_equal(frames[0], first)
+    np.testing.assert_array_equal(frames[6], cv2.imread(str(out / "views" / "sim_r03_c06.png"))[..., ::-1])
     text = capsys.readouterr().out
     assert "dB" in text and "masks.pdf" in text
     # the printable PDF of the same masks, with its fiducial sidecar
@@ -146,3 +154,30 @@ def test_atomic_path_removes_temporary_on_error(tmp_path):
         raise RuntimeError("disk full")
     assert target.read_bytes() == b"old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.bin"]
+
+
+def test_atomic_writes_keep_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    mask = os.umask(0o027)
+    os.umask(mask)
+    new = tmp_path / "new.txt"
+    with atomic_path(new) as tmp:
+        tmp.write_text("x")
+    assert stat.S_IMODE(new.stat().st_mode) == 0o666 & ~mask  # as open() makes it, not 0600
+    kept = tmp_path / "kept.txt"
+    kept.write_text("old")
+    kept.chmod(0o640)
+    with atomic_path(kept) as tmp:
+        tmp.write_text("new")
+    assert stat.S_IMODE(kept.stat().st_mode) == 0o640 and kept.read_text() == "new"
+
+
+def test_version_names_the_installed_package(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"layered3d {version('layered3d')}"
