@@ -12,12 +12,10 @@ from optimize.solvers.base import SolveResult
 
 def plot_comparison(path: Path, results: dict[str, SolveResult], targets: list[float]) -> None:
     """PSNR against wall seconds for every solver on one plot (thesis fig. 5.5, all solvers)."""
-    import matplotlib
+    from matplotlib.figure import Figure  # here: the CLI starts without matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
+    fig = Figure(figsize=(7, 4.2), dpi=110)
+    ax = fig.subplots()
     for name, r in results.items():
         ax.plot([h.seconds for h in r.history], [h.psnr_db for h in r.history], marker=".",
                 ms=3, lw=1.3, label=f"{name} ({r.final.psnr_db:.2f} dB)")
@@ -35,7 +33,6 @@ def plot_comparison(path: Path, results: dict[str, SolveResult], targets: list[f
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
-    plt.close(fig)
 
 
 def table_csv(rows: list[dict], targets: list[float]) -> str:

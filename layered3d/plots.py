@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -10,33 +11,27 @@ from optimize.atomic import atomic_path
 from optimize.display import Display
 from optimize.dof import expected_bound, upper_bound
 
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
-def _save(fig, path: str | os.PathLike) -> None:
-    plt = _pyplot()
+def _save(fig: Figure, path: str | os.PathLike) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
-    plt.close(fig)
 
 
 def plot_dof(path: str | os.PathLike, display: Display, *, frequency: float,
              scene_range_mm: tuple[float, float] | None = None,
              scaled_range_mm: tuple[float, float] | None = None) -> None:
     """``dof.png``: eqs. 4.7 and 4.8 against depth, the target frequency, the scene's range."""
-    plt = _pyplot()
     z = display.optical_layer_z  # where the layers appear (their physical depth in air)
     lo = min(z[0], *(scene_range_mm or (z[0],))) - 5
     hi = max(z[-1], *(scene_range_mm or (z[-1],))) + 5
     zz = np.linspace(lo, hi, 400)
-    fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=110)
+    from matplotlib.figure import Figure  # here: the CLI starts without matplotlib
+
+    fig = Figure(figsize=(6.4, 3.8), dpi=110)
+    ax = fig.subplots()
     ax.plot(zz, upper_bound(display, zz), label="upper bound (eq. 4.7)")
     ax.plot(zz, expected_bound(display, zz), "--", label="expected bound (eq. 4.8)")
     ax.axhline(frequency, color="grey", lw=0.8, label=f"target {frequency:.3g} cycles/mm")
@@ -61,8 +56,10 @@ def plot_dof(path: str | os.PathLike, display: Display, *, frequency: float,
 
 def plot_spectral_support(path: str | os.PathLike, spectra: dict[int, np.ndarray]) -> None:
     """Log magnitude of the emitted EPI's 2-D FFT per layer count (thesis fig. 4.3)."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, len(spectra), figsize=(3.2 * len(spectra), 3.2), dpi=110)
+    from matplotlib.figure import Figure  # here: the CLI starts without matplotlib
+
+    fig = Figure(figsize=(3.2 * len(spectra), 3.2), dpi=110)
+    axes = fig.subplots(1, len(spectra))
     for ax, (n, spec) in zip(np.atleast_1d(axes), spectra.items()):
         ax.imshow(np.log10(spec + 1e-6), cmap="jet", aspect="auto")
         ax.set_title(f"{n} layers")
@@ -78,9 +75,11 @@ def contact_sheet(path: str | os.PathLike, images: np.ndarray, labels: list[str]
     """All refocused layers side by side, labelled (sRGB display of linear images)."""
     from optimize.colour import to_uint8_srgb
 
-    plt = _pyplot()
     n = images.shape[0]
-    fig, axes = plt.subplots(1, n, figsize=(2.6 * n, 2.9), dpi=110)
+    from matplotlib.figure import Figure  # here: the CLI starts without matplotlib
+
+    fig = Figure(figsize=(2.6 * n, 2.9), dpi=110)
+    axes = fig.subplots(1, n)
     for ax, img, label in zip(np.atleast_1d(axes), images, labels):
         pix = to_uint8_srgb(img)
         ax.imshow(pix[..., 0] if pix.shape[-1] == 1 else pix, cmap="gray", vmin=0, vmax=255)

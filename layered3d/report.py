@@ -15,12 +15,10 @@ from optimize.solvers.base import HistoryEntry
 
 
 def _plot_history(path: Path, history: list[HistoryEntry], as_printed_db: float | None = None) -> None:
-    import matplotlib
+    from matplotlib.figure import Figure  # here: the CLI starts without matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
+    fig = Figure(figsize=(6, 3.6), dpi=110)
+    ax = fig.subplots()
     secs = [h.seconds for h in history]
     ax.plot(secs, [h.psnr_db for h in history], marker=".", lw=1.2, label="solver model")
     if as_printed_db is not None:
@@ -37,17 +35,14 @@ def _plot_history(path: Path, history: list[HistoryEntry], as_printed_db: float 
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
-    plt.close(fig)
 
 
 def _plot_view_psnr(path: Path, per_view: list[list[float]]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     a = np.asarray(per_view)
-    fig, ax = plt.subplots(figsize=(4.2, 3.6), dpi=110)
+    from matplotlib.figure import Figure  # here: the CLI starts without matplotlib
+
+    fig = Figure(figsize=(4.2, 3.6), dpi=110)
+    ax = fig.subplots()
     im = ax.imshow(a, cmap="viridis")
     ax.set_xlabel("view column j")
     ax.set_ylabel("view row i")
@@ -56,7 +51,6 @@ def _plot_view_psnr(path: Path, per_view: list[list[float]]) -> None:
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
-    plt.close(fig)
 
 
 def _parallax_html(parallax: Path | None) -> str:
