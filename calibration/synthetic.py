@@ -32,7 +32,7 @@ from fab.profile import load_profile
 from fab.result_dir import load_result
 from optimize.display import Display
 from optimize.lightfield import PerspectiveGeometry
-from optimize.resultdir import write_layers, write_result_json
+from optimize.resultdir import ResultRecord, write_layers, write_result_json
 from optimize.stack import Stack
 
 
@@ -60,12 +60,10 @@ def write_stack_result(directory: str | os.PathLike[str], masks: np.ndarray,
                       min_transmission=float(max(1e-3, min(0.5, masks.min()))), stack=stack)
     geom = PerspectiveGeometry(20.0, 20.0, camera_distance_mm)
     write_layers(d / "layers.npz", masks)
-    write_result_json(d / "result.json", {
-        "display": display.to_dict(), "geometry": geom.to_dict(), "views": [3, 3],
-        "resolution": [rows, cols], "channels": ch, "interpolation": "bilinear",
-        "input": "synthetic", "scene": "synthetic-stack", "solver": {"name": "none"},
-        "created": "2024-01-01T00:00:00", "metrics": {},
-    })
+    write_result_json(d / "result.json", ResultRecord(
+        display, geometry=geom.to_dict(), views=(3, 3), resolution=(rows, cols), channels=ch,
+        input="synthetic", scene="synthetic-stack", solver={"name": "none"},
+        created="2024-01-01T00:00:00"))
     return d
 
 

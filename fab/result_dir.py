@@ -1,6 +1,7 @@
 """Read an optimizer result directory (``layers.npz`` + ``result.json``).
 
-The contract (read by :func:`optimize.resultdir.read_layers`): ``layers.npz`` holds
+The contract (read by :func:`optimize.resultdir.read_layers`, ``result.json`` as the one
+schema :class:`optimize.resultdir.ResultRecord`): ``layers.npz`` holds
 ``transmittance``, float32 ``(N, H, W, C)`` in
 ``[t_min, 1]`` with ``C`` 1 or 3, layer 0 nearest the backlight, image row 0 at the top;
 ``result.json`` holds ``display`` (``layers``, ``resolution_px`` ``[H, W]``,
@@ -18,7 +19,15 @@ from pathlib import Path
 import numpy as np
 
 from fab.errors import FabricationError
-from optimize.resultdir import LAYERS_FILE, RESULT_FILE, read_layers, write_layers, write_result_json
+from optimize.display import Display
+from optimize.resultdir import (
+    LAYERS_FILE,
+    RESULT_FILE,
+    ResultRecord,
+    read_layers,
+    write_layers,
+    write_result_json,
+)
 from optimize.stack import Stack
 
 
@@ -76,8 +85,8 @@ def load_result(result_dir: str | os.PathLike[str]) -> OptimizedLayers:
         layer_z_mm=d.depths_mm,
         thickness_mm=d.thickness_mm,
         min_transmission=d.min_transmission,
-        scene=str(stored.meta.get("scene", "")),
-        created=str(stored.meta.get("created", "")),
+        scene=stored.record.scene,
+        created=stored.record.created,
         stack=d.stack,
     )
 
@@ -98,20 +107,16 @@ def write_result(
     t = np.asarray(transmittance, dtype=np.float32)
     n, h, w, _ = t.shape
     write_layers(root / LAYERS_FILE, t)
-    meta = {
-        "display": {
-            "layers": n,
-            "resolution_px": [h, w],
-            "layer_size_mm": [float(layer_size_mm[0]), float(layer_size_mm[1])],
-            "thickness_mm": float(
-                thickness_mm if thickness_mm is not None else (max(layer_z_mm) - min(layer_z_mm)) or 1.0
-            ),
-            "layer_z_mm": [float(x) for x in layer_z_mm],
-            "min_transmission": float(min(max(t.min(), 1e-6), 0.999)),
-        },
-        "scene": scene,
-        "created": created,
-        "solver": {"name": "ignored-by-fab"},
-    }
-    write_result_json(root / RESULT_FILE, meta)
+    display = Display.from_dict({
+        "layers": n,
+        "resolution_px": [h, w],
+        "layer_size_mm": [float(layer_size_mm[0]), float(layer_size_mm[1])],
+        "thickness_mm": float(
+            thickness_mm if thickness_mm is not None else (max(layer_z_mm) - min(layer_z_mm)) or 1.0
+        ),
+        "layer_z_mm": [float(x) for x in layer_z_mm],
+        "min_transmission": float(min(max(t.min(), 1e-6), 0.999)),
+    })
+    write_result_json(root / RESULT_FILE, ResultRecord(display, scene=scene, created=created,
+                                                       solver={"name": "ignored-by-fab"}))
     return root

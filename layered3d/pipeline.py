@@ -28,7 +28,13 @@ from optimize.plan import PRINT_MODEL_CHOICES, Plan, make_plan
 from optimize.problem import Problem, prepare_problem
 from optimize.projector import REFRACTION_MODELS, Projector
 from optimize.rays import Interpolation
-from optimize.resultdir import LAYERS_FILE, RESULT_FILE, write_layers, write_result_json
+from optimize.resultdir import (
+    LAYERS_FILE,
+    RESULT_FILE,
+    ResultRecord,
+    write_layers,
+    write_result_json,
+)
 from optimize.solvers.base import HistoryEntry, SolveResult, Step, StopRules
 from optimize.solvers.registry import SOLVER_NAMES, check_options, get_solver, run_solver
 from optimize.supersample import pixel_average_projector
@@ -374,30 +380,22 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         "per_view_rmse_model": np.round(errors.model_rmse, 6).tolist(),
     }
     write_json(out / "metrics.json", metrics)
-    meta = {
-        "display": display.to_dict(),
-        "geometry": lf.geometry.to_dict(),
-        "views": list(lf.views),
-        "resolution": list(lf.resolution),
-        "channels": lf.channels,
-        "interpolation": settings.interpolation,
-        "input": input_desc,
-        "scene": scene,
-        "solver": solver_info,
-        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "printer": None if printer is None else {
+    record = ResultRecord(
+        display=display, geometry=lf.geometry.to_dict(), views=lf.views,
+        resolution=lf.resolution, channels=lf.channels, interpolation=settings.interpolation,
+        input=input_desc, scene=scene, solver=solver_info,
+        created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        printer=None if printer is None else {
             "name": printer.name, "source": printer.source, "dpi": printer.dpi,
             "calibrated": printer.calibrated, "psf": printer.psf.model,
             "layer_min_transmission": printer.layer_min_transmission},
-        "metrics": {k: metrics[k] for k in ("psnr_as_printed_db", "rmse_as_printed",
-                                            "psnr_model_db", "rmse_model", "seconds",
-                                            "iterations")},
-        "ray_samples": settings.ray_samples,
-        "view_samples": pm.view_samples,
-        **({"input_options": input_options} if input_options else {}),
-        **({"job": job} if job else {}),
-    }
-    write_result_json(out / RESULT_FILE, meta)
+        metrics={k: metrics[k] for k in ("psnr_as_printed_db", "rmse_as_printed",
+                                         "psnr_model_db", "rmse_model", "seconds",
+                                         "iterations")},
+        ray_samples=settings.ray_samples, view_samples=pm.view_samples,
+        input_options=input_options or None, job=job or None)
+    meta = record.to_dict()
+    write_result_json(out / RESULT_FILE, record)
     if job:  # the same job as a file to edit and run with --config
         write_text(out / "job.toml", job_toml(job))
     write_report(out, meta=meta, metrics=metrics, history=history,

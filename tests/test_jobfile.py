@@ -129,9 +129,13 @@ def test_every_option_of_optimize_has_a_key():
 
 
 def test_rerun_needs_a_recorded_job(tmp_path, capsys):
-    (tmp_path / "result.json").write_text(json.dumps({"display": {}}))
+    display = sample_scene("perspective-grey", (2, 2), (8, 8)).display
+    (tmp_path / "result.json").write_text(json.dumps({"display": display.to_dict()}))  # old file
     assert main(["rerun", str(tmp_path)]) == 2
     assert "records no job" in capsys.readouterr().err
+    (tmp_path / "result.json").write_text(json.dumps({"display": {}}))
+    assert main(["rerun", str(tmp_path)]) == 2
+    assert "result.json: display.resolution_px is missing" in capsys.readouterr().err
     with pytest.raises(UserError, match="job version 9 is not supported"):
         Job.from_dict({"version": 9, "command": "optimize", "options": {}})
 
@@ -141,3 +145,22 @@ def test_nested_tables_are_refused(tmp_path):
     job.write_text("[display.stack]\nlayers = 3\n")
     with pytest.raises(UserError, match="one level of tables at most"):
         read_job_file(job)
+
+
+def test_result_record_round_trips_and_refuses_newer_versions(tmp_path):
+    from optimize.resultdir import RESULT_VERSION, ResultRecord
+
+    display = sample_scene("glass", (2, 2), (8, 8)).display
+    record = ResultRecord(display, geometry={"kind": "oblique"}, views=(2, 2), resolution=(8, 8),
+                          channels=3, scene="s", job={"command": "optimize"},
+                          extra={"future_key": [1, 2]})
+    data = json.loads(json.dumps(record.to_dict()))
+    assert data["schema"] == "layered3d-result" and data["version"] == RESULT_VERSION
+    back = ResultRecord.from_dict(data)
+    assert back == record and back.display.stack == display.stack
+    old = {k: v for k, v in data.items() if k not in ("schema", "version", "job")}
+    assert ResultRecord.from_dict(old).job is None  # a file from before the schema field
+    with pytest.raises(ValueError, match="written by a newer layered3d"):
+        ResultRecord.from_dict({**data, "version": RESULT_VERSION + 1}, "x/result.json")
+    with pytest.raises(ValueError, match=r"x/result.json: 'views' must be two integers"):
+        ResultRecord.from_dict({**data, "views": [2]}, "x/result.json")

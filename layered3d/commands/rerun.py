@@ -8,12 +8,11 @@ again with the same options and threads, into a new folder: the same layers, bit
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from layered3d.errors import UserError
 from layered3d.jobfile import Job, apply_job
-from optimize.resultdir import RESULT_FILE
+from optimize.resultdir import RESULT_FILE, read_record
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,16 +30,11 @@ def recorded_job(result_dir: str | Path) -> Job:
     """The job recorded in ``result_dir/result.json``; ``UserError`` naming the file if there
     is none or it is malformed."""
     path = Path(result_dir) / RESULT_FILE
-    if not path.is_file():
-        raise UserError(f"{path}: missing (is {result_dir} a result directory?)")
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise UserError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(meta, dict) or "job" not in meta:
+    record = read_record(path)
+    if record.job is None:
         raise UserError(f"{path}: records no job (written by an older layered3d); run the "
                         "command again to get a result that can be rerun")
-    return Job.from_dict(meta["job"], str(path))
+    return Job.from_dict(record.job, str(path))
 
 
 def _free_name(base: Path) -> Path:

@@ -114,7 +114,7 @@ def _reload_input(meta: dict, geometry: Geometry):
 def _print_model(stored, display: Display, view_samples: int) -> tuple[PrintModel, str | None]:
     """The print model of a result: with the printer profile it was solved with (ink spread,
     tone curve) when it can be found. Returns the model and a note (``None`` without a printer)."""
-    printer = stored.meta.get("printer")
+    printer = stored.record.printer
     if not printer:
         return printer_print_model(None, display, view_samples), None
     for source in (printer.get("source"), printer.get("name")):
@@ -157,9 +157,9 @@ def run(args: argparse.Namespace) -> int:
     meta = stored.meta
     display = _display_for(args, stored.display)
     out = images.ensure_dir(args.out)
-    u_count, v_count = meta["views"]
-    interp = meta.get("interpolation", "bilinear")
-    res = tuple(meta["resolution"])
+    u_count, v_count = stored.record.views
+    interp = stored.record.interpolation
+    res = stored.record.resolution
     if args.views == ["all"]:
         grid = [(i, j) for i in range(u_count) for j in range(v_count)]
     else:
@@ -178,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
                      if display.refracting else "air",
                      "display": display.to_dict()}
     layers = stored.transmittance
-    if args.model and meta.get("printer"):  # the solver's model of a --printer solve: P K
+    if args.model and stored.record.printer:  # the solver's model of a --printer solve: P K
         layers, _ = _blurred(stored, display)
     summary["printed"] = note
     if display is not stored.display:
@@ -234,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
 def _blurred(stored, display: Display) -> tuple[np.ndarray, str | None]:
     """The solver model's layers of a ``--printer`` solve: the masks spread by the ink on the
     layer grid (``K``), as the solver saw them."""
-    printer = stored.meta.get("printer") or {}
+    printer = stored.record.printer or {}
     for source in (printer.get("source"), printer.get("name")):
         try:
             profile = load_profile(source)

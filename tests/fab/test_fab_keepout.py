@@ -21,7 +21,7 @@ from fab.errors import LayoutError
 from fab.keepout import lateral_shift_mm, layer_parallax_mm
 from fab.mask_pdf import write_mask_pdf
 from fab.result_dir import load_result, write_result
-from optimize.resultdir import write_result_json
+from optimize.resultdir import ResultRecord, write_result_json
 from optimize.stack import Slab, Stack
 from tests.support import require_tool
 
@@ -51,7 +51,7 @@ def _glass_result(root, stack=GLASS, size_mm=(36.0, 48.0)):
     meta = json.loads((root / "result.json").read_text())
     meta["display"]["stack"] = stack.to_dict()
     meta["display"]["thickness_mm"] = stack.thickness_mm
-    write_result_json(root / "result.json", meta)
+    write_result_json(root / "result.json", ResultRecord.from_dict(meta))
     layers = load_result(root)
     assert layers.stack == stack
     return layers
