@@ -24,8 +24,8 @@ import numpy as np
 from numba import njit, prange
 
 from optimize.problem import Problem
-from optimize.projector import PassResult
-from optimize.solvers.base import Callback, Solver, SolveResult, StopRules, initial_absorbance
+from optimize.solvers.base import Callback, SolveResult, StopRules, initial_absorbance
+from optimize.solvers.sart import LogDomainSolver
 
 
 @njit(cache=True, parallel=True, fastmath=True)
@@ -69,7 +69,7 @@ def warm_up_updates(dtype: np.dtype) -> None:
     _extrapolate(a, a, dtype.type(0.5), dtype.type(1), a.copy())
 
 
-class FISTA(Solver):
+class FISTA(LogDomainSolver):
     """SART-preconditioned FISTA with adaptive restart as a
     :class:`~optimize.solvers.base.Solver` (see the module docstring).
 
@@ -97,9 +97,8 @@ class FISTA(Solver):
         self._diff = np.empty_like(self.x)
         self._step = (self.relaxation * self.problem.inverse_column_sums).astype(proj.dtype)
         self._amax = proj.dtype.type(self.problem.max_absorbance)
-        self._pass: PassResult | None = None
+        self._reset_passes()
         self.t = 1.0
-        self.weighted: list[float] = []
         self.restarts: list[int] = []
         warm_up_updates(np.dtype(proj.dtype))
 
@@ -110,15 +109,8 @@ class FISTA(Solver):
     def _flat(self, a: np.ndarray) -> np.ndarray:
         return a.reshape(-1, self.x.shape[3])
 
-    def evaluate(self) -> float:
-        self._pass = self.problem.residual_backprojection(self.y)
-        self.weighted.append(self._pass.weighted_residual)
-        return self._pass.squared_error
-
     def update(self) -> bool:
-        pr = self._pass if self._pass is not None else \
-            self.problem.residual_backprojection(self.y)
-        self._pass = None
+        pr = self._take_pass()
         flat = self._flat
         # gradient step from the extrapolated point, fused with the restart test
         # ⟨y − x_new, x_new − x⟩ > 0: the step opposes the momentum

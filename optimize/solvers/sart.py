@@ -15,7 +15,29 @@ from optimize.projector import PassResult
 from optimize.solvers.base import Callback, Solver, SolveResult, StopRules, initial_absorbance
 
 
-class SART(Solver):
+class LogDomainSolver(Solver):
+    """A solver whose iteration is one fused log-domain pass at :attr:`iterate` (forward
+    projection, error, back projection; SART, FISTA): :meth:`evaluate` runs it and keeps it
+    for the next :meth:`update` (:meth:`_take_pass`), and records its weighted residual."""
+
+    def _reset_passes(self) -> None:
+        self._pass: PassResult | None = None
+        self.weighted: list[float] = []
+
+    def evaluate(self) -> float:
+        self._pass = self.problem.residual_backprojection(self.iterate)
+        self.weighted.append(self._pass.weighted_residual)
+        return self._pass.squared_error
+
+    def _take_pass(self) -> PassResult:
+        """The pass at the current iterate (the one :meth:`evaluate` ran, else a new one)."""
+        pr = self._pass if self._pass is not None else \
+            self.problem.residual_backprojection(self.iterate)
+        self._pass = None
+        return pr
+
+
+class SART(LogDomainSolver):
     """SART as a :class:`~optimize.solvers.base.Solver`: one fused pass per iteration (forward
     projection, error, back projection), ``alpha += λ C · (back projection)``, clamped.
 
@@ -31,22 +53,14 @@ class SART(Solver):
         self.alpha = initial_absorbance(self.problem, self.initial)
         self._step = (self.relaxation * self.problem.inverse_column_sums).astype(proj.dtype)
         self._update = np.empty_like(self.alpha)
-        self._pass: PassResult | None = None
-        self.weighted: list[float] = []
+        self._reset_passes()
 
     @property
     def iterate(self) -> np.ndarray:
         return self.alpha
 
-    def evaluate(self) -> float:
-        self._pass = self.problem.residual_backprojection(self.alpha)
-        self.weighted.append(self._pass.weighted_residual)
-        return self._pass.squared_error
-
     def update(self) -> bool:
-        pr = self._pass if self._pass is not None else \
-            self.problem.residual_backprojection(self.alpha)
-        self._pass = None
+        pr = self._take_pass()
         self.alpha += np.multiply(self._step, pr.backprojection, out=self._update)
         self.problem.clamp(self.alpha)
         return True
