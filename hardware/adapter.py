@@ -2,14 +2,17 @@
 
 :class:`SerialAdapter` opens a port by name or pyserial URL, maps pyserial's errors to the
 driver's exceptions, and reads lines or raw chunks against deadlines, keeping partial data
-across reads (``read_until`` returns what it has on timeout).
+across reads (``read_until`` returns what it has on timeout). :class:`MemoryAdapter` speaks
+to an in-memory device model instead (tests and demos without a port).
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import threading
 import time
+from typing import Protocol
 
 import serial
 
@@ -79,6 +82,44 @@ def open_error(port: str, exc: BaseException) -> BacklightError:
             "layered3d) has it open"
         )
     return BacklightError(f"cannot open serial port {port}: {text}")
+
+
+class Transport(Protocol):
+    """What the protocols need of an adapter (:class:`SerialAdapter`, :class:`MemoryAdapter`)."""
+
+    port: str
+    baudrate: int
+    dtr_supported: bool | None
+    overflow_bytes: int
+
+    @property
+    def is_open(self) -> bool:
+        """Whether it is open."""
+        ...
+
+    def open(self) -> None:
+        """Open (and reset the device where opening does)."""
+        ...
+
+    def close(self) -> None:
+        """Close (idempotent)."""
+        ...
+
+    def write(self, data: bytes) -> None:
+        """Send all of ``data``."""
+        ...
+
+    def read_chunk(self, timeout: float) -> bytes:
+        """The bytes available within ``timeout`` seconds."""
+        ...
+
+    def read_line(self, deadline: float) -> bytes | None:
+        """One complete line, or ``None`` once ``deadline`` (monotonic) passes."""
+        ...
+
+    def discard_input(self, keep_partial: bool = False) -> bytes:
+        """Drop and return what was received."""
+        ...
 
 
 class SerialAdapter:
@@ -249,6 +290,129 @@ class SerialAdapter:
                 data += ser.read(waiting)
         except _IO_ERRORS as exc:
             raise self._lost(exc) from exc
+        if keep_partial:
+            end = data.rfind(b"\n") + 1
+            self._buffer += data[end:]
+            data = data[:end]
+        return data
+
+
+class MemoryAdapter:
+    """Byte transport to an in-memory device model (pymeasure's adapter split): the same
+    interface as :class:`SerialAdapter`, no port and no pseudo-terminal.
+
+    Bytes written go straight to the device (:class:`hardware.emulator.Device`: its ``split``
+    and ``handle``); what it emits is read back as from a serial line. Opening the adapter
+    powers the device up (``reset`` and ``boot``: a fresh banner), as an Uno-class board resets
+    when its port opens. A device that answers from another thread (the firmware core as a
+    subprocess, :class:`hardware.emulator.ProcessDevice`) works too: reads wait for its lines
+    until their deadline.
+
+    Parameters
+    ----------
+    device
+        The device model; its ``emit`` is taken over.
+    name
+        What :attr:`port` reports (in messages).
+    """
+
+    def __init__(self, device: object, name: str | None = None) -> None:
+        self.device = device
+        self.port = name or f"memory://{getattr(device, 'protocol', '') or 'device'}"
+        self.baudrate = 0
+        self.dtr_supported: bool | None = None
+        self.overflow_bytes = 0
+        self._open = False
+        self._rx = bytearray()  # device → host
+        self._tx = bytearray()  # host → device, units not yet complete
+        self._buffer = bytearray()  # host side: bytes read but not yet consumed
+        self._cond = threading.Condition()
+        self.written = bytearray()  #: everything the host wrote (for tests)
+
+    def _emit(self, data: bytes) -> None:
+        with self._cond:
+            self._rx += data
+            self._cond.notify_all()
+
+    @property
+    def is_open(self) -> bool:
+        """Whether the adapter is open."""
+        return self._open
+
+    def open(self) -> None:
+        """Open: connect the device and power it up (it sends its banner)."""
+        self.close()
+        self.device.emit = self._emit  # type: ignore[attr-defined]
+        self.device.reset()  # type: ignore[attr-defined]
+        self.device.boot()  # type: ignore[attr-defined]
+        self._open = True
+
+    def close(self) -> None:
+        """Close (idempotent)."""
+        self._open = False
+        with self._cond:
+            self._rx.clear()
+        self._tx.clear()
+        self._buffer.clear()
+
+    def _check(self) -> None:
+        if not self._open:
+            raise BacklightError(f"{self.port} is not open")
+
+    def _take(self, timeout: float) -> bytes:
+        """Everything the device has sent, waiting up to ``timeout`` s for the first byte."""
+        end = time.monotonic() + max(0.0, timeout)
+        with self._cond:
+            while True:
+                self.device.tick(time.monotonic())  # type: ignore[attr-defined]
+                if self._rx:
+                    data = bytes(self._rx)
+                    self._rx.clear()
+                    return data
+                remaining = end - time.monotonic()
+                if remaining <= 0:
+                    return b""
+                self._cond.wait(min(remaining, 0.01))
+
+    def write(self, data: bytes) -> None:
+        """Hand ``data`` to the device (its replies are read back later)."""
+        self._check()
+        self.written += data
+        self._tx += data
+        for unit in self.device.split(self._tx):  # type: ignore[attr-defined]
+            self.device.handle(unit)  # type: ignore[attr-defined]
+
+    def read_chunk(self, timeout: float) -> bytes:
+        """As :meth:`SerialAdapter.read_chunk`."""
+        self._check()
+        if self._buffer:
+            data = bytes(self._buffer)
+            self._buffer.clear()
+            return data
+        return self._take(timeout)
+
+    def read_line(self, deadline: float) -> bytes | None:
+        """As :meth:`SerialAdapter.read_line`."""
+        self._check()
+        while True:
+            nl = self._buffer.find(b"\n")
+            if nl >= 0:
+                line = bytes(self._buffer[: nl + 1])
+                del self._buffer[: nl + 1]
+                return line
+            if len(self._buffer) > MAX_LINE_BYTES:
+                self.overflow_bytes += len(self._buffer)
+                self._buffer.clear()
+            data = self._take(deadline - time.monotonic())
+            self._buffer += data
+            if not data and time.monotonic() >= deadline:
+                return None
+
+    def discard_input(self, keep_partial: bool = False) -> bytes:
+        """As :meth:`SerialAdapter.discard_input`."""
+        self._check()
+        data = bytes(self._buffer) + self._take(0.0)
+        self._buffer.clear()
         if keep_partial:
             end = data.rfind(b"\n") + 1
             self._buffer += data[end:]

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
-from hardware.adapter import SerialAdapter
+from hardware.adapter import SerialAdapter, Transport
 from hardware.errors import BacklightDisconnected, BacklightError
 from hardware.protocols import (
     PROTOCOLS,
@@ -134,6 +134,10 @@ class Backlight:
         Lock the port against other programs.
     open : bool
         Open and synchronise now (else call :meth:`open`).
+    adapter : Transport, optional
+        The byte transport (pymeasure's adapter split); default a :class:`SerialAdapter` on
+        ``port``. A :class:`~hardware.adapter.MemoryAdapter` runs the same protocol against an
+        in-memory device model (``port`` is then only its name).
 
     Raises
     ------
@@ -163,6 +167,7 @@ class Backlight:
         dtr: bool | None = None,
         exclusive: bool = True,
         open: bool = True,
+        adapter: Transport | None = None,
     ) -> None:
         if protocol not in PROTOCOLS:
             raise ValueError(f"unknown protocol {protocol!r}; choose one of {sorted(PROTOCOLS)}")
@@ -181,9 +186,8 @@ class Backlight:
         self.boot_timeout = float(boot_timeout)
         self.fade = _check_fade(fade)
         self.stats = LinkStats()
-        self.adapter = SerialAdapter(
-            port, baudrate or cls.default_baudrate, dtr=dtr, exclusive=exclusive
-        )
+        self.adapter: Transport = adapter if adapter is not None else \
+            SerialAdapter(port, baudrate or cls.default_baudrate, dtr=dtr, exclusive=exclusive)
         self.protocol: Protocol = cls(self.adapter, self.stats, self.timeout, retries)
         self.info: DeviceInfo | None = None
         self._lock = threading.RLock()

@@ -16,7 +16,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 from hardware import codec
-from hardware.adapter import SerialAdapter
+from hardware.adapter import Transport
 from hardware.errors import (
     BacklightTimeout,
     DeviceError,
@@ -103,7 +103,7 @@ class Protocol(ABC):
 
     Parameters
     ----------
-    adapter : SerialAdapter
+    adapter : Transport
         The open transport.
     stats : LinkStats
         Counters to update.
@@ -121,7 +121,7 @@ class Protocol(ABC):
     default_timeout: float = 0.5
 
     def __init__(
-        self, adapter: SerialAdapter, stats: LinkStats, timeout: float, retries: int
+        self, adapter: Transport, stats: LinkStats, timeout: float, retries: int
     ) -> None:
         self.adapter = adapter
         self.stats = stats
@@ -159,7 +159,7 @@ class L3DProtocol(Protocol):
     default_timeout = 0.5
 
     def __init__(
-        self, adapter: SerialAdapter, stats: LinkStats, timeout: float, retries: int
+        self, adapter: Transport, stats: LinkStats, timeout: float, retries: int
     ) -> None:
         super().__init__(adapter, stats, timeout, retries)
         self._seq = 0
@@ -430,7 +430,7 @@ class WLEDProtocol(Protocol):
     default_timeout = 1.0  # a full state+info reply is 1-3 kB: ~0.1-0.3 s at 115200 baud
 
     def __init__(
-        self, adapter: SerialAdapter, stats: LinkStats, timeout: float, retries: int
+        self, adapter: Transport, stats: LinkStats, timeout: float, retries: int
     ) -> None:
         super().__init__(adapter, stats, timeout, retries)
         self._last_uptime: float | None = None
