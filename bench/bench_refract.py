@@ -2,8 +2,8 @@
 
 * Solves of light fields rendered through a glass stack with the exact (Snell) trace, solved
   back with the exact, the paraxial and the air model (PSNR of the solved layers seen through
-  the real stack): oblique (``tests/test_refract_projector.py``) and perspective
-  (``tests/test_refract_exact.py``).
+  the real stack): oblique (``tests/optimize/test_refract_projector.py``) and perspective
+  (``tests/optimize/test_refract_exact.py``).
 * Speed: SART iteration on the core benchmark's problem (9×9×512² RGB perspective, 5 layers,
   bilinear) with the air display and the same layers held in glass (4 mm gaps, n = 1.52, and a
   2 mm glass cover), paraxial and exact models, all in one process, interleaved in rounds (the
@@ -35,8 +35,8 @@ from optimize.scenes import sample_scene  # noqa: E402
 from optimize.solvers.base import StopRules  # noqa: E402
 from optimize.solvers.sart import sart  # noqa: E402
 from optimize.stack import Slab, Stack  # noqa: E402
-from tests.test_refract_exact import perspective_solve_psnrs  # noqa: E402
-from tests.test_refract_projector import refraction_solve_psnrs  # noqa: E402
+from tests.optimize.test_refract_exact import perspective_solve_psnrs  # noqa: E402
+from tests.optimize.test_refract_projector import refraction_solve_psnrs  # noqa: E402
 
 MODELS = (("air", None), ("paraxial", "paraxial"), ("exact", "exact"))
 

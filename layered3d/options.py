@@ -19,6 +19,7 @@ from optimize.formats import FORMATS, AxisRange, GeometryHint, LazyLightField, o
 from optimize.formats.arrays import ArraySource
 from optimize.formats.selection import scale_geometry
 from optimize.lightfield import Geometry, LightField, geometry_from_dict
+from optimize.model_choice import EXACT_COST
 from optimize.projector import PROJECTOR_KINDS
 from optimize.rays import INTERPOLATIONS
 from optimize.scenes import SCENE_NAMES, SampleScene, sample_scene
@@ -208,11 +209,12 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
                         "rows of a horizontal-only light field do not couple), matrix-free-2d "
                         "(always the 2-D kernels), explicit (sparse matrix, small problems)")
     g.add_argument("--refraction", choices=("auto", "exact", "paraxial"), default="auto",
-                   help="ray model of a refracting stack: exact (Snell's law per ray; about 6× "
-                        "an air iteration for perspective, 3× for oblique light fields), "
-                        "paraxial (each slab an "
-                        "air gap of d/n; as fast as air), or auto (default: exact where the "
-                        "plan finds the paraxial error above 0.25 layer px)")
+                   help="ray model of a refracting stack: exact (Snell's law per ray; about "
+                        f"{EXACT_COST['perspective']:g}× an air iteration for perspective, "
+                        f"{EXACT_COST['oblique']:g}× for oblique light fields), paraxial (each "
+                        "slab an air gap of d/n; as fast as air), or auto (default: exact where "
+                        "its difference to paraxial would show in what the solve reaches, "
+                        "measured by a short probe; see README)")
     g.add_argument("--print-model", choices=("auto", "on", "off"),
                    help="solve with the as-printed model itself (on: nearest weights on the "
                         "printed squares, --view-samples² rays per view pixel averaged, exact "

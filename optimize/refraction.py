@@ -27,7 +27,7 @@ as fast as air), whose error :func:`paraxial_error` reports, and the *exact* one
 (:func:`oblique_offsets`), the radial warp's path lengths and indices for perspective ones
 (:func:`perspective_media`).
 
-Worked example (``tests/test_refract_trace.py``): a 2 mm glass cover (n = 1.52) and two
+Worked example (``tests/optimize/test_refract_trace.py``): a 2 mm glass cover (n = 1.52) and two
 4 mm glass gaps, layers at z = −4, 0, +4 mm, front surface at z = 6 mm, image plane at the
 physical mid-plane (``Z_s = 0``), camera 300 mm in front of it at x = 0, ray through
 s = 30 mm: ``t = 30 / 300 = 0.1``; in air the line reaches the front surface at

@@ -29,7 +29,7 @@ def test_window_of_2gb_npy_uses_under_300_mb(tmp_path):
         mm.flush()
         del mm
         assert path.stat().st_size > 2e9
-        root = Path(__file__).resolve().parents[1]
+        root = Path(__file__).resolve().parents[2]
         out = subprocess.run(
             [sys.executable, str(root / "tests" / "import_memcheck.py"), str(path), str(R0),
              str(C0), str(N)], capture_output=True, text=True, timeout=120, cwd=root,

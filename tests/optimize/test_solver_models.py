@@ -1,5 +1,5 @@
 """Solver models: box footprint weights and bilinear in transmittance (the bundle of rays per
-view pixel, averaged as printed, is tested in tests/test_supersample.py)."""
+view pixel, averaged as printed, is tested in tests/optimize/test_supersample.py)."""
 
 from __future__ import annotations
 
