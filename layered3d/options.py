@@ -14,12 +14,12 @@ from dataclasses import dataclass
 from fab.profile import PrinterProfile, load_profile
 from layered3d.errors import UserError
 from optimize.as_printed import DEFAULT_VIEW_SAMPLES
+from optimize.costs import EXACT_COST
 from optimize.display import Display
 from optimize.formats import FORMATS, AxisRange, GeometryHint, LazyLightField, open_light_field
 from optimize.formats.arrays import ArraySource
 from optimize.formats.selection import scale_geometry
 from optimize.lightfield import Geometry, LightField, geometry_from_dict
-from optimize.model_choice import EXACT_COST
 from optimize.projector import PROJECTOR_KINDS
 from optimize.rays import INTERPOLATIONS
 from optimize.scenes import SCENE_NAMES, SampleScene, sample_scene

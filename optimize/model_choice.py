@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from optimize.as_printed import PrintModel, simulate_as_printed
+from optimize.costs import EXACT_COST
 from optimize.display import Display
 from optimize.lightfield import Geometry, select_views
 from optimize.metrics import psnr
@@ -53,10 +54,6 @@ MARGIN_DB = 15.0
 #: Paraxial error (layer px) above which the auto refraction model is the exact one when the
 #: effect on the views cannot be measured (the light field is not in memory).
 EXACT_ABOVE_PX = 0.25
-#: Cost of an exact-model SART iteration relative to an air (or paraxial) one, per geometry,
-#: measured on the core benchmark (``bench/bench_refract.py``, 9×9×512² RGB, bench/RESULTS.md):
-#: the time estimate.
-EXACT_COST = {"perspective": 5.8, "oblique": 3.0}
 #: ``auto`` keeps the one-ray model where a time budget allows fewer print-model iterations.
 PRINT_MODEL_MIN_ITERATIONS = 10
 
@@ -175,7 +172,7 @@ def choose_refraction(requested: str | None, err: ParaxialError, kind: str = "pe
             raise ValueError("box weights have no exact-refraction kernels: use --refraction "
                              "paraxial (or auto) with --interp box, or another --interp")
         return "paraxial", f"box weights exist for the paraxial tables only; {where}"
-    cost = f"about {EXACT_COST[kind]:.0f}× the iteration time of air"
+    cost = f"about {EXACT_COST[kind]:g}× the iteration time of air"
     if requested is not None:
         return requested, f"asked for (--refraction {requested}); {where}"
     if effects is not None and effects.refraction_psnr_db is not None:

@@ -17,10 +17,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, sample_geometries
+from optimize.costs import (
+    EXACT_COST,
+    EXPLICIT_TIME_FACTOR,
+    ONE_D_TIME_FACTOR,
+    RAY_SAMPLES_PASS_FACTOR,
+    SECONDS_PER_CROSSING,
+)
 from optimize.display import Display
 from optimize.lightfield import Geometry, select_views
 from optimize.model_choice import (
-    EXACT_COST,
     ModelEffects,
     choose_print_model,
     choose_refraction,
@@ -33,21 +39,8 @@ from optimize.refraction import paraxial_error
 from optimize.tiling import TileGrid, tile_problem
 from optimize.windows import WindowReader
 
-#: Seconds per ray–layer crossing and iteration, fused matrix-free SART, measured on the
-#: project's 2-core reference machine (NOTES.md: 9×9×512² RGB, 5 layers, 0.20 s/iteration);
-#: one channel costs 1/2.3 of three.
-SECONDS_PER_CROSSING = {1: 0.83e-9, 3: 1.9e-9}
-#: Time of a 1-D row-kernel SART iteration relative to the 2-D kernels on the same rays
-#: (``python bench/bench_scene.py oned``, bench/RESULTS.md).
-ONE_D_TIME_FACTOR = 0.8
-#: Time of an explicit (CSR) SART iteration relative to the matrix-free kernels
-#: (``python bench/bench_core.py``, bench/RESULTS.md: 8.2 s against 0.174 s at 9×9×512² RGB).
-EXPLICIT_TIME_FACTOR = 47.0
 #: ``print_model`` choices of :func:`make_plan`.
 PRINT_MODEL_CHOICES = ("auto", "on", "off")
-#: Time of a pass with several rays per view pixel relative to a fused pass over the same rays
-#: (a forward and an adjoint projection with array work between them, not one fused kernel).
-RAY_SAMPLES_PASS_FACTOR = 2.0
 #: Light field bytes per 1-D band when a 1-D problem must be split for memory.
 BAND_BYTES = 4 * 2**20
 #: Image rows and columns sampled (edges included) for the paraxial refraction error.
