@@ -323,26 +323,11 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         raise ValueError(f"memory budget must be > 0 bytes, got {budget}")
     decisions: list[Decision] = []
     warnings: list[str] = []
-    layout = ray_layout(geometry, display, views, resolution, interpolation)  # type: ignore[arg-type]
 
-    row_hit, col_hit = view_hits(layout)
-    keep_rows = [int(i) for i in np.flatnonzero(row_hit)]
-    keep_cols = [int(j) for j in np.flatnonzero(col_hit)]
-    if not keep_rows or not keep_cols:
-        raise ValueError("no view's rays reach the display: check the geometry (camera distance, "
-                         "baseline or field of view) against the layer size")
-    dropped = (views[0] - len(keep_rows), views[1] - len(keep_cols))
-    if any(dropped):
-        msg = (f"{dropped[0]} view row(s) {sorted(set(range(views[0])) - set(keep_rows))} and "
-               f"{dropped[1]} view column(s) {sorted(set(range(views[1])) - set(keep_cols))} "
-               f"have no ray that reaches a layer: dropped")
-        warnings.append(msg)
-        decisions.append(Decision("views", f"dropped {dropped[0]} row(s), {dropped[1]} column(s)", msg))
-        geometry = select_views(geometry, keep_rows, keep_cols, views)
-        layout = ray_layout(geometry, display, (len(keep_rows), len(keep_cols)), resolution,
-                            interpolation)  # type: ignore[arg-type]
-    else:
-        decisions.append(Decision("views", "all kept", "every view row and column reaches the display"))
+    kept = decide_views(geometry, display, views, resolution, interpolation)
+    decisions.append(kept.decision)
+    warnings += kept.warnings
+    geometry, layout, keep_rows, keep_cols = kept.geometry, kept.layout, kept.rows, kept.cols
     kept_views = (len(keep_rows), len(keep_cols))
     image_plane = image_plane_facts(display)
     decisions.append(Decision("image plane", f"z = {display.image_plane_mm:+.4g} mm (air coordinates)",
@@ -356,69 +341,182 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         interpolation, ray_samples, allow_tiling = "nearest", view_samples, False
         layout = ray_layout(geometry, display, kept_views, resolution, "nearest")
 
-    grey = is_grey(reader, resolution, channels)
-    solved_c = 1 if grey else channels
-    if grey:
-        decisions.append(Decision("channels", "1 of 3 solved",
-                                  "grey scene: all channels are equal, so one solve serves all three"))
-    else:
-        decisions.append(Decision("channels", f"{channels} solved",
-                                  "single-channel input" if channels == 1 else "channels differ"))
-
-    one_d = None
+    solved_c, decision = decide_channels(reader, resolution, channels)
+    decisions.append(decision)
     exact = refraction is not None and refraction["model"] == "exact"
+    parallax = decide_parallax(layout, kept_views, projector, exact)
+    decisions.append(parallax.decision)
+    one_d, row_kernels = parallax.one_d, parallax.row_kernels
+    unreached, decision = decide_unreached(layout, geometry, display, kept_views, resolution,
+                                           view_samples if solver_model["print_model"] else None)
+    decisions.append(decision)
+
+    tiling = decide_tiling(layout, display, kept_views, resolution, solved_c, one_d=one_d,
+                           row_kernels=row_kernels, allow_tiling=allow_tiling, budget=budget,
+                           resident_bytes=resident_bytes, workers=workers, overlap=overlap,
+                           tile_px=tile_px)
+    decisions.append(tiling.decision)
+    warnings += tiling.warnings
+    grid, peak, crossings = tiling.grid, tiling.peak, tiling.crossings
+    rays = kept_views[0] * kept_views[1] * resolution[0] * resolution[1]
+    if refraction is not None and refraction["model"] == "exact" and grid is not None:
+        refraction["model"] = "paraxial"
+        refraction["reason"] += "; but the solve is tiled and tiles use the separable tables"
+        decisions.append(Decision("refraction", "paraxial d/n model in the tiles",
+                                  "the exact kernels are not tiled: the tiles solve with the "
+                                  "paraxial tables (the simulated views use the exact trace)"))
+        warnings.append("tiled solve: refraction modelled paraxially "
+                        f"(error up to {refraction['paraxial_error']['max_px']:.2g} layer px)")
+    decisions.append(Decision("baseline", "scaled by " + f"{baseline_scale:.3g}"
+                              if baseline_scale != 1.0 else "not scaled", baseline_reason))
+    exact = refraction is not None and refraction["model"] == "exact"
+    seconds, extra_bytes = estimate_time(
+        crossings, iterations, solved_c, workers, exact_kind=geometry.kind if exact else None,
+        ray_samples=ray_samples, row_kernels=one_d == "rows" and row_kernels,
+        explicit=projector == "explicit",
+        fine_bytes=kept_views[0] * kept_views[1] * resolution[0] * resolution[1] * solved_c * 4)
+    peak += extra_bytes
+    return Plan(views, resolution, channels, keep_rows, keep_cols, geometry, solved_c, one_d, grid,
+                rays, display.unknowns * solved_c, unreached, int(peak), float(seconds), budget,
+                float(baseline_scale), decisions, warnings, refraction, image_plane, solver_model)
+
+
+@dataclass(frozen=True)
+class ViewChoice:
+    """:func:`decide_views`: the views kept (rows and columns of the grid), the geometry and
+    ray layout of those views, the decision and any warning."""
+
+    rows: list[int]
+    cols: list[int]
+    geometry: Geometry
+    layout: RayLayout
+    decision: Decision
+    warnings: list[str]
+
+
+def decide_views(geometry: Geometry, display: Display, views: tuple[int, int],
+                 resolution: tuple[int, int], interpolation: str) -> ViewChoice:
+    """Drop the view rows and columns whose rays miss every layer; ``ValueError`` if none
+    reaches the display."""
+    layout = ray_layout(geometry, display, views, resolution, interpolation)  # type: ignore[arg-type]
+    row_hit, col_hit = view_hits(layout)
+    keep_rows = [int(i) for i in np.flatnonzero(row_hit)]
+    keep_cols = [int(j) for j in np.flatnonzero(col_hit)]
+    if not keep_rows or not keep_cols:
+        raise ValueError("no view's rays reach the display: check the geometry (camera distance, "
+                         "baseline or field of view) against the layer size")
+    dropped = (views[0] - len(keep_rows), views[1] - len(keep_cols))
+    if not any(dropped):
+        return ViewChoice(keep_rows, keep_cols, geometry, layout,
+                          Decision("views", "all kept", "every view row and column reaches the display"),
+                          [])
+    msg = (f"{dropped[0]} view row(s) {sorted(set(range(views[0])) - set(keep_rows))} and "
+           f"{dropped[1]} view column(s) {sorted(set(range(views[1])) - set(keep_cols))} "
+           f"have no ray that reaches a layer: dropped")
+    geometry = select_views(geometry, keep_rows, keep_cols, views)
+    layout = ray_layout(geometry, display, (len(keep_rows), len(keep_cols)), resolution,
+                        interpolation)  # type: ignore[arg-type]
+    return ViewChoice(keep_rows, keep_cols, geometry, layout,
+                      Decision("views", f"dropped {dropped[0]} row(s), {dropped[1]} column(s)", msg),
+                      [msg])
+
+
+def decide_channels(reader: WindowReader, resolution: tuple[int, int],
+                    channels: int) -> tuple[int, Decision]:
+    """Channels to solve: one where every channel of the scene is equal (grey)."""
+    if is_grey(reader, resolution, channels):
+        return 1, Decision("channels", "1 of 3 solved",
+                           "grey scene: all channels are equal, so one solve serves all three")
+    return channels, Decision("channels", f"{channels} solved",
+                              "single-channel input" if channels == 1 else "channels differ")
+
+
+@dataclass(frozen=True)
+class ParallaxChoice:
+    """:func:`decide_parallax`: ``one_d`` (``"rows"`` where the rows decouple), whether the
+    1-D row kernels run, and the decision."""
+
+    one_d: str | None
+    row_kernels: bool
+    decision: Decision
+
+
+def decide_parallax(layout: RayLayout, kept_views: tuple[int, int], projector: str,
+                    exact: bool) -> ParallaxChoice:
+    """1-D or 2-D: whether every image row reads one layer row (rows do not couple)."""
     row_kernels = projector == "matrix-free" and not exact
     if decoupled_rows(layout) is not None:
-        one_d = "rows"
         solver_of_rows = ("row kernels: every image row solved on its own layer row" if row_kernels
                           else "rows decouple, but the " + ("exact ray model" if exact else
                                                            f"{projector} projector")
                           + " does not use the 1-D row kernels")
-        decisions.append(Decision("parallax", f"1-D ({solver_of_rows})",
-                                  "one view row and every image row reads one layer row on every "
-                                  "layer: rows do not couple"))
-    elif kept_views[1] == 1 and kept_views[0] > 1 and decoupled_rows(transposed_layout(layout)) is not None:
-        decisions.append(Decision("parallax", "2-D (vertical-only parallax)",
-                                  "one view column whose columns do not couple: the 2-D kernels "
-                                  "resample the columns once per view column, here once, so they "
-                                  "already do the 1-D work (as fast as the 1-D row kernels on the "
-                                  "transposed light field)"))
-    elif 1 in kept_views:
-        decisions.append(Decision("parallax", "2-D",
-                                  "one angular axis has size 1, but rays move between layer rows "
-                                  "(perspective magnification or resampling), so rows couple"))
-    else:
-        decisions.append(Decision("parallax", "2-D", f"{kept_views[0]}×{kept_views[1]} views"))
+        return ParallaxChoice("rows", row_kernels, Decision(
+            "parallax", f"1-D ({solver_of_rows})",
+            "one view row and every image row reads one layer row on every layer: rows do not "
+            "couple"))
+    if kept_views[1] == 1 and kept_views[0] > 1 and decoupled_rows(transposed_layout(layout)) is not None:
+        return ParallaxChoice(None, row_kernels, Decision(
+            "parallax", "2-D (vertical-only parallax)",
+            "one view column whose columns do not couple: the 2-D kernels resample the columns "
+            "once per view column, here once, so they already do the 1-D work (as fast as the "
+            "1-D row kernels on the transposed light field)"))
+    if 1 in kept_views:
+        return ParallaxChoice(None, row_kernels, Decision(
+            "parallax", "2-D", "one angular axis has size 1, but rays move between layer rows "
+            "(perspective magnification or resampling), so rows couple"))
+    return ParallaxChoice(None, row_kernels,
+                          Decision("parallax", "2-D", f"{kept_views[0]}×{kept_views[1]} views"))
 
-    if solver_model["print_model"]:  # every sub-pixel ray of the bundle reaches its pixels
+
+def decide_unreached(layout: RayLayout, geometry: Geometry, display: Display,
+                     kept_views: tuple[int, int], resolution: tuple[int, int],
+                     bundle_samples: int | None) -> tuple[int, Decision]:
+    """Layer pixels no ray reaches (left clear); ``bundle_samples``: the rays are the print
+    model's bundle of that many per view pixel and axis."""
+    if bundle_samples is not None:  # every sub-pixel ray of the bundle reaches its pixels
         sums = sum(layout_column_sums(ray_layout(g, display, kept_views, resolution, "nearest"))
-                   for g in sample_geometries(geometry, display, resolution, view_samples))
+                   for g in sample_geometries(geometry, display, resolution, bundle_samples))
     else:
         sums = layout_column_sums(layout)
     unreached = int(np.count_nonzero(sums == 0))
     if unreached:
-        decisions.append(Decision("unreached pixels", f"{unreached} left transparent",
-                                  f"{unreached} of {display.unknowns} layer pixels are reached by no "
-                                  f"ray: not optimised, kept clear"))
-    else:
-        decisions.append(Decision("unreached pixels", "none", "every layer pixel is reached by a ray"))
+        return unreached, Decision("unreached pixels", f"{unreached} left transparent",
+                                   f"{unreached} of {display.unknowns} layer pixels are reached by "
+                                   f"no ray: not optimised, kept clear")
+    return 0, Decision("unreached pixels", "none", "every layer pixel is reached by a ray")
 
+
+@dataclass(frozen=True)
+class TilingChoice:
+    """:func:`decide_tiling`: the tiles (``None``: solved whole), the peak memory (bytes),
+    the ray–layer crossings per iteration, the decision and any warning."""
+
+    grid: TileGrid | None
+    peak: int
+    crossings: int
+    decision: Decision
+    warnings: list[str]
+
+
+def decide_tiling(layout: RayLayout, display: Display, kept_views: tuple[int, int],
+                  resolution: tuple[int, int], solved_c: int, *, one_d: str | None,
+                  row_kernels: bool, allow_tiling: bool, budget: int, resident_bytes: int,
+                  workers: int, overlap: float, tile_px: int | None) -> TilingChoice:
+    """Solve whole, in 1-D row bands or in overlapping tiles, by the memory budget."""
     layer_shape = (display.layers, display.rows, display.cols)
     untiled = solve_bytes(kept_views, resolution, solved_c, layer_shape)
     free = budget - resident_bytes
-    grid: TileGrid | None = None
-    rays = kept_views[0] * kept_views[1] * resolution[0] * resolution[1]
-    crossings = rays * display.layers
+    crossings = kept_views[0] * kept_views[1] * resolution[0] * resolution[1] * display.layers
+    whole = resident_bytes + untiled
     if one_d == "rows" and not allow_tiling:
-        peak = resident_bytes + untiled
-        decisions.append(Decision("tiling", "none", "1-D, but the ink-spread model is not tiled: "
-                                  "solved whole"))
-    elif one_d == "rows" and untiled <= free:
-        peak = resident_bytes + untiled
-        decisions.append(Decision("tiling", "none", f"1-D and fits the budget (~{untiled / 2**20:.0f} MB of "
-                                  f"{free / 2**20:.0f} MB free): solved whole"
-                                  + (" by the 1-D row kernels" if row_kernels else "")))
-    elif one_d == "rows":
+        return TilingChoice(None, whole, crossings, Decision(
+            "tiling", "none", "1-D, but the ink-spread model is not tiled: solved whole"), [])
+    if one_d == "rows" and untiled <= free:
+        return TilingChoice(None, whole, crossings, Decision(
+            "tiling", "none", f"1-D and fits the budget (~{untiled / 2**20:.0f} MB of "
+            f"{free / 2**20:.0f} MB free): solved whole"
+            + (" by the 1-D row kernels" if row_kernels else "")), [])
+    if one_d == "rows":
         band_bytes = kept_views[1] * resolution[1] * solved_c * 4
         band = min(display.rows, max(8, BAND_BYTES // max(1, band_bytes)))
         while band > 1 and band * band_bytes * 3 * workers > free:
@@ -426,10 +524,11 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         grid = TileGrid((display.rows, display.cols), (band, display.cols), (0, 0))
         peak = resident_bytes + workers * solve_bytes(kept_views, (band, resolution[1]), solved_c,
                                                       (display.layers, band, display.cols))
-        decisions.append(Decision("tiling", f"{grid.counts[0]} row band(s) of {band} rows, no overlap",
-                                  "1-D and over the budget: row bands are exact (no ray crosses "
-                                  "between rows), need no overlap or blending"))
-    elif tile_px is not None or (untiled > free and allow_tiling):
+        return TilingChoice(grid, peak, crossings, Decision(
+            "tiling", f"{grid.counts[0]} row band(s) of {band} rows, no overlap",
+            "1-D and over the budget: row bands are exact (no ray crosses between rows), need "
+            "no overlap or blending"), [])
+    if tile_px is not None or (untiled > free and allow_tiling):
         size = tile_px or max(display.rows, display.cols)
         while True:
             o = round(overlap * size)
@@ -441,49 +540,42 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         if need > free and tile_px is None:
             raise ValueError(f"memory budget {budget / 2**20:.0f} MB is too small: even 16-pixel tiles "
                              f"need {need / 2**20:.0f} MB")
-        grid = cand
-        peak = resident_bytes + need
         why = (f"forced by --tile {tile_px}" if tile_px is not None else
                f"the untiled solve needs ~{untiled / 2**20:.0f} MB, over the "
                f"{free / 2**20:.0f} MB free of the budget")
-        decisions.append(Decision("tiling", f"{grid.counts[0]}×{grid.counts[1]} tiles of "
-                                  f"{grid.tile[0]}×{grid.tile[1]} px, overlap {grid.overlap[0]} px",
-                                  why + f"; each of {workers} worker(s) holds "
-                                  f"~{need / workers / 2**20:.0f} MB"))
         crossings = sum(
             (tp.layout.n_rays if tp is not None else 0) for tp in
-            (tile_problem(layout, t) for t in grid.tiles())) * display.layers
-    elif untiled > free:
-        peak = resident_bytes + untiled
-        decisions.append(Decision("tiling", "none (over budget)",
-                                  "the ink-spread model is not tiled; solved whole"))
-        warnings.append(f"the solve needs ~{untiled / 2**20:.0f} MB, over the budget's "
-                        f"{free / 2**20:.0f} MB free")
-    else:
-        peak = resident_bytes + untiled
-        decisions.append(Decision("tiling", "none", f"fits the memory budget: ~{untiled / 2**20:.0f} MB "
-                                  f"of {free / 2**20:.0f} MB free"))
-    if refraction is not None and refraction["model"] == "exact" and grid is not None:
-        refraction["model"] = "paraxial"
-        refraction["reason"] += "; but the solve is tiled and tiles use the separable tables"
-        decisions.append(Decision("refraction", "paraxial d/n model in the tiles",
-                                  "the exact kernels are not tiled: the tiles solve with the "
-                                  "paraxial tables (the simulated views use the exact trace)"))
-        warnings.append("tiled solve: refraction modelled paraxially "
-                        f"(error up to {refraction['paraxial_error']['max_px']:.2g} layer px)")
-    if refraction is not None and refraction["model"] == "exact":
-        crossings = int(crossings * EXACT_COST[geometry.kind])
+            (tile_problem(layout, t) for t in cand.tiles())) * display.layers
+        return TilingChoice(cand, resident_bytes + need, crossings, Decision(
+            "tiling", f"{cand.counts[0]}×{cand.counts[1]} tiles of {cand.tile[0]}×{cand.tile[1]} "
+            f"px, overlap {cand.overlap[0]} px",
+            why + f"; each of {workers} worker(s) holds ~{need / workers / 2**20:.0f} MB"), [])
+    if untiled > free:
+        return TilingChoice(None, whole, crossings, Decision(
+            "tiling", "none (over budget)", "the ink-spread model is not tiled; solved whole"),
+            [f"the solve needs ~{untiled / 2**20:.0f} MB, over the budget's "
+             f"{free / 2**20:.0f} MB free"])
+    return TilingChoice(None, whole, crossings, Decision(
+        "tiling", "none", f"fits the memory budget: ~{untiled / 2**20:.0f} MB of "
+        f"{free / 2**20:.0f} MB free"), [])
+
+
+def estimate_time(crossings: int, iterations: int, solved_c: int, workers: int, *,
+                  exact_kind: str | None, ray_samples: int, row_kernels: bool, explicit: bool,
+                  fine_bytes: int) -> tuple[float, int]:
+    """Seconds of the solve and the extra peak bytes of a ray bundle, from the measured costs
+    (:mod:`optimize.costs`): ``crossings`` per iteration, the exact kernels' cost for
+    ``exact_kind`` (``None``: separable), ``ray_samples²`` unfused rays per view pixel, the
+    1-D row kernels, the explicit matrix."""
+    extra = 0
+    if exact_kind is not None:
+        crossings = int(crossings * EXACT_COST[exact_kind])
     if ray_samples > 1:  # every view pixel is the mean of a bundle: K² rays, unfused passes
         crossings *= ray_samples * ray_samples * RAY_SAMPLES_PASS_FACTOR
-        fine = kept_views[0] * kept_views[1] * resolution[0] * resolution[1] * solved_c * 4
-        peak += 3 * min(fine * ray_samples * ray_samples, 3 * 256 * 2**20)
-    decisions.append(Decision("baseline", "scaled by " + f"{baseline_scale:.3g}"
-                              if baseline_scale != 1.0 else "not scaled", baseline_reason))
+        extra = 3 * min(fine_bytes * ray_samples * ray_samples, 3 * 256 * 2**20)
     seconds = iterations * crossings * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)
-    if one_d == "rows" and row_kernels:
+    if row_kernels:
         seconds *= ONE_D_TIME_FACTOR
-    if projector == "explicit":
+    if explicit:
         seconds *= EXPLICIT_TIME_FACTOR
-    return Plan(views, resolution, channels, keep_rows, keep_cols, geometry, solved_c, one_d, grid,
-                rays, display.unknowns * solved_c, unreached, int(peak), float(seconds), budget,
-                float(baseline_scale), decisions, warnings, refraction, image_plane, solver_model)
+    return float(seconds), int(extra)
