@@ -52,6 +52,7 @@ from optimize.kernels import (
     exp_neg,
     log_target,
 )
+from optimize.vec4 import add4, add_to4, fma4, load4, scale4, store3, zeros4
 
 OBLIQUE = 0
 PERSPECTIVE = 1
@@ -258,10 +259,14 @@ def crossings_kernel(mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, out
 
 
 @njit(cache=True, nogil=True, fastmath=True)
-def _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs):
-    """``q[l·C + c] = Σ_n`` the interpolated layer ``af[n]`` (flat ``(N, H·W·C)``) at the
+def _gather(af, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, q, rs, q4):
+    """``q[l·C + c] = Σ_n`` the interpolated layer ``af[n]`` (flat ``(N, H·W·lanes)``) at the
     row's crossings; ``rs[l]`` the ray's row sum (``Σ`` of its weights: the layers it
-    crosses). Offsets are unsigned, so no index needs a negative-wraparound check."""
+    crosses). Offsets are unsigned, so no index needs a negative-wraparound check. RGB in
+    four lanes goes to :func:`_gather4`, through ``q4`` (``(T·4,)`` scratch)."""
+    if lanes == 4 and chans == 3:
+        _gather4(af, off, sx, sy, w00, w01, w10, w11, q4, q, rs)
+        return
     n_layers, t_count = off.shape
     q[:] = 0
     rs[:] = 0
@@ -309,7 +314,7 @@ def _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs):
 
 
 @njit(cache=True, nogil=True, fastmath=True)
-def _scatter(res, chans, off, sx, sy, w00, w01, w10, w11, nearest, zf, shift):
+def _scatter(res, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, zf, shift, r4):
     """Spread ``res[l·C + c]`` onto the flat chunk rows ``zf[n]`` (``(N, rows·W·C)``, layer
     row ``base[n]`` first; ``shift[n] = base[n]·W·C``): the transpose of :func:`_gather`
     (rays with zero weight on a layer leave it untouched).
@@ -319,8 +324,13 @@ def _scatter(res, chans, off, sx, sy, w00, w01, w10, w11, nearest, zf, shift):
     adds into memory it has just written (each add waits for the previous store); instead the
     two columns of the current cell are held in registers and a column is written once no later
     ray of the run reads it (:func:`_scatter_carry3`, :func:`_scatter_carry1`): half the stores,
-    no store-to-load chain.
+    no store-to-load chain. RGB in four lanes (``zf`` four-lane rows) goes to
+    :func:`_scatter4`, through ``r4`` (``(T·4,)`` scratch).
     """
+    if lanes == 4 and chans == 3:
+        _pad_row(res, r4)
+        _scatter4(r4, off, sx, sy, w00, w01, w10, w11, zf, shift)
+        return
     if not nearest and chans == 3:
         _scatter_carry3(res, off, sx, sy, w00, w01, w10, w11, zf, shift)
         return
@@ -500,6 +510,144 @@ def _scatter_carry1(res, off, sx, sy, w00, w01, w10, w11, zf, shift):
             zn[p + sx + sy] += d0
 
 
+# ---------------------------------------------------------------------------- RGB in vectors
+#
+# Three channels, bilinear: the layers are copied into four lanes per pixel (RGB and a zero
+# pad, :func:`_pad_layers`), the chunks spread into four-lane rows, and a tap is one vector
+# load and multiply-add (:mod:`optimize.vec4`) instead of three of each.
+
+
+@njit(cache=True, nogil=True)
+def _lanes(chans, nearest):
+    """Floats per pixel of the layer-side buffers: 4 for bilinear RGB (vectors), else ``chans``."""
+    return 4 if chans == 3 and not nearest else chans
+
+
+def lanes(chans: int, nearest: bool) -> int:
+    """Floats per pixel of the layer-side buffers of the kernels (see :func:`_lanes`)."""
+    return 4 if chans == 3 and not nearest else chans
+
+
+@njit(cache=True, parallel=True)
+def _pad_layers(alpha, a4):
+    """``a4`` (``(N, H·W·4)``) = ``alpha`` (``(N, H, W, 3)``) with a zero fourth lane."""
+    n_layers, height, width = alpha.shape[0], alpha.shape[1], alpha.shape[2]
+    zero = a4.dtype.type(0)
+    for ny in prange(n_layers * height):
+        n = ny // height
+        y = ny - n * height
+        src = alpha[n, y]
+        dst = a4[n, y * width * 4:(y + 1) * width * 4]
+        for x in range(width):
+            dst[4 * x] = src[x, 0]
+            dst[4 * x + 1] = src[x, 1]
+            dst[4 * x + 2] = src[x, 2]
+            dst[4 * x + 3] = zero
+
+
+@njit(cache=True)
+def _layers(alpha, a4, lanes):
+    """The layers as the gather reads them, flat ``(N, H·W·lanes)``: ``alpha`` itself, or its
+    four-lane copy in ``a4`` (filled here) when ``lanes`` is 4."""
+    n_layers = alpha.shape[0]
+    if lanes == 4:
+        _pad_layers(alpha, a4)
+        return a4.reshape(n_layers, a4.size // n_layers)
+    return alpha.reshape(n_layers, alpha.size // n_layers)
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _gather4(af, off, sx, sy, w00, w01, w10, w11, q4, q, rs):
+    """:func:`_gather` for RGB in four lanes (``af`` ``(N, H·W·4)``): layer by layer into the
+    four-lane rows ``q4`` (``(T·4,)``), then ``q[3l : 3l + 3]``. Layer-major, the rays of a
+    layer are independent (no dependency chain over the layers) and a layer's rows are the only
+    arrays in use (no register spills). Misses have zero weights and a valid offset: no branch."""
+    n_layers, t_count = off.shape
+    q4[:] = 0
+    rs[:] = 0
+    for n in range(n_layers):
+        a = af[n]
+        on = off[n]
+        wa = w00[n]
+        wb = w01[n]
+        wc = w10[n]
+        wd = w11[n]
+        for l in range(t_count):
+            rs[l] += (wa[l] + wb[l]) + (wc[l] + wd[l])
+        for l in range(t_count):
+            o = on[l]
+            oy = o + sy
+            top = fma4(load4(a, o + sx), wb[l], scale4(load4(a, o), wa[l]))
+            bottom = fma4(load4(a, oy + sx), wd[l], scale4(load4(a, oy), wc[l]))
+            add_to4(q4, 4 * l, add4(top, bottom))
+    for l in range(t_count):
+        store3(q, 3 * l, load4(q4, 4 * l))
+
+
+@njit(cache=True, nogil=True)
+def _pad_row(res, r4):
+    """``r4[4l : 4l + 4] = (res[3l], res[3l + 1], res[3l + 2], 0)``."""
+    zero = r4.dtype.type(0)
+    for l in range(res.size // 3):
+        r4[4 * l] = res[3 * l]
+        r4[4 * l + 1] = res[3 * l + 1]
+        r4[4 * l + 2] = res[3 * l + 2]
+        r4[4 * l + 3] = zero
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _scatter4(r4, off, sx, sy, w00, w01, w10, w11, zf, shift):
+    """:func:`_scatter_carry3` in four-lane vectors: ``r4`` the rays' values (``(T·4,)``),
+    ``zf[n]`` four-lane chunk rows. The pending cell's columns (``a``, ``b`` left, rows ``y0``
+    and ``y0 + 1``; ``c``, ``d`` right) stay in registers."""
+    n_layers, t_count = off.shape
+    for n in range(n_layers):
+        zn = zf[n]
+        base = shift[n]
+        p = np.uint32(0)  # (set with live)
+        live = False
+        a = zeros4(r4)
+        b = zeros4(r4)
+        c = zeros4(r4)
+        d = zeros4(r4)
+        for l in range(t_count):
+            wa = w00[n, l]
+            wb = w01[n, l]
+            wc = w10[n, l]
+            wd = w11[n, l]
+            if (wa + wb) + (wc + wd) == 0:
+                continue
+            o = np.uint32(off[n, l] - base)  # ≥ 0: no wraparound checks
+            v = load4(r4, 4 * l)
+            if live and o == p:
+                a = fma4(v, wa, a)
+                b = fma4(v, wc, b)
+                c = fma4(v, wb, c)
+                d = fma4(v, wd, d)
+                continue
+            if live:  # write the left column
+                add_to4(zn, p, a)
+                add_to4(zn, p + sy, b)
+            if live and o == p + sx:  # one column on: the right column becomes the left one
+                a = fma4(v, wa, c)
+                b = fma4(v, wc, d)
+            else:
+                if live:  # and the right one
+                    add_to4(zn, p + sx, c)
+                    add_to4(zn, p + sx + sy, d)
+                a = scale4(v, wa)
+                b = scale4(v, wc)
+            c = scale4(v, wb)
+            d = scale4(v, wd)
+            p = o
+            live = True
+        if live:
+            add_to4(zn, p, a)
+            add_to4(zn, p + sy, b)
+            add_to4(zn, p + sx, c)
+            add_to4(zn, p + sx + sy, d)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")  # no zero-division branch: vectorises
 def _inverse_sums(rs, chans, inv):
     """``inv[l·C + c] = 1 / rs[l]`` where ``rs[l] > 0``, else 0 (rays that cross no layer)."""
@@ -586,28 +734,38 @@ def default_tasks(rows: int) -> int:
 
 
 @njit(cache=True, parallel=True)
-def forward_kernel(alpha, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest, tasks,
-                   out):
-    """``out[i, j, k, l, c] = (P alpha)`` for every ray, in parallel over ``tasks`` ranges of
-    ray rows ``(i, j, k)``."""
+def _forward_tasks(af, lanes, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest,
+                   tasks, out):
+    """:func:`forward_kernel` on the flat layers ``af`` (``(N, H·W·lanes)``)."""
     u_count, v_count, s_count, t_count, chans = out.shape
-    n_layers = alpha.shape[0]
-    af = alpha.reshape(n_layers, alpha.size // n_layers)
+    n_layers = af.shape[0]
     rows = u_count * v_count * s_count
     for task in prange(tasks):
-        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, alpha, ls.size, axes,
-                                                           chans, nearest)
-        rs = np.empty(t_count, dtype=alpha.dtype)
+        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, af, ls.size, axes,
+                                                           lanes, nearest)
+        rs = np.empty(t_count, dtype=af.dtype)
+        q4 = np.empty(4 * t_count, dtype=af.dtype)
         for ijk in range(task * rows // tasks, (task + 1) * rows // tasks):
             i = ijk // (v_count * s_count)
             rest = ijk - i * v_count * s_count
             j = rest // s_count
             k = rest - j * s_count
             _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest,
-                       chans, off, w00, w01, w10, w11, fbuf)
+                       lanes, off, w00, w01, w10, w11, fbuf)
             row = out[i, j, k]
-            _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest,
-                    row.reshape(t_count * chans), rs)
+            _gather(af, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest,
+                    row.reshape(t_count * chans), rs, q4)
+
+
+@njit(cache=True)
+def forward_kernel(alpha, a4, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest,
+                   tasks, out):
+    """``out[i, j, k, l, c] = (P alpha)`` for every ray, in parallel over ``tasks`` ranges of
+    ray rows ``(i, j, k)``; ``a4`` (``(N, H·W·4)``) is the four-lane scratch of bilinear RGB
+    (:func:`lanes`; any array otherwise)."""
+    lanes = _lanes(out.shape[4], nearest)
+    _forward_tasks(_layers(alpha, a4, lanes), lanes, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2,
+                   inv_d2, axes, nearest, tasks, out)
 
 
 @njit(cache=True, parallel=True)
@@ -635,8 +793,10 @@ def row_sums_kernel(mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, near
 
 @njit(cache=True, parallel=True)
 def _reduce_chunks(zt, base, stop, g):
-    """``g[n, y] = Σ_ch zt[ch, n, y − base[ch, n]]`` over the chunks owning row ``y``."""
-    n_layers, height = g.shape[0], g.shape[1]
+    """``g[n, y] = Σ_ch zt[ch, n, y − base[ch, n]]`` over the chunks owning row ``y`` (``zt``
+    may hold more lanes per pixel than ``g`` has channels: the extra ones are dropped)."""
+    n_layers, height, width, chans = g.shape
+    lanes = zt.shape[4]
     for ny in prange(n_layers * height):
         n = ny // height
         y = ny - n * height
@@ -644,12 +804,18 @@ def _reduce_chunks(zt, base, stop, g):
         dst[:] = 0
         for ch in range(zt.shape[0]):
             if base[ch, n] <= y < stop[ch, n]:
-                dst += zt[ch, n, y - base[ch, n]]
+                src = zt[ch, n, y - base[ch, n]]
+                if lanes == chans:
+                    dst += src
+                else:
+                    for x in range(width):
+                        for c in range(chans):
+                            dst[x, c] += src[x, c]
 
 
 @njit(cache=True, nogil=True)
 def _chunk_view(zt, ch, base):
-    """Chunk ``ch``'s rows as flat ``(N, rows·W·C)`` (cleared) and its offset shifts."""
+    """Chunk ``ch``'s rows as flat ``(N, rows·W·lanes)`` (cleared) and its offset shifts."""
     zc = zt[ch]
     zc[:] = 0
     n_layers = zc.shape[0]
@@ -666,46 +832,49 @@ def _adjoint_chunks(res, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
     """Spread every ray row of ``res`` onto its chunk's slice ``zt[ch]``."""
     chunks = zt.shape[0]
     u_count, v_count, s_count, t_count, chans = res.shape
-    n_layers = zt.shape[1]
+    n_layers, lanes = zt.shape[1], zt.shape[4]
     for ch in prange(chunks):
         off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, zt, ls.size, axes,
-                                                           chans, nearest)
+                                                           lanes, nearest)
+        r4 = np.empty(4 * t_count, dtype=zt.dtype)
         zf, shift = _chunk_view(zt, ch, base)
         for i in range(u_count):  # view rows outermost: rows (k, j) of one i share layer rows
             for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
                 for j in range(v_count):
                     _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
-                               nearest, chans, off, w00, w01, w10, w11, fbuf)
+                               nearest, lanes, off, w00, w01, w10, w11, fbuf)
                     row = res[i, j, k]
-                    _scatter(row.reshape(t_count * chans), chans, off, sx, sy, w00, w01, w10,
-                             w11, nearest, zf, shift)
+                    _scatter(row.reshape(t_count * chans), chans, lanes, off, sx, sy, w00, w01,
+                             w10, w11, nearest, zf, shift, r4)
 
 
 @njit(cache=True)
 def adjoint_kernel(res, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest, base,
                    stop, zt, g):
-    """``g = Pᵀ res``; ``zt`` (``(chunks, N, rows, W, C)``) is the chunks' scratch."""
+    """``g = Pᵀ res``; ``zt`` (``(chunks, N, rows, W, lanes)``, :func:`lanes`) is the chunks'
+    scratch."""
     _adjoint_chunks(res, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest, base, zt)
     _reduce_chunks(zt, base, stop, g)
 
 
 @njit(cache=True, parallel=True)
-def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
+def _pass_chunks(af, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
                  nearest, reduction, taylor, log_bits, series, amax, base, zt, bits, stats):
-    """The fused SART work, chunk by chunk (see :func:`sart_pass_kernel`)."""
+    """The fused SART work, chunk by chunk (see :func:`sart_pass_kernel`); ``af`` the flat
+    layers (:func:`_layers`)."""
     chunks = zt.shape[0]
     u_count, v_count, s_count, t_count, chans = linear.shape
-    n_layers = alpha.shape[0]
-    af = alpha.reshape(n_layers, alpha.size // n_layers)
+    n_layers, lanes = zt.shape[1], zt.shape[4]
     size = t_count * chans
     for ch in prange(chunks):
-        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, alpha, ls.size, axes,
-                                                           chans, nearest)
-        q = np.empty(size, dtype=alpha.dtype)
-        e = np.empty(size, dtype=alpha.dtype)
-        inv = np.empty(size, dtype=alpha.dtype)
-        tg = np.empty(size, dtype=alpha.dtype)
-        rs = np.empty(t_count, dtype=alpha.dtype)
+        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, af, ls.size, axes,
+                                                           lanes, nearest)
+        q = np.empty(size, dtype=af.dtype)
+        e = np.empty(size, dtype=af.dtype)
+        inv = np.empty(size, dtype=af.dtype)
+        tg = np.empty(size, dtype=af.dtype)
+        rs = np.empty(t_count, dtype=af.dtype)
+        r4 = np.empty(4 * t_count, dtype=af.dtype)
         zf, shift = _chunk_view(zt, ch, base)
         sse = 0.0
         wres = 0.0
@@ -713,8 +882,9 @@ def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2
             for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
                 for j in range(v_count):
                     _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
-                               nearest, chans, off, w00, w01, w10, w11, fbuf)
-                    _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs)
+                               nearest, lanes, off, w00, w01, w10, w11, fbuf)
+                    _gather(af, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, q, rs,
+                            r4)
                     lin = linear[i, j, k].reshape(size)
                     exp_neg(q, reduction, taylor, e, bits[ch])
                     sse += _squared_error(e, lin)
@@ -724,44 +894,47 @@ def _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2
                         wres += _weighted_residual(q, tg, inv)
                     else:
                         wres += _weighted_residual(q, target[i, j, k].reshape(size), inv)
-                    _scatter(q, chans, off, sx, sy, w00, w01, w10, w11, nearest, zf, shift)
+                    _scatter(q, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, zf,
+                             shift, r4)
         stats[ch, 0] += sse
         stats[ch, 1] += wres
 
 
 @njit(cache=True)
-def sart_pass_kernel(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2,
-                     axes, nearest, reduction, taylor, log_bits, series, amax, base, stop, zt,
-                     bits, g, stats):
+def sart_pass_kernel(alpha, a4, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2,
+                     inv_d2, axes, nearest, reduction, taylor, log_bits, series, amax, base, stop,
+                     zt, bits, g, stats):
     """One fused SART pass over all rays with the exact crossings.
 
     As :func:`optimize.kernels.sart_pass_kernel`: ``q = P alpha`` ray by ray, the linear-domain
     squared error (``stats[:, 0]``), the weighted residual (``stats[:, 1]``) and
     ``g = Pᵀ R (target − q)``; each ray's row sum comes from its own weights. ``target``
-    ``None`` derives every ray's target from ``linear``.
+    ``None`` derives every ray's target from ``linear``. ``a4`` and ``zt`` (``(chunks, N,
+    rows, W, lanes)``) are scratch (:func:`lanes`).
     """
     stats[:] = 0
-    _pass_chunks(alpha, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
+    af = _layers(alpha, a4, zt.shape[4])
+    _pass_chunks(af, target, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
                  nearest, reduction, taylor, log_bits, series, amax, base, zt, bits, stats)
     _reduce_chunks(zt, base, stop, g)
 
 
 @njit(cache=True, parallel=True)
-def _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
+def _transmittance_chunks(af, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
                           nearest, reduction, taylor, weighted, base, zt, zt_curv, bits, stats):
     """The fused transmittance work, chunk by chunk (see :func:`transmittance_pass_kernel`)."""
     chunks = zt.shape[0]
     u_count, v_count, s_count, t_count, chans = linear.shape
-    n_layers = alpha.shape[0]
-    af = alpha.reshape(n_layers, alpha.size // n_layers)
+    n_layers, lanes = zt.shape[1], zt.shape[4]
     size = t_count * chans
     for ch in prange(chunks):
-        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, alpha, ls.size, axes,
-                                                           chans, nearest)
-        q = np.empty(size, dtype=alpha.dtype)
-        e = np.empty(size, dtype=alpha.dtype)
-        inv = np.empty(size, dtype=alpha.dtype)
-        rs = np.empty(t_count, dtype=alpha.dtype)
+        off, sx, sy, w00, w01, w10, w11, fbuf = _scratch(n_layers, t_count, af, ls.size, axes,
+                                                           lanes, nearest)
+        q = np.empty(size, dtype=af.dtype)
+        e = np.empty(size, dtype=af.dtype)
+        inv = np.empty(size, dtype=af.dtype)
+        rs = np.empty(t_count, dtype=af.dtype)
+        r4 = np.empty(4 * t_count, dtype=af.dtype)
         zf, shift = _chunk_view(zt, ch, base)
         zc = zf
         if zt_curv is not None:
@@ -771,29 +944,34 @@ def _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n
             for k in range(ch * s_count // chunks, (ch + 1) * s_count // chunks):
                 for j in range(v_count):
                     _positions(mode, i, j, k, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
-                               nearest, chans, off, w00, w01, w10, w11, fbuf)
-                    _gather(af, chans, off, sx, sy, w00, w01, w10, w11, nearest, q, rs)
+                               nearest, lanes, off, w00, w01, w10, w11, fbuf)
+                    _gather(af, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, q, rs,
+                            r4)
                     exp_neg(q, reduction, taylor, e, bits[ch])
                     _inverse_sums(rs, chans, inv)
                     if zt_curv is not None:
                         _curvature_rows(e, inv, weighted, q)
-                        _scatter(q, chans, off, sx, sy, w00, w01, w10, w11, nearest, zc, shift)
+                        _scatter(q, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, zc,
+                                 shift, r4)
                     sse += _transmittance_residual(e, linear[i, j, k].reshape(size), inv,
                                                    weighted, q)
-                    _scatter(q, chans, off, sx, sy, w00, w01, w10, w11, nearest, zf, shift)
+                    _scatter(q, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, zf,
+                             shift, r4)
         stats[ch, 0] += sse
 
 
 @njit(cache=True)
-def transmittance_pass_kernel(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2,
-                              axes, nearest, reduction, taylor, weighted, base, stop, zt, zt_curv,
-                              bits, g, h, stats):
+def transmittance_pass_kernel(alpha, a4, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2,
+                              inv_d2, axes, nearest, reduction, taylor, weighted, base, stop, zt,
+                              zt_curv, bits, g, h, stats):
     """One fused transmittance-domain pass with the exact crossings (as
     :func:`optimize.kernels.transmittance_pass_kernel`): ``g = Pᵀ [w ⊙ (e − linear) ⊙ e]``,
     ``stats[:, 0]`` the squared error, and with ``h`` (scratch ``zt_curv``) not ``None`` also
-    ``h = Pᵀ [w ⊙ e² ⊙ r]``; ``w = 1/r`` if ``weighted``, else 1."""
+    ``h = Pᵀ [w ⊙ e² ⊙ r]``; ``w = 1/r`` if ``weighted``, else 1. ``a4``, ``zt`` and
+    ``zt_curv`` are scratch as in :func:`sart_pass_kernel`."""
     stats[:] = 0
-    _transmittance_chunks(alpha, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
+    af = _layers(alpha, a4, zt.shape[4])
+    _transmittance_chunks(af, linear, mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes,
                           nearest, reduction, taylor, weighted, base, zt, zt_curv, bits, stats)
     _reduce_chunks(zt, base, stop, g)
     if h is not None:

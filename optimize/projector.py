@@ -694,12 +694,22 @@ class ExactProjector(Projector):
                 layout.display.layers, self.chunks)
         return self._perspective_chunks
 
-    def _spread(self, chans: int) -> np.ndarray:
-        """Scratch of the chunks' spread layer rows, ``(chunks, N, rows, W, C)``."""
+    def _spread(self, chans: int, name: str = "zt") -> np.ndarray:
+        """Scratch of the chunks' spread layer rows, ``(chunks, N, rows, W, lanes)``: four
+        lanes per pixel for bilinear RGB (:func:`optimize.exact_kernels.lanes`)."""
         base, stop = self._chunk_rows
         rows = max(1, int((stop - base).max()))
         n_layers, _height, width = self.layer_shape
-        return self._buffer("zt", (self.chunks, n_layers, rows, width, chans))
+        lanes = exact_kernels.lanes(chans, self.rays.nearest)
+        return self._buffer(name, (self.chunks, n_layers, rows, width, lanes))
+
+    def _padded(self, chans: int) -> np.ndarray:
+        """Scratch of the layers in four lanes per pixel, ``(N, H·W·4)``, for bilinear RGB
+        (a placeholder otherwise)."""
+        if exact_kernels.lanes(chans, self.rays.nearest) != 4:
+            return self._buffer("a4", (1, 4))
+        n_layers, height, width = self.layer_shape
+        return self._buffer("a4", (n_layers, height * width * 4))
 
     def _view_scratch(self, chans: int) -> tuple[np.ndarray, np.ndarray]:
         """Per-view tables' scratch: one view's resampled layers ``(N, H, T, C)`` and the
@@ -719,7 +729,8 @@ class ExactProjector(Projector):
                                                *self._view_chunk_rows,
                                                self._view_scratch(a.shape[3])[0], out)
         else:
-            exact_kernels.forward_kernel(a, *self._args, self._tasks, out)
+            exact_kernels.forward_kernel(a, self._padded(a.shape[3]), *self._args, self._tasks,
+                                         out)
         return out
 
     def adjoint(self, rays: np.ndarray) -> np.ndarray:
@@ -772,7 +783,7 @@ class ExactProjector(Projector):
                 bits, out, stats)
             return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
         exact_kernels.sart_pass_kernel(
-            a, t, lin, *self._args, *self._exp, *self._log,
+            a, self._padded(chans), t, lin, *self._args, *self._exp, *self._log,
             self.dtype.type(self.display.max_absorbance), *self._chunk_rows,
             self._spread(chans), bits, out, stats)
         return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
@@ -794,10 +805,10 @@ class ExactProjector(Projector):
                 *self._exp, bool(weighted), z, zt, zt_curv, bits, out, curv, stats)
         else:
             zt = self._spread(chans)
-            zt_curv = self._buffer("zt_curv", zt.shape) if curvature else None
+            zt_curv = self._spread(chans, "zt_curv") if curvature else None
             exact_kernels.transmittance_pass_kernel(
-                a, lin, *self._args, *self._exp, bool(weighted), *self._chunk_rows, zt, zt_curv,
-                bits, out, curv, stats)
+                a, self._padded(chans), lin, *self._args, *self._exp, bool(weighted),
+                *self._chunk_rows, zt, zt_curv, bits, out, curv, stats)
         return TransmittancePass(out, float(stats[:, 0].sum()), curv)
 
 
