@@ -52,7 +52,7 @@ from optimize.kernels import (
     exp_neg,
     log_target,
 )
-from optimize.vec4 import add4, add_to4, fma4, load4, scale4, store3, zeros4
+from optimize.vec4 import add4, add_to4, fma4, load4, scale4, store3
 
 OBLIQUE = 0
 PERSPECTIVE = 1
@@ -597,55 +597,29 @@ def _pad_row(res, r4):
 
 @njit(cache=True, nogil=True, fastmath=True)
 def _scatter4(r4, off, sx, sy, w00, w01, w10, w11, zf, shift):
-    """:func:`_scatter_carry3` in four-lane vectors: ``r4`` the rays' values (``(T·4,)``),
-    ``zf[n]`` four-lane chunk rows. The pending cell's columns (``a``, ``b`` left, rows ``y0``
-    and ``y0 + 1``; ``c``, ``d`` right) stay in registers."""
+    """:func:`_scatter` for RGB in four-lane vectors: ``r4`` the rays' values (``(T·4,)``),
+    ``zf[n]`` four-lane chunk rows. A plain four-tap add per ray and layer (misses skipped:
+    their offsets may lie outside the chunk's rows); with one vector per tap, the carried cells
+    of :func:`_scatter_carry3` cost more in mispredicted branches than they save in stores."""
     n_layers, t_count = off.shape
     for n in range(n_layers):
         zn = zf[n]
         base = shift[n]
-        p = np.uint32(0)  # (set with live)
-        live = False
-        a = zeros4(r4)
-        b = zeros4(r4)
-        c = zeros4(r4)
-        d = zeros4(r4)
+        on = off[n]
+        wa = w00[n]
+        wb = w01[n]
+        wc = w10[n]
+        wd = w11[n]
         for l in range(t_count):
-            wa = w00[n, l]
-            wb = w01[n, l]
-            wc = w10[n, l]
-            wd = w11[n, l]
-            if (wa + wb) + (wc + wd) == 0:
+            if (wa[l] + wb[l]) + (wc[l] + wd[l]) == 0:
                 continue
-            o = np.uint32(off[n, l] - base)  # ≥ 0: no wraparound checks
+            o = np.uint32(on[l] - base)  # ≥ 0: no wraparound checks
+            oy = o + sy
             v = load4(r4, 4 * l)
-            if live and o == p:
-                a = fma4(v, wa, a)
-                b = fma4(v, wc, b)
-                c = fma4(v, wb, c)
-                d = fma4(v, wd, d)
-                continue
-            if live:  # write the left column
-                add_to4(zn, p, a)
-                add_to4(zn, p + sy, b)
-            if live and o == p + sx:  # one column on: the right column becomes the left one
-                a = fma4(v, wa, c)
-                b = fma4(v, wc, d)
-            else:
-                if live:  # and the right one
-                    add_to4(zn, p + sx, c)
-                    add_to4(zn, p + sx + sy, d)
-                a = scale4(v, wa)
-                b = scale4(v, wc)
-            c = scale4(v, wb)
-            d = scale4(v, wd)
-            p = o
-            live = True
-        if live:
-            add_to4(zn, p, a)
-            add_to4(zn, p + sy, b)
-            add_to4(zn, p + sx, c)
-            add_to4(zn, p + sx + sy, d)
+            add_to4(zn, o, scale4(v, wa[l]))
+            add_to4(zn, o + sx, scale4(v, wb[l]))
+            add_to4(zn, oy, scale4(v, wc[l]))
+            add_to4(zn, oy + sx, scale4(v, wd[l]))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")  # no zero-division branch: vectorises
