@@ -29,7 +29,7 @@ class PrintedProjector(Projector):
     """
 
     def __init__(self, inner: Projector, blur: InkBlur) -> None:
-        super().__init__(inner.layout, inner.dtype)
+        super().__init__(inner.layout, inner.dtype)  # type: ignore[arg-type]  # projector.py types dtype as `type`
         self.inner = inner
         self.model = inner.model
         self.blur = blur

@@ -152,8 +152,8 @@ class InkBlur:
     def _run(self, a: np.ndarray, flip: bool) -> np.ndarray:
         out = a
         if self.kernel2d is not None:
-            k = self.kernel2d[::-1, ::-1] if flip else self.kernel2d
-            return ndimage.correlate(a, k[None, :, :, None], mode="constant", cval=0.0)
+            k2d = self.kernel2d[::-1, ::-1] if flip else self.kernel2d
+            return ndimage.correlate(a, k2d[None, :, :, None], mode="constant", cval=0.0)
         for axis, k in ((1, self.kernel_y), (2, self.kernel_x)):
             assert k is not None
             if len(k) == 1:
@@ -182,7 +182,7 @@ class InkBlur:
         assert self.kernel_y is not None and self.kernel_x is not None
         return np.outer(self.kernel_y, self.kernel_x)
 
-    def as_linear_operator(self, shape: Sequence[int], dtype: type = np.float32) -> LinearOperator:
+    def as_linear_operator(self, shape: Sequence[int], dtype: type | np.dtype = np.float32) -> LinearOperator:
         """A ``scipy.sparse.linalg.LinearOperator`` on flattened ``shape`` = (N, H, W, C)."""
         shp = tuple(int(s) for s in shape)
         n = int(np.prod(shp))

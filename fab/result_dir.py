@@ -82,7 +82,7 @@ def load_result(result_dir: str | os.PathLike[str]) -> OptimizedLayers:
     return OptimizedLayers(
         transmittance=stored.transmittance,
         layer_size_mm=(d.height_mm, d.width_mm),
-        layer_z_mm=d.depths_mm,
+        layer_z_mm=d.resolved_depths_mm,
         thickness_mm=d.thickness_mm,
         min_transmission=d.min_transmission,
         scene=stored.record.scene,

@@ -43,7 +43,7 @@ def plot_dof(path: str | os.PathLike, display: Display, *, frequency: float,
         ax.axvspan(*scene_range_mm, color="tab:red", alpha=0.15, label="scene depth (estimated)")
     if scaled_range_mm is not None:
         ax.axvspan(*sorted(scaled_range_mm), color="tab:green", alpha=0.2, label="after baseline scale")
-    ax.axvline(display.image_plane_mm, color="tab:blue", lw=0.8, ls=":", label="image plane")
+    ax.axvline(display.resolved_image_plane_mm, color="tab:blue", lw=0.8, ls=":", label="image plane")
     ax.set_xlabel("depth z (mm, air coordinates, toward the viewer)")
     ax.set_ylabel("spatial frequency (cycles/mm)")
     glass = (f" (glass: apparent {z[-1] - z[0]:.3g} mm)" if display.refracting else "")

@@ -37,7 +37,7 @@ def camera_coordinates(geometry: Geometry, views: tuple[int, int]) -> tuple[np.n
 
 def slope_of_depth(geometry: Geometry, display: Display, z_mm: np.ndarray | float) -> np.ndarray:
     """Image-plane shift per unit camera coordinate of a point at depth ``z_mm``."""
-    w = np.asarray(z_mm, dtype=np.float64) - display.image_plane_mm
+    w = np.asarray(z_mm, dtype=np.float64) - display.resolved_image_plane_mm
     if isinstance(geometry, PerspectiveGeometry):
         return w / (w - geometry.camera_distance_mm)
     return -w
@@ -49,8 +49,8 @@ def depth_of_slope(geometry: Geometry, display: Display, slope: np.ndarray | flo
     if isinstance(geometry, PerspectiveGeometry):
         if np.any(m >= 1):
             raise ValueError(f"slope {m.max()} lies behind the camera plane")
-        return display.image_plane_mm + m * geometry.camera_distance_mm / (m - 1.0)
-    return display.image_plane_mm - m
+        return display.resolved_image_plane_mm + m * geometry.camera_distance_mm / (m - 1.0)
+    return display.resolved_image_plane_mm - m
 
 
 @dataclass(frozen=True)
@@ -238,7 +238,7 @@ def suggest_baseline(depth: DepthRange, geometry: Geometry, display: Display,
     dof = depth_of_field(display, freq, bound)
     if dof.half_mm <= 0:
         raise ValueError(f"the display shows {freq:.3g} cycles/mm at no depth; lower the frequency")
-    if not dof.near_mm < display.image_plane_mm < dof.far_mm:
+    if not dof.near_mm < display.resolved_image_plane_mm < dof.far_mm:
         rng = f"[{depth.z_min_mm:.1f}, {depth.z_max_mm:.1f}] mm"
         return BaselineSuggestion(
             1.0, (f"scene depth {rng}; the image plane (z = {display.image_plane_mm:+.3g} mm) lies "

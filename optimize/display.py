@@ -125,6 +125,22 @@ class Display:
                              f"stack's gaps, {st.thickness_mm} mm")
 
     @property
+    def resolved_depths_mm(self) -> tuple[float, ...]:
+        """:attr:`depths_mm` as set by construction (never ``None`` on a constructed display)."""
+        if self.depths_mm is None:
+            raise RuntimeError("Display.depths_mm is unset: the display was not constructed normally")
+        return self.depths_mm
+
+    @property
+    def resolved_image_plane_mm(self) -> float:
+        """:attr:`image_plane_mm` as set by construction (never ``None`` on a constructed
+        display)."""
+        if self.image_plane_mm is None:
+            raise RuntimeError("Display.image_plane_mm is unset: the display was not constructed "
+                               "normally")
+        return self.image_plane_mm
+
+    @property
     def refracting(self) -> bool:
         """``True`` if a stack with some index other than 1 is set."""
         return self.stack is not None and not self.stack.is_air
@@ -133,7 +149,7 @@ class Display:
         """Paraxial optical depth of physical depths ``z`` (identity without a stack)."""
         if self.stack is None:
             return np.asarray(z, dtype=np.float64)
-        return self.stack.optical_z(z, self.depths_mm)
+        return self.stack.optical_z(z, self.resolved_depths_mm)
 
     @property
     def optical_layer_z(self) -> np.ndarray:
@@ -154,7 +170,7 @@ class Display:
     @property
     def image_plane_is_default(self) -> bool:
         """``True`` if the image plane is the apparent mid-plane (the default)."""
-        return abs(self.image_plane_mm - self.apparent_mid_plane_mm) <= 1e-9
+        return abs(self.resolved_image_plane_mm - self.apparent_mid_plane_mm) <= 1e-9
 
     def image_plane_reason(self) -> str:
         """Why the image plane lies where it does, in words (without its ``z``)."""
@@ -167,8 +183,9 @@ class Display:
         if self.image_plane_is_default:
             return (f"the stack's apparent mid-plane (default), where the glass makes the "
                     f"layers' physical mid-plane appear; {rays}")
-        side = "behind" if self.image_plane_mm < app else "in front of"
-        return (f"given, {abs(self.image_plane_mm - app):.4g} mm {side} the stack's apparent "
+        z_s = self.resolved_image_plane_mm
+        side = "behind" if z_s < app else "in front of"
+        return (f"given, {abs(z_s - app):.4g} mm {side} the stack's apparent "
                 f"mid-plane (z = {app:+.4g} mm); {rays}")
 
     def image_plane_description(self) -> str:
@@ -181,7 +198,7 @@ class Display:
         """``z`` of the stack's front surface (front layer plus cover; the front layer
         without a stack)."""
         cover = self.stack.cover.thickness_mm if self.stack is not None else 0.0
-        return float(self.depths_mm[-1]) + cover
+        return float(self.resolved_depths_mm[-1]) + cover
 
     @property
     def layer_z(self) -> np.ndarray:
@@ -210,7 +227,7 @@ class Display:
             "resolution_px": [self.rows, self.cols],
             "layer_size_mm": [self.height_mm, self.width_mm],
             "thickness_mm": self.thickness_mm,
-            "layer_z_mm": list(self.depths_mm),
+            "layer_z_mm": list(self.resolved_depths_mm),
             "min_transmission": self.min_transmission,
             "image_plane_mm": self.image_plane_mm,
             "image_plane_convention": IMAGE_PLANE_CONVENTION,

@@ -52,7 +52,7 @@ def chunk_rows(r_i0, r_i1, r_w0, r_w1, chunks):
     return base, stop
 
 
-def exp_constants(dtype: type) -> tuple[tuple, tuple]:
+def exp_constants(dtype: type | np.dtype) -> tuple[tuple, tuple]:
     """Constants of :func:`exp_neg` as tuples of ``dtype`` scalars: ``(reduction, taylor)``.
 
     ``reduction = (log2 e, ln 2 high part, ln 2 low part, clamp, exponent bias,
@@ -71,7 +71,7 @@ def exp_constants(dtype: type) -> tuple[tuple, tuple]:
     return tuple(cast(c) for c in reduction), tuple(cast(c) for c in taylor)
 
 
-def log_constants(dtype: type) -> tuple[tuple, tuple]:
+def log_constants(dtype: type | np.dtype) -> tuple[tuple, tuple]:
     """Constants of :func:`log_target` as tuples: ``(bits, series)``.
 
     ``bits = (mantissa bits, exponent bias, mantissa mask, bits of 1.0)`` (integers of the
@@ -81,6 +81,8 @@ def log_constants(dtype: type) -> tuple[tuple, tuple]:
     the Taylor series to degree 44 (truncation ≤ 0.4143⁴⁵/45 < 1e-18). No division: the loop
     vectorises (a division per element made it 7× slower than :func:`exp_neg`).
     """
+    ints: type[np.signedinteger]
+    series: tuple[float, ...]
     if np.dtype(dtype).type is np.float32:
         ints = np.int32
         bits = (23, 127, (1 << 23) - 1, 0x3F800000)

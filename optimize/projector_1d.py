@@ -84,12 +84,12 @@ class RowwiseProjector(Projector):
         If the rows of ``layout`` couple.
     """
 
-    def __init__(self, layout: RayLayout, dtype: type = np.float32):
+    def __init__(self, layout: RayLayout, dtype: type | np.dtype = np.float32):
         rho = decoupled_rows(layout)
         if rho is None:
             raise ValueError("the 1-D projector needs one view row whose image rows each read one "
                              "layer row, the same on every layer (rows that do not couple)")
-        super().__init__(replace(layout, rows=_row_tables(layout, rho)), dtype)
+        super().__init__(replace(layout, rows=_row_tables(layout, rho)), dtype)  # type: ignore[arg-type]  # projector.py types dtype as `type`
         cast = self.dtype.type
         self._rho = rho
         c = layout.cols
@@ -97,8 +97,8 @@ class RowwiseProjector(Projector):
         self._exp = kernels.exp_constants(self.dtype)
         self._log = kernels.log_constants(self.dtype)
         self._inverse: dict[int, np.ndarray] = {}
-        self._bits = np.zeros(0, dtype=np.int32 if self.dtype == np.float32 else np.int64)
-        warm_up(RowwiseProjector, self.dtype, (1, 2), (0.0, 2.0))
+        self._empty_bits = np.zeros(0, dtype=np.int32 if self.dtype == np.float32 else np.int64)
+        warm_up(RowwiseProjector, self.dtype, (1, 2), (0.0, 2.0))  # type: ignore[arg-type]  # projector.py types dtype as `type`
 
     def _inverse_rows(self, chans: int) -> np.ndarray:
         """``1 / r`` of view ``j``'s rays (0 where ``r = 0``), ``(V, T·C)``; rows share them."""
@@ -132,7 +132,7 @@ class RowwiseProjector(Projector):
         kernels_1d.sart_pass_rows_kernel(a, t, lin, self._rho, *self._cols, self._inverse_rows(chans),
                                          *self._exp,
                                          *self._log, self.dtype.type(self.display.max_absorbance),
-                                         self._bits, out, stats)
+                                         self._empty_bits, out, stats)
         return PassResult(out, float(stats[:, 0].sum()), float(stats[:, 1].sum()))
 
     def transmittance_backprojection(self, alpha: np.ndarray, linear: np.ndarray, *,
@@ -145,5 +145,5 @@ class RowwiseProjector(Projector):
         stats = np.zeros((self.ray_shape[2], 1), dtype=np.float64)
         kernels_1d.transmittance_pass_rows_kernel(a, lin, self._rho, *self._cols,
                                                   self._inverse_rows(chans), *self._exp, bool(weighted),
-                                                  self._bits, out, curv, stats)
+                                                  self._empty_bits, out, curv, stats)
         return TransmittancePass(out, float(stats[:, 0].sum()), curv)

@@ -183,7 +183,7 @@ def footprints(geometry: Geometry, display: Display,
     img_h, img_w = image_plane_size(geometry, display.height_mm, display.width_mm)
     z = np.asarray(display.optical_layer_z, dtype=np.float64)
     if isinstance(geometry, PerspectiveGeometry):
-        z_s = float(display.image_plane_mm)
+        z_s = float(display.resolved_image_plane_mm)
         z_u = z_s + geometry.camera_distance_mm
         scale = (z - z_u) / (z_s - z_u)
     elif isinstance(geometry, ObliqueGeometry):
@@ -230,7 +230,7 @@ def crossings(geometry: Geometry, display: Display, views: tuple[int, int],
     # Paraxial refraction: optical depths of the layers (identity without a stack). The image
     # plane and the camera plane are air coordinates already: a straight air line keeps them.
     z = display.optical_layer_z
-    z_s = float(display.image_plane_mm)
+    z_s = float(display.resolved_image_plane_mm)
     if isinstance(geometry, PerspectiveGeometry):
         cy, cx = geometry.positions(u_count, v_count)
         z_u = z_s + geometry.camera_distance_mm

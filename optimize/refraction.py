@@ -70,7 +70,7 @@ def _slab_lengths(display: Display, z_a: np.ndarray, z_b: float) -> tuple[np.nda
     if display.stack is None:
         lo = hi = n = np.zeros(0)
     else:
-        lo, hi, n = display.stack.slabs_z(display.depths_mm)
+        lo, hi, n = display.stack.slabs_z(display.resolved_depths_mm)
     inside = np.clip(np.minimum(hi, z_b) - np.maximum(lo, za), 0.0, None)
     air = (z_b - za[..., 0]) - inside.sum(axis=-1)
     return np.concatenate([inside, air[..., None]], axis=-1), np.concatenate([n, [1.0]])
@@ -117,7 +117,7 @@ def oblique_offsets(tan_y: np.ndarray, tan_x: np.ndarray, display: Display,
     both view indices, so the exact crossings are per-view affine but not separable per axis.
     """
     z = display.layer_z if z is None else np.asarray(z, dtype=np.float64)
-    z_s = float(display.image_plane_mm)
+    z_s = float(display.resolved_image_plane_mm)
     z_top = float(max(display.front_surface_mm, z_s, float(np.max(z))))
     lengths, n = _slab_lengths(display, z, z_top)  # (N, M), (M,)
     a = np.asarray(tan_y, dtype=np.float64)[:, None]
@@ -151,7 +151,7 @@ def trace_perspective(cam_y: np.ndarray, cam_x: np.ndarray, ys: np.ndarray, xs: 
     ``(U, V, S, T, N)`` for the planes ``z`` (default: the layers).
     """
     z = display.layer_z if z is None else np.asarray(z, dtype=np.float64)
-    z_s = float(display.image_plane_mm)
+    z_s = float(display.resolved_image_plane_mm)
     dist = float(camera_distance_mm)
     z_u = z_s + dist
     if display.front_surface_mm >= z_u or np.any(z >= z_u):
@@ -201,7 +201,7 @@ def exact_crossings(geometry: Geometry, display: Display, views: tuple[int, int]
 
 
 def exact_matrix(geometry: Geometry, display: Display, views: tuple[int, int],
-                 resolution: tuple[int, int], dtype: type = np.float64,
+                 resolution: tuple[int, int], dtype: type | np.dtype = np.float64,
                  interpolation: Interpolation = "bilinear") -> sp.csr_matrix:
     """``P`` with weights at the exact (Snell) crossings, as CSR (rays × layer pixels).
 
@@ -392,7 +392,7 @@ def perspective_media(display: Display, camera_distance_mm: float
     closed form, so the crossings carry no approximation (float64 rounding only).
     """
     dist = float(camera_distance_mm)
-    z_u = float(display.image_plane_mm) + dist
+    z_u = float(display.resolved_image_plane_mm) + dist
     lz, n = _media(display, display.layer_z, z_u)  # (N, M)
     ls = np.zeros(n.size)
     ls[-1] = dist  # the air line to the image plane, all in air
@@ -416,7 +416,7 @@ def exact_rays(geometry: Geometry, display: Display, views: tuple[int, int],
     none3 = np.zeros((1, 1, 1))
     none1 = np.zeros(1)
     if isinstance(geometry, PerspectiveGeometry):
-        z_u = display.image_plane_mm + geometry.camera_distance_mm
+        z_u = display.resolved_image_plane_mm + geometry.camera_distance_mm
         if display.front_surface_mm >= z_u:
             raise ValueError(f"camera plane (z = {z_u} mm) must lie in air in front of the stack "
                              f"(front surface at z = {display.front_surface_mm} mm)")

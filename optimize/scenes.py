@@ -215,7 +215,7 @@ def contrast_scene(views: tuple[int, int] = (7, 7), resolution: tuple[int, int] 
     lf = LightField(np.ascontiguousarray(data), ObliqueGeometry(fov_y_deg=10.0, fov_x_deg=10.0),
                     name="sample:contrast")
     return SampleScene(name="contrast", light_field=lf, display=display,
-                       depths_mm=(display.image_plane_mm,),
+                       depths_mm=(display.resolved_image_plane_mm,),
                        description="contrast: frequency rising left to right, contrast rising "
                                    "bottom to top, constant in angle (on the image plane)")
 

@@ -52,7 +52,7 @@ class PixelAverageProjector(Projector):
     def __init__(self, samples: Sequence[Projector], layout) -> None:
         if not samples:
             raise ValueError("a pixel-average projector needs at least one sample projector")
-        super().__init__(layout, samples[0].dtype)
+        super().__init__(layout, samples[0].dtype)  # type: ignore[arg-type]  # projector.py types dtype as `type`
         shape = samples[0].ray_shape
         if shape != self.ray_shape or any(p.ray_shape != shape for p in samples):
             raise ValueError(f"sample projectors must all have the rays {self.ray_shape}")
@@ -132,7 +132,8 @@ class PixelAverageProjector(Projector):
         layout = self.layout
         rows = layout.rows if view_rows is None else layout.rows.select(np.asarray(view_rows))
         cols = layout.cols if view_cols is None else layout.cols.select(np.asarray(view_cols))
-        sub = replace(layout, views=tuple(samples[0].ray_shape[:2]), rows=rows, cols=cols)
+        u_count, v_count = samples[0].ray_shape[:2]
+        sub = replace(layout, views=(u_count, v_count), rows=rows, cols=cols)
         return PixelAverageProjector(samples, sub)
 
     # ------------------------------------------------------------------ passes
@@ -149,8 +150,8 @@ class PixelAverageProjector(Projector):
         back = np.zeros((*self.layer_shape, a.shape[3]), dtype=np.float64)
         sq = wres = 0.0
         for first, stop, projs in self.bands(a.shape[3]):
-            q_bar = 0.0
-            e_bar = 0.0
+            q_bar: np.ndarray | float = 0.0
+            e_bar: np.ndarray | float = 0.0
             for p in projs:
                 q = p.forward(a).astype(np.float64)
                 q_bar = q_bar + q
@@ -208,14 +209,15 @@ class PixelAverageProjector(Projector):
 def pixel_average_projector(geometry: Geometry, display: Display, views: tuple[int, int],
                             resolution: tuple[int, int], samples: int,
                             interpolation: Interpolation = "nearest", kind: str = "matrix-free",
-                            dtype: type = np.float32, refraction: str | None = None) -> Projector:
+                            dtype: type | np.dtype = np.float32, refraction: str | None = None) -> Projector:
     """A projector whose view pixels are bundles of ``samples²`` rays (the as-printed model's
     sub-pixel points); ``samples=1`` returns the plain projector of
     :func:`optimize.projector.make_projector`."""
     if samples == 1:
-        return make_projector(geometry, display, views, resolution, interpolation, kind, dtype,
-                              refraction)
-    subs = [make_projector(g, display, views, resolution, interpolation, kind, dtype, refraction)
+        return make_projector(geometry, display, views, resolution, interpolation, kind,
+                              dtype, refraction)  # type: ignore[arg-type]  # projector.py types dtype as `type`
+    subs = [make_projector(g, display, views, resolution, interpolation, kind,
+                           dtype, refraction)  # type: ignore[arg-type]  # projector.py types dtype as `type`
             for g in sample_geometries(geometry, display, resolution, samples)]
     return PixelAverageProjector(subs, ray_layout(geometry, display, views, resolution,
                                                   interpolation))

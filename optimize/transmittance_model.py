@@ -209,7 +209,7 @@ def _combine_kernel(q, lin, rs, chans, want_curvature, curv):
     return partial.sum()
 
 
-def layer_projectors(layout: RayLayout, dtype: type = np.float32) -> list:
+def layer_projectors(layout: RayLayout, dtype: type | np.dtype = np.float32) -> list:
     """One matrix-free projector per layer of ``layout`` (its tables' slice ``n``, on a
     one-layer display): ``P_n``, with ``P = Σ_n P_n`` the log-linear projector of ``layout``."""
     from dataclasses import replace
@@ -223,12 +223,13 @@ def layer_projectors(layout: RayLayout, dtype: type = np.float32) -> list:
     for n in range(d.layers):
         one = Display(layers=1, rows=d.rows, cols=d.cols, height_mm=d.height_mm,
                       width_mm=d.width_mm, thickness_mm=d.thickness_mm,
-                      min_transmission=d.min_transmission, depths_mm=(float(d.depths_mm[n]),))
+                      min_transmission=d.min_transmission, depths_mm=(float(d.resolved_depths_mm[n]),))
         rows = AxisTables(*(np.ascontiguousarray(a[:, n:n + 1]) for a in
                             (layout.rows.i0, layout.rows.i1, layout.rows.w0, layout.rows.w1)))
         cols = AxisTables(*(np.ascontiguousarray(a[:, n:n + 1]) for a in
                             (layout.cols.i0, layout.cols.i1, layout.cols.w0, layout.cols.w1)))
-        out.append(MatrixFreeProjector(replace(layout, display=one, rows=rows, cols=cols), dtype))
+        out.append(MatrixFreeProjector(replace(layout, display=one, rows=rows, cols=cols),
+                                       dtype))  # type: ignore[arg-type]  # projector.py types dtype as `type`
     return out
 
 
@@ -248,7 +249,7 @@ class BilinearTransmittanceModel:
         ``"separable"`` (default: the projector's kernels per layer) or ``"direct"``.
     """
 
-    def __init__(self, layout: RayLayout, dtype: type = np.float32, parts: int | None = None,
+    def __init__(self, layout: RayLayout, dtype: type | np.dtype = np.float32, parts: int | None = None,
                  kernels: str = "separable"):
         if kernels not in ("separable", "direct"):
             raise ValueError(f"kernels must be 'separable' or 'direct', got {kernels!r}")
@@ -320,14 +321,18 @@ class BilinearTransmittanceModel:
     def _separable_gradient(self, t: np.ndarray, lin: np.ndarray, curvature: bool
                             ) -> tuple[float, np.ndarray, np.ndarray | None]:
         """:meth:`gradient` with the per-layer projectors (see the module docstring)."""
+        layers = self._layers
+        if layers is None:
+            raise RuntimeError("the separable gradient needs the per-layer projectors "
+                               "(kernels='separable')")
         chans = t.shape[3]
         n_layers = t.shape[0]
         one = self.dtype.type(1)
         q = np.empty((n_layers, *self.ray_shape, chans), dtype=self.dtype)
-        for n, proj in enumerate(self._layers):
+        for n, proj in enumerate(layers):
             q[n] = proj.forward(t[n:n + 1] - one)
         if self._row_sums is None:
-            self._row_sums = np.stack([p.row_sums() for p in self._layers])
+            self._row_sums = np.stack([p.row_sums() for p in layers])
         curv_rays = np.empty_like(q) if curvature else np.empty((1, 1), dtype=self.dtype)
         flat = q.reshape(n_layers, -1)
         sq = _combine_kernel(flat, lin.reshape(-1), self._row_sums.reshape(n_layers, -1), chans,
@@ -335,7 +340,7 @@ class BilinearTransmittanceModel:
                              else curv_rays)
         grad = np.empty(t.shape, dtype=self.dtype)
         curv = np.empty(t.shape, dtype=self.dtype) if curvature else None
-        for n, proj in enumerate(self._layers):
+        for n, proj in enumerate(layers):
             grad[n] = proj.adjoint(q[n])[0]
             if curv is not None:
                 curv[n] = proj.adjoint(curv_rays[n])[0]
@@ -391,7 +396,7 @@ def explicit_forward(matrices: list[sp.csr_matrix], transmittance: np.ndarray,
 def solve_bilinear_transmittance(layout: RayLayout, light_field: np.ndarray, *,
                                  rules: StopRules | None = None, method: str = "fista",
                                  warm_start: int = 3, step: float = 1.0, memory: int = 10,
-                                 dtype: type = np.float32, callback=None) -> SolveResult:
+                                 dtype: type | np.dtype = np.float32, callback=None) -> SolveResult:
     """Minimise ``½ ‖e − L‖²`` of :class:`BilinearTransmittanceModel` under ``t_min ≤ t ≤ 1``.
 
     Parameters
@@ -478,7 +483,7 @@ def solve_bilinear_transmittance(layout: RayLayout, light_field: np.ndarray, *,
     return _lbfgsb(model, column_sums, lin, t, reached, rec, done, memory, error, result)
 
 
-def warm_up_model(dtype: type) -> None:
+def warm_up_model(dtype: type | np.dtype) -> None:
     """Compile the model's kernels for ``dtype`` (once per process; a tiny oblique problem)."""
     from optimize.display import Display
     from optimize.lightfield import ObliqueGeometry

@@ -52,9 +52,9 @@ def run(args: argparse.Namespace) -> int:
     images.write_many(jobs)
     if display.refracting:  # physical depth, and where the glass makes the layer appear
         labels = [f"layer {n} (z = {z:+.1f} mm, appears at {za:+.1f})" for n, (z, za) in
-                  enumerate(zip(display.depths_mm, display.optical_layer_z))]
+                  enumerate(zip(display.resolved_depths_mm, display.optical_layer_z))]
     else:
-        labels = [f"layer {n} (z = {z:+.1f} mm)" for n, z in enumerate(display.depths_mm)]
+        labels = [f"layer {n} (z = {z:+.1f} mm)" for n, z in enumerate(display.resolved_depths_mm)]
     contact_sheet(out / "contact.png", refocused, labels)
     with atomic_path(out / "refocus.npz") as tmp, open(tmp, "wb") as f:
         np.savez_compressed(f, images=refocused)
