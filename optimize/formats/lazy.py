@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from optimize.formats.selection import AxisRange, Window, area_downsample, select_geometry
 from optimize.lightfield import Geometry, LightField, geometry_from_dict
@@ -88,6 +89,25 @@ class LazyLightField:
         if self.window is None:
             object.__setattr__(self, "window", Window(0, s, 0, t, 1))
 
+    # -- resolved selection (set by __post_init__) -------------------------------------
+    @property
+    def _u(self) -> np.ndarray:
+        if self.u_idx is None:
+            raise RuntimeError("LazyLightField.u_idx is unset: not constructed normally")
+        return self.u_idx
+
+    @property
+    def _v(self) -> np.ndarray:
+        if self.v_idx is None:
+            raise RuntimeError("LazyLightField.v_idx is unset: not constructed normally")
+        return self.v_idx
+
+    @property
+    def _window(self) -> Window:
+        if self.window is None:
+            raise RuntimeError("LazyLightField.window is unset: not constructed normally")
+        return self.window
+
     # -- shape ---------------------------------------------------------------------------
     @property
     def full_views(self) -> tuple[int, int]:
@@ -102,12 +122,12 @@ class LazyLightField:
     @property
     def views(self) -> tuple[int, int]:
         """Selected ``(U, V)``."""
-        return len(self.u_idx), len(self.v_idx)
+        return len(self._u), len(self._v)
 
     @property
     def resolution(self) -> tuple[int, int]:
         """Selected ``(S, T)``."""
-        return self.window.shape
+        return self._window.shape
 
     @property
     def channels(self) -> int:
@@ -122,7 +142,7 @@ class LazyLightField:
     @property
     def is_selected(self) -> bool:
         """Whether a selection (views, crop or downsampling) is applied."""
-        return (self.views != self.full_views or self.window.factor != 1
+        return (self.views != self.full_views or self._window.factor != 1
                 or self.resolution != self.full_resolution)
 
     # -- selection -----------------------------------------------------------------------
@@ -134,13 +154,13 @@ class LazyLightField:
         Indices and crop refer to the current selection (so selections compose). The crop's
         end is trimmed to a multiple of ``downsample``.
         """
-        u_idx = self.u_idx if u is None else self.u_idx[u.indices(self.views[0], "view row")]
-        v_idx = self.v_idx if v is None else self.v_idx[v.indices(self.views[1], "view column")]
+        u_idx = self._u if u is None else self._u[u.indices(self.views[0], "view row")]
+        v_idx = self._v if v is None else self._v[v.indices(self.views[1], "view column")]
         if (isinstance(downsample, bool) or not isinstance(downsample, int | np.integer)
                 or downsample < 1):
             raise ValueError(f"downsample factor must be an integer >= 1, got {downsample!r}")
         s, t = self.resolution
-        w, f = self.window, self.window.factor
+        w, f = self._window, self._window.factor
         y0, y1, x0, x1 = crop if crop is not None else (0, s, 0, t)
         if not (0 <= y0 < y1 <= s and 0 <= x0 < x1 <= t):
             raise ValueError(f"{self.name}: crop rows {y0}:{y1}, columns {x0}:{x1} must lie inside "
@@ -159,13 +179,13 @@ class LazyLightField:
             full = self.hint.complete() if self.hint is not None else None
         if full is None:
             return None
-        return select_geometry(full, self.full_views, self.full_resolution, self.u_idx,
-                               self.v_idx, self.window)
+        return select_geometry(full, self.full_views, self.full_resolution, self._u,
+                               self._v, self._window)
 
     # -- reading -------------------------------------------------------------------------
     def read_window(self, rows: tuple[int, int] | slice | None = None,
                     cols: tuple[int, int] | slice | None = None,
-                    views: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                    views: tuple[ArrayLike, ArrayLike] | None = None) -> np.ndarray:
         """Read rows × cols (of the selection's pixels) of every selected view.
 
         Returns float32 ``(U, V, h, w, C)`` linear values in [0, 1]; only that window of each
@@ -175,11 +195,11 @@ class LazyLightField:
         s, t = self.resolution
         r0, r1 = _bounds(rows, s, "rows")
         c0, c1 = _bounds(cols, t, "cols")
-        w = self.window
+        w = self._window
         f = w.factor
         src_rows = slice(w.y0 + r0 * f, w.y0 + r1 * f)
         src_cols = slice(w.x0 + c0 * f, w.x0 + c1 * f)
-        u_idx, v_idx = self.u_idx, self.v_idx
+        u_idx, v_idx = self._u, self._v
         if views is not None:
             u_idx, v_idx = u_idx[np.asarray(views[0])], v_idx[np.asarray(views[1])]
         if f == 1:

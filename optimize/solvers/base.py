@@ -236,13 +236,12 @@ def check_relaxation(solver: str, value: object, interval: Interval) -> float:
     """Return ``value`` as float if it lies in ``interval``, else raise ``ValueError`` naming
     the solver and the interval (the one relaxation check of every solver)."""
     low, high, closed = interval
-    ok = (isinstance(value, int | float) and not isinstance(value, bool)
-          and math.isfinite(value) and low < value and (value <= high if closed else value < high))
-    if not ok:
-        right = "]" if closed else ")"
-        raise ValueError(f"relaxation of {solver} must lie in ({low:g}, {high:g}{right}, "
-                         f"got {value!r}")
-    return float(value)
+    if (isinstance(value, int | float) and not isinstance(value, bool)
+            and math.isfinite(value) and low < value and (value <= high if closed else value < high)):
+        return float(value)
+    right = "]" if closed else ")"
+    raise ValueError(f"relaxation of {solver} must lie in ({low:g}, {high:g}{right}, "
+                     f"got {value!r}")
 
 
 class Solver(ABC):
@@ -297,6 +296,13 @@ class Solver(ABC):
         self.history: list[HistoryEntry] = []
         self.stopped_by: str | None = None
         self._ready = False
+
+    @property
+    def _required_relaxation(self) -> float:
+        """:attr:`relaxation` of a solver that takes one (``RuntimeError`` otherwise)."""
+        if self.relaxation is None:
+            raise RuntimeError(f"solver {self.name} takes no relaxation")
+        return self.relaxation
 
     # ------------------------------------------------------------------ what a solver is
 
@@ -452,7 +458,8 @@ def save_state(state: dict, path: str | os.PathLike) -> None:
     if "_values" in arrays:
         raise ValueError("solver state must not hold an entry named '_values'")
     with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, _values=np.array(json.dumps(values)), **arrays)
+        # numpy's stub types **kwds of savez against its allow_pickle: bool keyword
+        np.savez(fh, _values=np.array(json.dumps(values)), **arrays)  # type: ignore[arg-type]
 
 
 def load_state(path: str | os.PathLike) -> dict:

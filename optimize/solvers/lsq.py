@@ -32,7 +32,7 @@ def _weighted_operator(problem: Problem) -> tuple[LinearOperator, np.ndarray]:
     """``R^½ P`` for one channel (float64 vectors) and the per-ray weights ``R^½``."""
     proj = problem.projector
     rs = proj.row_sums().astype(np.float64)
-    w = np.zeros(rs.shape)
+    w: np.ndarray = np.zeros(rs.shape)
     np.divide(1.0, np.sqrt(rs, where=rs > 0, out=np.zeros_like(rs)), out=w, where=rs > 0)
     w = w.ravel()
     base = proj.as_linear_operator()

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from abc import abstractmethod
+from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
@@ -167,6 +168,13 @@ class _WarmStarted(Solver):
         """:meth:`_restore` of a state saved in the transmittance stage."""
 
 
+def _curvature(tp: TransmittancePass) -> np.ndarray:
+    """The curvature of a pass run with ``curvature=True``."""
+    if tp.curvature is None:
+        raise RuntimeError("the transmittance pass computed no curvature")
+    return tp.curvature
+
+
 class GaussNewtonTransmittance(_WarmStarted):
     """``method="fista"`` (see the module docstring): log-domain FISTA warm start, then
     Gauss–Newton-preconditioned FISTA on the displayed error, one fused transmittance pass
@@ -185,7 +193,7 @@ class GaussNewtonTransmittance(_WarmStarted):
                                 out=np.zeros(self.problem.inverse_column_sums.shape),
                                 where=self.reached)
         self._floor = (CURVATURE_FLOOR * column_sums).astype(dtype)
-        self.s = float(self.relaxation)
+        self.s = float(self._required_relaxation)
         self.restarts: list[int] = []
         self.reductions: list[int] = []
 
@@ -207,26 +215,28 @@ class GaussNewtonTransmittance(_WarmStarted):
         self.y = alpha.copy()
         self._x_new = np.empty_like(alpha)
         self._diff = np.empty_like(alpha)
-        self._tp: TransmittancePass | None = self.problem.transmittance_backprojection(
-            self.y, curvature=True)
-        self.step_sizes = self._steps_from(self._tp.curvature, self.s)
+        tp = self.problem.transmittance_backprojection(self.y, curvature=True)
+        self._tp: TransmittancePass | None = tp
+        self.step_sizes = self._steps_from(_curvature(tp), self.s)
         self.t = 1.0
         self.refresh = False
         self.last_rise = -OSCILLATION_WINDOW - 1  # iteration of the last rise of the error
-        self.previous_error = self._tp.squared_error
+        self.previous_error = tp.squared_error
         self._rise_test = False  # the first update follows the warm start's error
 
-    def _evaluate_main(self) -> float:
-        self._tp = self.problem.transmittance_backprojection(self.y, curvature=self.refresh)
+    def _main_pass(self) -> TransmittancePass:
+        tp = self.problem.transmittance_backprojection(self.y, curvature=self.refresh)
+        self._tp = tp
         if self.refresh:  # the majorizer at the current iterate, for the reduced step
-            self.step_sizes = self._steps_from(self._tp.curvature, self.s)
+            self.step_sizes = self._steps_from(_curvature(tp), self.s)
             self.refresh = False
-        return self._tp.squared_error
+        return tp
+
+    def _evaluate_main(self) -> float:
+        return self._main_pass().squared_error
 
     def _update_main(self) -> bool:
-        if self._tp is None:
-            self._evaluate_main()
-        tp = self._tp
+        tp = self._tp if self._tp is not None else self._main_pass()
         self._tp = None
         k = self.iteration
         if self._rise_test and tp.squared_error > self.previous_error * (1.0 + INCREASE_TOLERANCE):
@@ -259,7 +269,7 @@ class GaussNewtonTransmittance(_WarmStarted):
 
     def describe(self) -> dict:
         return {"name": "transmittance", "method": "fista", "warm_start": self.warm_start,
-                "step": float(self.relaxation)}
+                "step": float(self._required_relaxation)}
 
     def info(self) -> dict:
         return {"warm_start": self.warm_iterations, "restarts": list(self.restarts),
@@ -352,9 +362,14 @@ class LbfgsbTransmittance(_WarmStarted):
         return 2.0 * self._fun
 
     def _update_main(self) -> bool:
-        step = self._iterations.next()
+        iterations = self._iterations
+        if iterations is None:
+            raise RuntimeError("L-BFGS-B update before its start (_begin)")
+        # scipy's OptimizeResult (untyped): the intermediate result, then the final one
+        step: Any = iterations.next()
         if step is None:  # L-BFGS-B ended by itself (converged or line search failed)
-            self.message = str(self._iterations.result.message)
+            result: Any = iterations.result
+            self.message = str(result.message)
             return False
         self.alpha = self._objective.alpha(step.x)
         self._fun = float(step.fun)
@@ -367,7 +382,7 @@ class LbfgsbTransmittance(_WarmStarted):
 
     def describe(self) -> dict:
         return {"name": "transmittance", "method": "lbfgsb", "warm_start": self.warm_start,
-                "relaxation": float(self.relaxation), "memory": self.memory}
+                "relaxation": float(self._required_relaxation), "memory": self.memory}
 
     def info(self) -> dict:
         extra = {"message": self.message} if self.message is not None else {}
