@@ -195,8 +195,9 @@ def calibrate_camera(photos: Sequence[tuple[str, np.ndarray]], spec: BoardSpec, 
         if len(ids) < MIN_CORNERS:
             skipped.append(f"{name} ({len(ids)} corners)")
             continue
-        obj, imgp = board.matchImagePoints(corners.reshape(-1, 1, 2).astype(np.float32),
-                                           ids.reshape(-1, 1).astype(np.int32))
+        # OpenCV's stub wants a sequence of corner arrays; one (N, 1, 2) array is accepted
+        obj, imgp = board.matchImagePoints(  # type: ignore[call-overload]
+            corners.reshape(-1, 1, 2).astype(np.float32), ids.reshape(-1, 1).astype(np.int32))
         obj_pts.append(np.asarray(obj, np.float32).reshape(-1, 1, 3))
         img_pts.append(np.asarray(imgp, np.float32).reshape(-1, 1, 2))
         used.append(name)

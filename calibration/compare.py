@@ -94,7 +94,7 @@ def display_region(camera: CameraModel, pose: Pose, layout: StackLayout,
                    erode_px: int = 4) -> np.ndarray:
     """``(H, W)`` bool: pixels where every sheet's mask area is seen (the display)."""
     w, h = camera.image_size
-    region = np.ones((h, w), np.uint8)
+    region: np.ndarray = np.ones((h, w), np.uint8)
     hm, wm = layout.layer_size_mm
     refraction = layout.refraction
     if refraction is None:
@@ -222,8 +222,9 @@ def compare_with_simulation(
         tmpl = _grey(sim)
         inp = _grey(photo / top)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(ecc_iterations), 1e-6)
-        rho, ecc_warp = cv2.findTransformECC(tmpl, inp, warp.copy(), cv2.MOTION_HOMOGRAPHY,
-                                             crit, None, 5)
+        # OpenCV's stub wants an inputMask with gaussFiltSize; None (no mask) is accepted
+        rho, ecc_warp = cv2.findTransformECC(  # type: ignore[call-overload]
+            tmpl, inp, warp.copy(), cv2.MOTION_HOMOGRAPHY, crit, None, 5)
         moved = cv2.perspectiveTransform(src.reshape(-1, 1, 2), ecc_warp.astype(np.float64))
         shift = float(np.max(np.linalg.norm(moved.reshape(-1, 2) - proj, axis=1)))
         if shift <= max_ecc_shift_px:

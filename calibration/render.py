@@ -314,7 +314,7 @@ def render_view(camera: CameraModel, pose: Pose, planes: Sequence[PlaneTexture],
     for p in planes:
         img = p.image if p.image.shape[2] > 1 else p.image[..., 0]
         img = np.ascontiguousarray(img, np.float32)
-        if rays is None:
+        if rays is None or refraction is None:  # (rays exist only with a refraction)
             hom = s @ plane_homography(camera, pose, p.z_mm, p.misalignment,
                                        np.asarray(p.centre_mm)) @ p.pixel_to_mm()
             warped = cv2.warpPerspective(img, hom, (w * f, h * f), flags=cv2.INTER_LINEAR,
@@ -357,7 +357,7 @@ def camera_effects(linear: np.ndarray, rng: np.random.Generator, *, exposure: fl
     bits
         8 or 16 (the dtype of the result).
     """
-    img = np.asarray(linear, np.float32) * exposure
+    img: np.ndarray = np.asarray(linear, np.float32) * exposure
     h, w = img.shape[:2]
     if vignetting:
         yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)

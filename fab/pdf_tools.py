@@ -159,7 +159,7 @@ def finish_pdf(
     """
     with pikepdf.open(io.BytesIO(raw)) as pdf:
         for page in pdf.pages:
-            xobjects = page.Resources.get("/XObject", {})
+            xobjects: pikepdf.Object | dict[str, pikepdf.Object] = page.Resources.get("/XObject", {})
             for _, xobj in xobjects.items():
                 if xobj.get("/Subtype") != "/Image":
                     continue

@@ -151,7 +151,7 @@ class L3DDevice(Device):
         # answered "too long" once its newline arrives.
         if b"\r" in buffer:
             buffer[:] = buffer.replace(b"\r", b"")
-        units = []
+        units: list[bytes] = []
         limit = codec.MAX_PAYLOAD + 3
         while True:
             nl = buffer.find(b"\n")

@@ -190,7 +190,7 @@ def _convert(action: argparse.Action, key: str, value: object, where: str) -> ob
     for item in items:
         text = _text(key, item, where)
         try:
-            v = action.type(text) if action.type is not None else text
+            v = action.type(text) if callable(action.type) else text
         except (argparse.ArgumentTypeError, ValueError, TypeError) as exc:
             raise UserError(f"{where}: '{key}': {exc}") from None
         if action.choices is not None and v not in action.choices:

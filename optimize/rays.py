@@ -256,4 +256,5 @@ def ray_layout(geometry: Geometry, display: Display, views: tuple[int, int],
         fy, fx = footprints(geometry, display, resolution)
     rows = axis_tables(y, display.height_mm, display.rows, interpolation, fy)
     cols = axis_tables(x, display.width_mm, display.cols, interpolation, fx)
-    return RayLayout(tuple(views), tuple(resolution), display, interpolation, rows, cols)
+    (u_count, v_count), (s_count, t_count) = views, resolution  # tuples even if given lists
+    return RayLayout((u_count, v_count), (s_count, t_count), display, interpolation, rows, cols)

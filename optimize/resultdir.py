@@ -260,6 +260,8 @@ def read_result(directory: str | os.PathLike) -> StoredResult:
     """Read a result directory including its light field geometry (what ``simulate`` needs)."""
     stored = read_layers(directory)
     meta_path = Path(directory) / RESULT_FILE
+    if stored.record.geometry is None:
+        raise ValueError(f"{meta_path}: missing or invalid 'geometry' (none recorded)")
     try:
         geometry = geometry_from_dict(stored.record.geometry)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:

@@ -355,4 +355,5 @@ def limit_worker_threads(threads: int) -> None:
     """Process-pool initializer: cap numba's threads so workers do not oversubscribe cores."""
     import numba
 
-    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    available = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # set via globals()
+    numba.set_num_threads(max(1, min(int(threads), available)))

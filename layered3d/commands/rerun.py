@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     options = {**job.options, "out": str(out.resolve())}
     source = f"{Path(args.result) / RESULT_FILE} (job)"
     apply_job(sub, options, dict.fromkeys(options, source), job.command)
-    available = numba.config.NUMBA_NUM_THREADS
+    available = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # set via globals()
     numba.set_num_threads(min(job.threads, available))
     if job.threads > available:
         print(f"note: the job ran on {job.threads} threads, this machine has {available}: "

@@ -92,7 +92,8 @@ def open_light_field(source: str | os.PathLike, grid: tuple[int, int] | None = N
                 f"{path}: the {len(files)} file names (e.g. {files[0].name}) follow no known "
                 "scheme (Stanford out_RR_CC_Y_X.png, HCI input_CamNNN.png + parameters.cfg); "
                 "give the grid (--grid U V) to load them row-major in name order")
-        return open_folder(path, tuple(grid), linear, **order)
+        u_count, v_count = grid
+        return open_folder(path, (u_count, v_count), linear, **order)
     if fmt in ("quilt", "array") and any(order.values()):
         raise ValueError(f"{path}: --invert-u/--invert-v/--transpose-grid apply to image folders")
     if fmt == "stanford":

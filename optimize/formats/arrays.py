@@ -48,24 +48,31 @@ class ArraySource:
             raise ValueError(f"{name}: light field must have 1 or 3 channels, got {array.shape[4]}")
         if min(array.shape) < 1:
             raise ValueError(f"{name}: light field has an empty axis, shape {array.shape}")
-        self.array = array
+        self.array: np.ndarray | None = array
         self.views = array.shape[:2]
         self.resolution = array.shape[2:4]
         self.channels = array.shape[4]
 
+    def _held(self) -> np.ndarray:
+        """The array the views are sliced from (a subclass that reads its file keeps none)."""
+        if self.array is None:
+            raise RuntimeError(f"{type(self).__name__} keeps no array: it reads from its file")
+        return self.array
+
     @cached_property
     def stored_format(self) -> str:
         """dtype of the array."""
-        return str(self.array.dtype)
+        return str(self._held().dtype)
 
     def read(self, u_idx: np.ndarray, v_idx: np.ndarray, rows: slice, cols: slice) -> np.ndarray:
         """Copy the window of each selected view (touching only those bytes of a memory map)."""
         h = len(range(*rows.indices(self.resolution[0])))
         w = len(range(*cols.indices(self.resolution[1])))
         out = np.empty((len(u_idx), len(v_idx), h, w, self.channels), np.float32)
+        held = self._held()
         for a, i in enumerate(u_idx):
             for b, j in enumerate(v_idx):
-                out[a, b] = self.array[int(i), int(j), rows, cols]
+                out[a, b] = held[int(i), int(j), rows, cols]
         return out
 
 
@@ -113,7 +120,8 @@ class NpyFileSource(ArraySource):
 
 
 def _read_exact(fd: int, buf: np.ndarray, offset: int, path: Path) -> None:
-    n = os.preadv(fd, [memoryview(buf).cast("B")], offset)
+    # numpy's stub declares ndarray.__buffer__ only for Python >= 3.12 (ndarray has it)
+    n = os.preadv(fd, [memoryview(buf).cast("B")], offset)  # type: ignore[arg-type]
     if n != buf.nbytes:
         raise ValueError(f"{path}: file is truncated (read {n} of {buf.nbytes} bytes at {offset})")
 
@@ -157,7 +165,7 @@ def open_array(path: Path) -> LazyLightField:
     if isinstance(loaded, np.lib.npyio.NpzFile):
         with loaded:
             keys = list(loaded.keys())
-            key = next((k for k in ("lightfield", "light_field") if k in keys), None)
+            key: str | None = next((k for k in ("lightfield", "light_field") if k in keys), None)
             if key is None:
                 if len(keys) != 1:
                     raise ValueError(f"{path}: holds arrays {keys}; "

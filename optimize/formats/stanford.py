@@ -55,9 +55,10 @@ def open_stanford(folder: Path, linear: bool = False, invert_u: bool = False,
     paths = [[views[(i, j)][0] for j in range(cols)] for i in range(rows)]
     hint = None
     warnings: list[str] = []
-    if all(v[1] is not None for v in views.values()):
-        y = np.array([[views[(i, j)][1][0] for j in range(cols)] for i in range(rows)])
-        x = np.array([[views[(i, j)][1][1] for j in range(cols)] for i in range(rows)])
+    positions = {k: v[1] for k, v in views.items() if v[1] is not None}
+    if len(positions) == len(views):
+        y = np.array([[positions[(i, j)][0] for j in range(cols)] for i in range(rows)])
+        x = np.array([[positions[(i, j)][1] for j in range(cols)] for i in range(rows)])
         if transpose:
             y, x = y.T, x.T
         if invert_u:
