@@ -344,10 +344,10 @@ def open_input_lazy(args: argparse.Namespace) -> tuple[LazyLightField, dict, Sam
     options = input_options(args)
     if args.input.startswith(SAMPLE_PREFIX):
         name = args.input[len(SAMPLE_PREFIX):]
-        views = tuple(args.grid) if args.grid else (7, 7)
+        views = (args.grid[0], args.grid[1]) if args.grid else (7, 7)
         res = _pair("--resolution", getattr(args, "resolution", None))
         try:
-            scene = sample_scene(name, views, tuple(int(r) for r in res) if res else (128, 128))
+            scene = sample_scene(name, views, (int(res[0]), int(res[1])) if res else (128, 128))
         except ValueError as exc:
             raise UserError(str(exc)) from None
         lf = scene.light_field
@@ -440,7 +440,8 @@ def open_input(args: argparse.Namespace, printer: PrinterProfile | None = None) 
     notes: list[str] = [f"{lazy.name}: {w}" for w in lazy.warnings]
     size_from_file = args.image_size is None and geometry.image_size_mm is not None
     layer_size = _pair("--layer-size", args.layer_size)
-    if size_from_file and layer_size is not None and scene is None:
+    if (size_from_file and layer_size is not None and scene is None
+            and geometry.image_size_mm is not None):
         k = layer_size[1] / geometry.image_size_mm[1]
         if abs(k - 1) > 1e-9:
             geometry = scale_geometry(geometry, k)
@@ -453,7 +454,7 @@ def open_input(args: argparse.Namespace, printer: PrinterProfile | None = None) 
     res = _pair("--resolution", args.resolution)
     size = layer_size or geometry.image_size_mm or (
         (base.height_mm * s / scene.light_field.resolution[0],
-         base.width_mm * t / scene.light_field.resolution[1]) if base else None)
+         base.width_mm * t / scene.light_field.resolution[1]) if base and scene else None)
     if size is None:
         raise UserError("give the physical size: --layer-size MM [MM] or --image-size MM [MM]")
     if res:

@@ -79,8 +79,8 @@ def contact_sheet(path: str | os.PathLike, images: np.ndarray, labels: list[str]
     from matplotlib.figure import Figure  # here: the CLI starts without matplotlib
 
     fig = Figure(figsize=(2.6 * n, 2.9), dpi=110)
-    axes = fig.subplots(1, n)
-    for ax, img, label in zip(np.atleast_1d(axes), images, labels):
+    axes = fig.subplots(1, n, squeeze=False)[0]
+    for ax, img, label in zip(axes, images, labels):
         pix = to_uint8_srgb(img)
         ax.imshow(pix[..., 0] if pix.shape[-1] == 1 else pix, cmap="gray", vmin=0, vmax=255)
         ax.set_title(label, fontsize=8)

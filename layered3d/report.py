@@ -29,8 +29,9 @@ def _plot_history(path: Path, history: list[HistoryEntry], as_printed_db: float 
     ax.set_ylabel("PSNR (dB) vs input")
     ax.set_title("Error against run time")
     ax.grid(alpha=0.3)
-    top = ax.secondary_xaxis("top", functions=(lambda s: np.interp(s, secs, [h.iteration for h in history]),
-                                               lambda it: np.interp(it, [h.iteration for h in history], secs)))
+    iters = [h.iteration for h in history]
+    top = ax.secondary_xaxis("top", functions=(lambda s: np.interp(np.asarray(s), secs, iters),
+                                               lambda it: np.interp(np.asarray(it), iters, secs)))
     top.set_xlabel("iteration")
     fig.tight_layout()
     with atomic_path(path) as tmp:

@@ -189,7 +189,7 @@ def is_grey(reader: WindowReader, resolution: tuple[int, int], channels: int,
 
 def view_hits(layout: RayLayout) -> tuple[np.ndarray, np.ndarray]:
     """Per view row and per view column: does any of its rays reach any layer (per axis)."""
-    return layout.rows.hit.any(axis=(1, 2)), layout.cols.hit.any(axis=(1, 2))
+    return np.asarray(layout.rows.hit.any(axis=(1, 2))), np.asarray(layout.cols.hit.any(axis=(1, 2)))
 
 
 def _tile_bytes(layout: RayLayout, grid: TileGrid, channels: int) -> int:
@@ -415,7 +415,7 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     free = budget - resident_bytes
     grid: TileGrid | None = None
     rays = kept_views[0] * kept_views[1] * resolution[0] * resolution[1]
-    crossings = rays * display.layers
+    crossings: float = rays * display.layers  # a float once ray bundles scale it
     if one_d == "rows" and not allow_tiling:
         peak = resident_bytes + untiled
         decisions.append(Decision("tiling", "none", "1-D, but the ink-spread model is not tiled: "

@@ -205,6 +205,20 @@ class StoredResult:
         """The record as ``result.json`` holds it."""
         return self.record.to_dict()
 
+    @property
+    def views(self) -> tuple[int, int]:
+        """The record's ``(U, V)`` (:func:`read_result` refuses a result without them)."""
+        if self.record.views is None:
+            raise ValueError("the result records no 'views'")
+        return self.record.views
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """The record's ``(S, T)`` (:func:`read_result` refuses a result without them)."""
+        if self.record.resolution is None:
+            raise ValueError("the result records no 'resolution'")
+        return self.record.resolution
+
 
 def write_layers(path: str | os.PathLike, transmittance: np.ndarray) -> None:
     """Write ``layers.npz`` (compressed, key ``transmittance``) atomically."""

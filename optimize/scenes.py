@@ -258,12 +258,12 @@ def displayable_scene(views: tuple[int, int] = (7, 7), resolution: tuple[int, in
     ``--image-plane-mm 0``; ``None``: the stack's apparent mid-plane).
     """
     from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, simulate_as_printed
-    from optimize.stack import Slab, Stack
+    from optimize.stack import Slab, Stack, parse_index
 
     s_count, t_count = resolution
     if min(views) < 1 or min(resolution) < 4:
         raise ValueError(f"scene needs views >= 1 and resolution >= 4, got {views}, {resolution}")
-    stack = Stack.uniform(5, 4.0, "glass", cover=Slab(2.0, "glass"))
+    stack = Stack.uniform(5, 4.0, "glass", cover=Slab(2.0, parse_index("glass", "index")))
     height = layer_size_mm * s_count / t_count
     display = Display(layers=5, rows=s_count, cols=t_count, height_mm=height,
                       width_mm=layer_size_mm, thickness_mm=stack.thickness_mm,

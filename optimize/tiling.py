@@ -221,7 +221,7 @@ class TileTask:
     reader: WindowReader | None
     solver: Solver
     rules: StopRules
-    relaxation: float
+    relaxation: float | None
     projector: str
 
 
@@ -266,7 +266,7 @@ class TiledResult:
 
 
 def solve_tiled(layout: RayLayout, reader: WindowReader, channels: int, grid: TileGrid,
-                solver: Solver, *, rules: StopRules | None = None, relaxation: float = 1.0,
+                solver: Solver, *, rules: StopRules | None = None, relaxation: float | None = 1.0,
                 projector: str = "matrix-free", executor=None, max_pending: int | None = None,
                 send_reader: bool = False, blend: tuple[bool, bool] | None = None,
                 on_tile: Callable[[int, int, TileOutcome], object] | None = None) -> TiledResult:
@@ -285,7 +285,7 @@ def solve_tiled(layout: RayLayout, reader: WindowReader, channels: int, grid: Ti
     solver
         Any solver with the signature of :func:`optimize.solvers.sart.sart`.
     rules, relaxation, projector
-        Passed to every tile's solve.
+        Passed to every tile's solve (``relaxation=None``: the solver's default).
     executor
         ``None``: tiles run here, one after another. Else an object with ``submit(fn, arg)``
         returning a future (``concurrent.futures`` pools, ``dask.distributed`` executors).

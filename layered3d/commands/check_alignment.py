@@ -233,6 +233,8 @@ def run(args: argparse.Namespace) -> int:
                   "warning)")
         elif s.misalignment is not None and s.status != "reference":
             m, sd = s.misalignment, s.sigma
+            if sd is None:
+                raise RuntimeError(f"{s.name}: measured, but without its uncertainty")
             print(f"  {s.name}: x {m.dx_mm:+.3f} ± {sd.dx_mm:.3f} mm, y {m.dy_mm:+.3f} ± "
                   f"{sd.dy_mm:.3f} mm, rotation {m.rotation_deg:+.3f} ± {sd.rotation_deg:.3f}°, "
                   f"scale {100 * m.scale:+.3f} ± {100 * sd.scale:.3f} %  [{s.status}]")

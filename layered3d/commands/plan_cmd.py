@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     plan, _lf, depth, suggestion = build_plan(args, lf, display, settings, printer)
     print(plan_text(plan))
     extra = {}
-    if depth is not None:
+    if depth is not None and suggestion is not None:  # (estimated together)
         extra = {"depth": depth.to_dict(), "baseline_suggestion": suggestion}
         print(f"scene depth: z in [{depth.z_min_mm:.1f}, {depth.z_max_mm:.1f}] mm, disparity "
               f"[{depth.disparity_px[0]:.2f}, {depth.disparity_px[1]:.2f}] px per view; "

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -32,6 +33,7 @@ from optimize.atomic import write_json
 from optimize.display import Display
 from optimize.lightfield import Geometry, LightField, ObliqueGeometry, PerspectiveGeometry
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
+from optimize.rays import Interpolation
 from optimize.resultdir import read_result
 from optimize.scenes import sample_scene
 from optimize.simulate import simulate
@@ -118,6 +120,8 @@ def _print_model(stored, display: Display, view_samples: int) -> tuple[PrintMode
     if not printer:
         return printer_print_model(None, display, view_samples), None
     for source in (printer.get("source"), printer.get("name")):
+        if source is None:  # (load_profile(None) raises TypeError, which is not caught below)
+            continue
         try:
             profile = load_profile(source)
         except (OSError, ValueError):
@@ -143,7 +147,7 @@ def _display_for(args: argparse.Namespace, display: Display) -> Display:
 
 
 def _render(args: argparse.Namespace, display: Display, layers: np.ndarray, geometry: Geometry,
-            views: tuple[int, int], res: tuple[int, int], interp: str,
+            views: tuple[int, int], res: tuple[int, int], interp: Interpolation,
             model: PrintModel) -> np.ndarray:
     if args.model:
         return simulate(display, layers, geometry, views, res, interp,
@@ -157,9 +161,10 @@ def run(args: argparse.Namespace) -> int:
     meta = stored.meta
     display = _display_for(args, stored.display)
     out = images.ensure_dir(args.out)
-    u_count, v_count = stored.record.views
-    interp = stored.record.interpolation
-    res = stored.record.resolution
+    u_count, v_count = stored.views
+    # the record's string; the ray tables reject any value but these
+    interp = cast(Interpolation, stored.record.interpolation)
+    res = stored.resolution
     if args.views == ["all"]:
         grid = [(i, j) for i in range(u_count) for j in range(v_count)]
     else:
@@ -236,6 +241,8 @@ def _blurred(stored, display: Display) -> tuple[np.ndarray, str | None]:
     layer grid (``K``), as the solver saw them."""
     printer = stored.record.printer or {}
     for source in (printer.get("source"), printer.get("name")):
+        if source is None:  # (load_profile(None) raises TypeError, which is not caught below)
+            continue
         try:
             profile = load_profile(source)
         except (OSError, ValueError):
