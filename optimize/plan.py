@@ -182,7 +182,7 @@ def is_grey(reader: WindowReader, resolution: tuple[int, int], channels: int,
 
 def view_hits(layout: RayLayout) -> tuple[np.ndarray, np.ndarray]:
     """Per view row and per view column: does any of its rays reach any layer (per axis)."""
-    return layout.rows.hit.any(axis=(1, 2)), layout.cols.hit.any(axis=(1, 2))
+    return np.asarray(layout.rows.hit.any(axis=(1, 2))), np.asarray(layout.cols.hit.any(axis=(1, 2)))
 
 
 def _tile_bytes(layout: RayLayout, grid: TileGrid, channels: int) -> int:
@@ -568,12 +568,13 @@ def estimate_time(crossings: int, iterations: int, solved_c: int, workers: int, 
     ``exact_kind`` (``None``: separable), ``ray_samples²`` unfused rays per view pixel, the
     1-D row kernels, the explicit matrix."""
     extra = 0
+    cost = float(crossings)
     if exact_kind is not None:
-        crossings = int(crossings * EXACT_COST[exact_kind])
+        cost = float(int(cost * EXACT_COST[exact_kind]))
     if ray_samples > 1:  # every view pixel is the mean of a bundle: K² rays, unfused passes
-        crossings *= ray_samples * ray_samples * RAY_SAMPLES_PASS_FACTOR
+        cost *= ray_samples * ray_samples * RAY_SAMPLES_PASS_FACTOR
         extra = 3 * min(fine_bytes * ray_samples * ray_samples, 3 * 256 * 2**20)
-    seconds = iterations * crossings * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)
+    seconds = iterations * cost * SECONDS_PER_CROSSING[1 if solved_c == 1 else 3] / max(1, workers)
     if row_kernels:
         seconds *= ONE_D_TIME_FACTOR
     if explicit:

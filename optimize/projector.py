@@ -71,7 +71,7 @@ class TransmittancePass:
 class Projector(ABC):
     """Interface of the propagation matrix; see the module docstring."""
 
-    def __init__(self, layout: RayLayout, dtype: type = np.float32) -> None:
+    def __init__(self, layout: RayLayout, dtype: type | np.dtype = np.float32) -> None:
         self.layout = layout
         self.dtype = np.dtype(dtype)
         if self.dtype not in (np.float32, np.float64):
@@ -173,7 +173,8 @@ class Projector(ABC):
         if view_cols is not None:
             cols = cols.select(np.asarray(view_cols, dtype=np.intp))
             views[1] = len(view_cols)
-        return type(self)(replace(layout, views=tuple(views), rows=rows, cols=cols), self.dtype)
+        return type(self)(replace(layout, views=(views[0], views[1]), rows=rows, cols=cols),
+                          self.dtype)
 
     def missed_rays(self) -> int:
         """Rays that cross no layer (row sum 0), counted one view row at a time (no full array).
@@ -310,7 +311,7 @@ def _axis_column_sums(tables, count: int) -> np.ndarray:
 _WARMED: set[tuple[type, np.dtype]] = set()
 
 
-def warm_up(projector_class: type, dtype: type, views: tuple[int, int],
+def warm_up(projector_class: type, dtype: type | np.dtype, views: tuple[int, int],
             angles_deg: tuple[float, float]) -> None:
     """Compile (or load from numba's cache) the kernels of ``projector_class`` for ``dtype``,
     1 and 3 channels, once per process, on a tiny oblique problem of ``views`` at ``angles_deg``.
@@ -327,7 +328,7 @@ def warm_up(projector_class: type, dtype: type, views: tuple[int, int],
     warm_up_once(projector_class, dtype, build)
 
 
-def warm_up_once(kind: type, dtype: type, build) -> None:
+def warm_up_once(kind: type, dtype: type | np.dtype, build) -> None:
     """Run :func:`exercise` on the projectors ``build(dtype)`` returns, once per process per
     ``(kind, dtype)``: compiles (or loads from numba's cache) the kernels of ``kind``."""
     key = (kind, np.dtype(dtype))
@@ -338,7 +339,7 @@ def warm_up_once(kind: type, dtype: type, build) -> None:
         exercise(proj)
 
 
-def warm_up_kernels(dtype: type = np.float32) -> None:
+def warm_up_kernels(dtype: type | np.dtype = np.float32) -> None:
     """Compile every kernel of :class:`MatrixFreeProjector` for ``dtype`` (see :func:`warm_up`)."""
     warm_up(MatrixFreeProjector, dtype, (2, 2), (2.0, 2.0))
 
@@ -374,7 +375,7 @@ class MatrixFreeProjector(Projector):
     layers (``(N, H, T, C)``) and the chunks' spread rows (about ``(N, H, T, C)`` in all).
     """
 
-    def __init__(self, layout: RayLayout, dtype: type = np.float32, chunks: int | None = None):
+    def __init__(self, layout: RayLayout, dtype: type | np.dtype = np.float32, chunks: int | None = None):
         super().__init__(layout, dtype)
         r, c = layout.rows, layout.cols
         self.chunks = min(chunks or kernels.default_chunks(), r.i0.shape[2])
@@ -447,7 +448,7 @@ class ExplicitProjector(Projector):
     Row index ``((i·V + j)·S + k)·T + l``; column index ``(n·H + y)·W + x``.
     """
 
-    def __init__(self, layout: RayLayout, dtype: type = np.float32,
+    def __init__(self, layout: RayLayout, dtype: type | np.dtype = np.float32,
                  exact: tuple[Geometry, Interpolation] | None = None):
         super().__init__(layout, dtype)
         self._exact = exact
@@ -500,7 +501,7 @@ class ExplicitProjector(Projector):
         return np.ascontiguousarray(out, dtype=self.dtype).reshape(*self.layer_shape, chans)
 
 
-def build_sparse_matrix(layout: RayLayout, dtype: np.dtype = np.float32) -> sp.csr_matrix:
+def build_sparse_matrix(layout: RayLayout, dtype: type | np.dtype = np.float32) -> sp.csr_matrix:
     """Build ``P`` as CSR directly in row order (no COO sort); zero weights are dropped."""
     u_count, v_count = layout.views
     s_count, t_count = layout.resolution
@@ -567,7 +568,7 @@ def resolve_refraction(display: Display, refraction: str | None = None) -> str:
 
 def make_projector(geometry: Geometry, display: Display, views: tuple[int, int],
                    resolution: tuple[int, int], interpolation: Interpolation = "bilinear",
-                   kind: str = "matrix-free", dtype: type = np.float32,
+                   kind: str = "matrix-free", dtype: type | np.dtype = np.float32,
                    refraction: str | None = None) -> Projector:
     """Build a projector for a light field of ``views × resolution`` on ``display``.
 
@@ -618,7 +619,7 @@ def oblique_view_tables(rays: ExactRays, layout: RayLayout) -> tuple[AxisTables,
             axis_tables(x, display.width_mm, display.cols, layout.interpolation))
 
 
-def warm_up_exact_kernels(dtype: type = np.float32) -> None:
+def warm_up_exact_kernels(dtype: type | np.dtype = np.float32) -> None:
     """Compile the exact kernels for ``dtype`` (perspective and oblique; see
     :func:`warm_up_once`), so compilation never lands inside a solver's timed iterations."""
     from optimize.lightfield import ObliqueGeometry, PerspectiveGeometry  # local: no cycle
@@ -661,7 +662,7 @@ class ExactProjector(Projector):
     """
 
     def __init__(self, layout: RayLayout, rays: ExactRays, geometry: Geometry,
-                 dtype: type = np.float32, chunks: int | None = None, warm: bool = True):
+                 dtype: type | np.dtype = np.float32, chunks: int | None = None, warm: bool = True):
         super().__init__(layout, dtype)
         if warm:
             warm_up_exact_kernels(self.dtype)
@@ -817,7 +818,7 @@ PROJECTOR_KINDS = ("matrix-free", "matrix-free-2d", "explicit")
 
 
 def projector_for_layout(layout: RayLayout, kind: str = "matrix-free",
-                         dtype: type = np.float32) -> Projector:
+                         dtype: type | np.dtype = np.float32) -> Projector:
     """A projector of ``kind`` over ready ray tables (e.g. a tile's, from :mod:`optimize.tiling`).
 
     ``"matrix-free"`` (default) picks the 1-D row kernels

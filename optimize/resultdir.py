@@ -205,6 +205,20 @@ class StoredResult:
         """The record as ``result.json`` holds it."""
         return self.record.to_dict()
 
+    @property
+    def views(self) -> tuple[int, int]:
+        """The record's ``(U, V)`` (:func:`read_result` refuses a result without them)."""
+        if self.record.views is None:
+            raise ValueError("the result records no 'views'")
+        return self.record.views
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """The record's ``(S, T)`` (:func:`read_result` refuses a result without them)."""
+        if self.record.resolution is None:
+            raise ValueError("the result records no 'resolution'")
+        return self.record.resolution
+
 
 def write_layers(path: str | os.PathLike, transmittance: np.ndarray) -> None:
     """Write ``layers.npz`` (compressed, key ``transmittance``) atomically."""
@@ -260,6 +274,8 @@ def read_result(directory: str | os.PathLike) -> StoredResult:
     """Read a result directory including its light field geometry (what ``simulate`` needs)."""
     stored = read_layers(directory)
     meta_path = Path(directory) / RESULT_FILE
+    if stored.record.geometry is None:
+        raise ValueError(f"{meta_path}: missing or invalid 'geometry' (none recorded)")
     try:
         geometry = geometry_from_dict(stored.record.geometry)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:

@@ -215,7 +215,7 @@ def contrast_scene(views: tuple[int, int] = (7, 7), resolution: tuple[int, int] 
     lf = LightField(np.ascontiguousarray(data), ObliqueGeometry(fov_y_deg=10.0, fov_x_deg=10.0),
                     name="sample:contrast")
     return SampleScene(name="contrast", light_field=lf, display=display,
-                       depths_mm=(display.image_plane_mm,),
+                       depths_mm=(display.resolved_image_plane_mm,),
                        description="contrast: frequency rising left to right, contrast rising "
                                    "bottom to top, constant in angle (on the image plane)")
 
@@ -258,12 +258,12 @@ def displayable_scene(views: tuple[int, int] = (7, 7), resolution: tuple[int, in
     ``--image-plane-mm 0``; ``None``: the stack's apparent mid-plane).
     """
     from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, simulate_as_printed
-    from optimize.stack import Slab, Stack
+    from optimize.stack import Slab, Stack, parse_index
 
     s_count, t_count = resolution
     if min(views) < 1 or min(resolution) < 4:
         raise ValueError(f"scene needs views >= 1 and resolution >= 4, got {views}, {resolution}")
-    stack = Stack.uniform(5, 4.0, "glass", cover=Slab(2.0, "glass"))
+    stack = Stack.uniform(5, 4.0, "glass", cover=Slab(2.0, parse_index("glass", "index")))
     height = layer_size_mm * s_count / t_count
     display = Display(layers=5, rows=s_count, cols=t_count, height_mm=height,
                       width_mm=layer_size_mm, thickness_mm=stack.thickness_mm,
