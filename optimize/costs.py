@@ -22,5 +22,5 @@ EXPLICIT_TIME_FACTOR = 47.0
 RAY_SAMPLES_PASS_FACTOR = 2.0
 #: Time of an exact-refraction SART iteration relative to an air (or paraxial) one, per
 #: geometry, on the core benchmark (``python bench/bench_refract.py``, 9×9×512² RGB, 5 layers,
-#: bilinear, 4 mm glass gaps and a 2 mm cover).
-EXACT_COST = {"perspective": 5.8, "oblique": 3.0}
+#: bilinear, 4 mm glass gaps and a 2 mm cover; 2026-12-17, the README's cost table).
+EXACT_COST = {"perspective": 2.54, "oblique": 3.04}
