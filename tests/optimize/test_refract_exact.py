@@ -12,8 +12,14 @@ from optimize.lightfield import ObliqueGeometry, PerspectiveGeometry
 from optimize.metrics import psnr
 from optimize.problem import prepare_problem
 from optimize.projector import ExactProjector, Projector, make_projector, resolve_refraction
-from optimize.rays import crossings, pixel_centres
-from optimize.refraction import exact_crossings, exact_matrix, oblique_offsets, paraxial_error
+from optimize.rays import crossings, pixel_centres, ray_layout
+from optimize.refraction import (
+    exact_crossings,
+    exact_matrix,
+    exact_rays,
+    oblique_offsets,
+    paraxial_error,
+)
 from optimize.simulate import simulate
 from optimize.solvers.base import StopRules
 from optimize.solvers.sart import sart
@@ -61,8 +67,10 @@ def test_exact_matrix_free_matches_exact_matrix(geo_name, interp):
 @pytest.mark.parametrize("geo_name", list(GEOS))
 @pytest.mark.parametrize("interp", ["nearest", "bilinear"])
 def test_exact_adjoint_identity(geo_name, interp):
-    proj = make_projector(GEOS[geo_name], _glass(), VIEWS, RES, interp, refraction="exact",
-                          dtype=np.float64)
+    geo, d = GEOS[geo_name], _glass()
+    # float64 without the warm-up: only the forward and adjoint kernels are compiled for it
+    proj = ExactProjector(ray_layout(geo, d, VIEWS, RES, interp),
+                          exact_rays(geo, d, VIEWS, RES, interp), geo, np.float64, warm=False)
     x, y = _rand((3, 20, 24, 2), 3), _rand((*VIEWS, *RES, 2), 4)
     lhs = np.vdot(proj.forward(x), y)
     rhs = np.vdot(x, proj.adjoint(y))

@@ -22,7 +22,7 @@ CASES = [
     ("fista", {}),
     ("transmittance", {}),
     ("transmittance", {"method": "lbfgsb"}),
-    ("lsq", {}),
+    ("lsq", {"tol": 1e-3}),  # a loose tolerance: few trust-region iterations per channel
 ]
 
 
@@ -129,7 +129,7 @@ def test_stepping_by_hand_matches_a_run(problem):
 
 
 def test_lsq_ends_by_itself_after_the_last_channel(problem):
-    solver = make_solver("lsq", problem)
+    solver = make_solver("lsq", problem, options={"tol": 1e-3})
     steps = [solver.step() for _ in range(4)]
     assert steps == [True, True, True, False] and solver.iteration == 3
 
