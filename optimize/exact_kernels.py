@@ -280,24 +280,6 @@ def _gather(af, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, q, rs, q
                 o = off[n, l]
                 for c in range(chans):
                     q[l * chans + c] += w * a[o + c]
-        elif chans == 3:
-            for l in range(t_count):
-                wa = w00[n, l]
-                wb = w01[n, l]
-                wc = w10[n, l]
-                wd = w11[n, l]
-                if (wa + wb) + (wc + wd) == 0:
-                    continue  # a miss (also keeps the loop scalar: faster than AVX2 gathers)
-                o = off[n, l]
-                ox = o + sx
-                oy = o + sy
-                oxy = oy + sx
-                m = 3 * l
-                q[m] += (wa * a[o] + wb * a[ox]) + (wc * a[oy] + wd * a[oxy])
-                q[m + 1] += ((wa * a[o + 1] + wb * a[ox + 1])
-                             + (wc * a[oy + 1] + wd * a[oxy + 1]))
-                q[m + 2] += ((wa * a[o + 2] + wb * a[ox + 2])
-                             + (wc * a[oy + 2] + wd * a[oxy + 2]))
         else:
             for l in range(t_count):
                 wa = w00[n, l]
@@ -319,20 +301,17 @@ def _scatter(res, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, zf, sh
     row ``base[n]`` first; ``shift[n] = base[n]·W·C``): the transpose of :func:`_gather`
     (rays with zero weight on a layer leave it untouched).
 
-    Bilinear with 1 or 3 channels: neighbouring rays of a row cross a layer about one pixel
+    Bilinear with one channel: neighbouring rays of a row cross a layer about one pixel
     apart, so ray ``l``'s right column is usually ray ``l + 1``'s left one. A plain scatter then
     adds into memory it has just written (each add waits for the previous store); instead the
     two columns of the current cell are held in registers and a column is written once no later
-    ray of the run reads it (:func:`_scatter_carry3`, :func:`_scatter_carry1`): half the stores,
+    ray of the run reads it (:func:`_scatter_carry1`, one channel): half the stores,
     no store-to-load chain. RGB in four lanes (``zf`` four-lane rows) goes to
     :func:`_scatter4`, through ``r4`` (``(T·4,)`` scratch).
     """
     if lanes == 4 and chans == 3:
         _pad_row(res, r4)
         _scatter4(r4, off, sx, sy, w00, w01, w10, w11, zf, shift)
-        return
-    if not nearest and chans == 3:
-        _scatter_carry3(res, off, sx, sy, w00, w01, w10, w11, zf, shift)
         return
     if not nearest and chans == 1:
         _scatter_carry1(res, off, sx, sy, w00, w01, w10, w11, zf, shift)
@@ -365,105 +344,11 @@ def _scatter(res, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, zf, sh
 
 
 @njit(cache=True, nogil=True, fastmath=True)
-def _scatter_carry3(res, off, sx, sy, w00, w01, w10, w11, zf, shift):
-    """:func:`_scatter` for 3 channels, bilinear: the pending cell (offset ``p``) holds its left
-    column in ``a`` (row ``y0``) and ``b`` (row ``y0 + 1``), its right column in ``c`` and
-    ``d``. A ray on the same cell adds to all four; a ray one column on writes the left column
-    and shifts the right one over; any other ray writes the whole cell."""
-    n_layers, t_count = off.shape
-    zero = res.dtype.type(0)
-    for n in range(n_layers):
-        zn = zf[n]
-        b = shift[n]
-        p = np.uint32(0)  # (set with live)
-        live = False
-        a0 = a1 = a2 = b0 = b1 = b2 = zero
-        c0 = c1 = c2 = d0 = d1 = d2 = zero
-        for l in range(t_count):
-            wa = w00[n, l]
-            wb = w01[n, l]
-            wc = w10[n, l]
-            wd = w11[n, l]
-            if (wa + wb) + (wc + wd) == 0:
-                continue
-            o = np.uint32(off[n, l] - b)  # ≥ 0: no wraparound checks
-            v0 = res[3 * l]
-            v1 = res[3 * l + 1]
-            v2 = res[3 * l + 2]
-            if live and o == p:
-                a0 += wa * v0
-                a1 += wa * v1
-                a2 += wa * v2
-                b0 += wc * v0
-                b1 += wc * v1
-                b2 += wc * v2
-                c0 += wb * v0
-                c1 += wb * v1
-                c2 += wb * v2
-                d0 += wd * v0
-                d1 += wd * v1
-                d2 += wd * v2
-                continue
-            if live:  # write the left column
-                pd = p + sy
-                zn[p] += a0
-                zn[p + 1] += a1
-                zn[p + 2] += a2
-                zn[pd] += b0
-                zn[pd + 1] += b1
-                zn[pd + 2] += b2
-            if live and o == p + sx:  # one column on: the right column becomes the left one
-                a0 = c0 + wa * v0
-                a1 = c1 + wa * v1
-                a2 = c2 + wa * v2
-                b0 = d0 + wc * v0
-                b1 = d1 + wc * v1
-                b2 = d2 + wc * v2
-            else:
-                if live:  # and the right one
-                    pr = p + sx
-                    pdr = pr + sy
-                    zn[pr] += c0
-                    zn[pr + 1] += c1
-                    zn[pr + 2] += c2
-                    zn[pdr] += d0
-                    zn[pdr + 1] += d1
-                    zn[pdr + 2] += d2
-                a0 = wa * v0
-                a1 = wa * v1
-                a2 = wa * v2
-                b0 = wc * v0
-                b1 = wc * v1
-                b2 = wc * v2
-            c0 = wb * v0
-            c1 = wb * v1
-            c2 = wb * v2
-            d0 = wd * v0
-            d1 = wd * v1
-            d2 = wd * v2
-            p = o
-            live = True
-        if live:
-            pd = p + sy
-            pr = p + sx
-            pdr = pr + sy
-            zn[p] += a0
-            zn[p + 1] += a1
-            zn[p + 2] += a2
-            zn[pd] += b0
-            zn[pd + 1] += b1
-            zn[pd + 2] += b2
-            zn[pr] += c0
-            zn[pr + 1] += c1
-            zn[pr + 2] += c2
-            zn[pdr] += d0
-            zn[pdr + 1] += d1
-            zn[pdr + 2] += d2
-
-
-@njit(cache=True, nogil=True, fastmath=True)
 def _scatter_carry1(res, off, sx, sy, w00, w01, w10, w11, zf, shift):
-    """:func:`_scatter_carry3` for one channel."""
+    """:func:`_scatter` for one channel, bilinear: the pending cell (offset ``p``) holds its
+    left column in ``a0`` (row ``y0``) and ``b0`` (row ``y0 + 1``), its right column in ``c0``
+    and ``d0``. A ray on the same cell adds to all four; a ray one column on writes the left
+    column and shifts the right one over; any other ray writes the whole cell."""
     n_layers, t_count = off.shape
     zero = res.dtype.type(0)
     for n in range(n_layers):
@@ -600,7 +485,8 @@ def _scatter4(r4, off, sx, sy, w00, w01, w10, w11, zf, shift):
     """:func:`_scatter` for RGB in four-lane vectors: ``r4`` the rays' values (``(T·4,)``),
     ``zf[n]`` four-lane chunk rows. A plain four-tap add per ray and layer (misses skipped:
     their offsets may lie outside the chunk's rows); with one vector per tap, the carried cells
-    of :func:`_scatter_carry3` cost more in mispredicted branches than they save in stores."""
+    of a register-carried scatter (:func:`_scatter_carry1`, one channel) cost more in
+    mispredicted branches than they save in stores."""
     n_layers, t_count = off.shape
     for n in range(n_layers):
         zn = zf[n]
