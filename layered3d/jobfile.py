@@ -21,6 +21,7 @@ import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NoReturn
 
 import tomli_w
 
@@ -240,9 +241,21 @@ def apply_job(parser: argparse.ArgumentParser, values: dict[str, object],
         parser.set_defaults(**{action.dest: converted})
 
 
+class _Unparsed(Exception):
+    """The command line does not parse (the real parse reports it)."""
+
+
+def _refuse(message: str) -> NoReturn:
+    raise _Unparsed(message)
+
+
 def given_options(parser: argparse.ArgumentParser, argv: Sequence[str]) -> dict[str, object]:
     """The options ``argv`` gives to ``parser`` as written (strings; ``True`` for flags):
-    job-file keys → values, defaults left out."""
+    job-file keys → values, defaults left out (nothing for a request of the help, which the
+    real parse prints)."""
+    head = list(argv)[:list(argv).index("--")] if "--" in argv else list(argv)
+    if "-h" in head or "--help" in head:
+        return {}
     saved = [(a, a.type, a.choices, a.default, a.required, a.nargs) for a in parser._actions]
     defaults = parser._defaults
     try:
@@ -254,11 +267,15 @@ def given_options(parser: argparse.ArgumentParser, argv: Sequence[str]) -> dict[
             if not a.option_strings and a.nargs is None:
                 a.nargs = "?"
         parser._defaults = {}
+        parser.error = _refuse  # type: ignore[method-assign]  # the real parse reports errors
         ns, _rest = parser.parse_known_args(list(argv))
+    except _Unparsed:
+        return {}  # malformed: the real parse says what is wrong, with the real usage line
     finally:
         for a, t, c, d, r, n in saved:
             a.type, a.choices, a.default, a.required, a.nargs = t, c, d, r, n
         parser._defaults = defaults
+        del parser.error
     by_dest = {a.dest: option_key(a) for a in parser._actions}
     return {by_dest[dest]: value for dest, value in vars(ns).items()
             if dest in by_dest and dest not in _NOT_OPTIONS}

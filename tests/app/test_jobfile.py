@@ -164,3 +164,20 @@ def test_result_record_round_trips_and_refuses_newer_versions(tmp_path):
         ResultRecord.from_dict({**data, "version": RESULT_VERSION + 1}, "x/result.json")
     with pytest.raises(ValueError, match=r"x/result.json: 'views' must be two integers"):
         ResultRecord.from_dict({**data, "views": [2]}, "x/result.json")
+
+
+def test_help_is_the_parsers_own(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["optimize", "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "{sart,os-sart,fista,transmittance,lsq}" in out and "--config JOB.toml" in out
+    assert "[-h]" in out and " INPUT" in out and "[INPUT]" not in out
+
+
+def test_a_malformed_command_line_is_reported_once_by_the_real_parser(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["optimize", "sample:glass", "--grid", "3", "--out", "x"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("usage:") == 1 and "--grid: expected 2 arguments" in err
