@@ -39,8 +39,11 @@ def problem():
     return prepare_problem(proj, lf.data)
 
 
-def _errors(result) -> list[tuple[int, float]]:
-    return [(h.iteration, h.rmse) for h in result.history]
+def _same_history(got, want) -> None:
+    """The same iterations with the same errors (the seconds differ)."""
+    assert [h.iteration for h in got.history] == [h.iteration for h in want.history]
+    np.testing.assert_allclose([h.rmse for h in got.history], [h.rmse for h in want.history],
+                               rtol=1e-12)
 
 
 def _iterations(name: str, total: int) -> int:
@@ -64,7 +67,7 @@ def test_a_resumed_run_gives_the_uninterrupted_layers(problem, case):
     second = solver.run(StopRules(12))
     assert first.final.iteration < second.final.iteration == straight.final.iteration
     np.testing.assert_array_equal(second.absorbance, straight.absorbance)
-    assert _errors(second) == pytest.approx(_errors(straight), rel=1e-12)
+    _same_history(second, straight)
     # the first result is a snapshot: the solve that went on did not change it
     assert len(first.history) == first.final.iteration + 1
     assert not np.array_equal(first.absorbance, second.absorbance)
@@ -88,7 +91,7 @@ def test_a_saved_state_resumes_exactly_in_a_new_solver(problem, case, tmp_path):
     fresh.restore(load_state(path))
     resumed = fresh.run(StopRules(total))
     np.testing.assert_array_equal(resumed.absorbance, straight.absorbance)
-    assert _errors(resumed) == pytest.approx(_errors(straight), rel=1e-12)
+    _same_history(resumed, straight)
     assert resumed.info.keys() == straight.info.keys()
 
 
