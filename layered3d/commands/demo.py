@@ -31,8 +31,9 @@ def run(args: argparse.Namespace) -> int:
     settings = SolveSettings(iterations=args.iterations)
     scene = sample_scene(args.scene, (7, 7), (128, 128))
     print(f"demo scene: {scene.description}")
+    job = args.job.to_dict() if getattr(args, "job", None) else None
     solve_and_report(scene.light_field, scene.display, settings, args.out,
-                     f"sample:{args.scene}", f"sample:{args.scene}")
+                     f"sample:{args.scene}", f"sample:{args.scene}", job=job)
     write_and_describe(args.out, args.printer, Path(args.out) / "masks.pdf")
     print(f"open {Path(args.out) / 'report.html'}; print {Path(args.out) / 'masks.pdf'}")
     return 0

@@ -181,3 +181,11 @@ def test_a_malformed_command_line_is_reported_once_by_the_real_parser(capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert err.count("usage:") == 1 and "--grid: expected 2 arguments" in err
+
+
+def test_the_demo_can_be_rerun(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--iterations", "3"]) == 0
+    assert json.loads((out / "result.json").read_text())["job"]["command"] == "demo"
+    assert main(["rerun", str(out), "--out", str(tmp_path / "again")]) == 0
+    np.testing.assert_array_equal(_layers(tmp_path / "again"), _layers(out))
