@@ -50,17 +50,24 @@ class Job:
         Option key (long option without ``--``, or ``input``) → value as written: a TOML
         value from a file, the command line's strings; paths absolute.
     threads
-        Numba threads of the run (float sums depend on them: a rerun uses the same count).
+        Numba threads of the run (float sums depend on them: a rerun uses the same count);
+        ``None``: the current count, read when the job is written (numba is loaded by then,
+        and a command that writes no job never loads it for this).
     """
 
     command: str
     options: dict[str, object] = field(default_factory=dict)
-    threads: int = 1
+    threads: int | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready (``result.json`` → ``job``)."""
+        threads = self.threads
+        if threads is None:
+            import numba
+
+            threads = int(numba.get_num_threads())
         return {"version": JOB_VERSION, "command": self.command, "options": dict(self.options),
-                "threads": self.threads}
+                "threads": threads}
 
     @classmethod
     def from_dict(cls, data: object, source: str = "result.json") -> Job:
@@ -325,6 +332,4 @@ def prepare_job(parser: argparse.ArgumentParser, command: str, argv: Sequence[st
     cwd = Path.cwd()
     for key, value in given_options(parser, argv).items():
         options[key] = _resolved(key, _native(value), cwd)
-    import numba  # here: the CLI's start-up does not wait for it
-
-    return Job(command, options, numba.get_num_threads())
+    return Job(command, options)

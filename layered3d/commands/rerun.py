@@ -63,8 +63,8 @@ def run(args: argparse.Namespace) -> int:
     source = f"{Path(args.result) / RESULT_FILE} (job)"
     apply_job(sub, options, dict.fromkeys(options, source), job.command)
     available = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # set via globals()
-    numba.set_num_threads(min(job.threads, available))
-    if job.threads > available:
+    numba.set_num_threads(min(job.threads or available, available))
+    if job.threads is not None and job.threads > available:
         print(f"note: the job ran on {job.threads} threads, this machine has {available}: "
               "float sums may differ in their last bits")
     new_args = parser.parse_args([job.command])
