@@ -216,9 +216,11 @@ def _resolved(key: str, value: object, base: Path) -> object:
     if p.is_absolute():
         return str(p)
     candidate = base / p
-    if key in ("out", "result") or candidate.exists():
-        return str(candidate.resolve())
-    return value  # a built-in name (printer profile) or a path that does not exist (reported later)
+    builtin_name = key == "printer" and not candidate.exists() and "/" not in value \
+        and not value.endswith(".toml")
+    if builtin_name:  # a built-in printer profile, not a file
+        return value
+    return str(candidate.resolve())  # a file that does not exist is reported by its full path
 
 
 def apply_job(parser: argparse.ArgumentParser, values: dict[str, object],
