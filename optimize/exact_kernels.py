@@ -410,7 +410,7 @@ def _lanes(chans, nearest):
 
 def lanes(chans: int, nearest: bool) -> int:
     """Floats per pixel of the layer-side buffers of the kernels (see :func:`_lanes`)."""
-    return 4 if chans == 3 and not nearest else chans
+    return int(_lanes(chans, nearest))
 
 
 @njit(cache=True, parallel=True)

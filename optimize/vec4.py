@@ -72,21 +72,6 @@ def load4(typingctx, arr, idx):
 
 
 @intrinsic
-def store4(typingctx, arr, idx, v):
-    """``arr[idx : idx + 4] = v``."""
-    if not (_float_array(arr) and isinstance(idx, types.Integer) and isinstance(v, Vec4)
-            and v.dtype == arr.dtype):
-        return None
-
-    def codegen(context, builder, sig, args):
-        builder.store(args[2], _pointer(context, builder, sig.args[0], args[0], args[1],
-                                        sig.args[1]), align=arr.dtype.bitwidth // 8)
-        return context.get_dummy_value()
-
-    return types.void(arr, idx, v), codegen
-
-
-@intrinsic
 def add_to4(typingctx, arr, idx, v):
     """``arr[idx : idx + 4] += v``."""
     if not (_float_array(arr) and isinstance(idx, types.Integer) and isinstance(v, Vec4)
@@ -120,20 +105,6 @@ def store3(typingctx, arr, idx, v):
         return context.get_dummy_value()
 
     return types.void(arr, idx, v), codegen
-
-
-@intrinsic
-def zeros4(typingctx, like):
-    """Four zeros of the float type of ``like`` (an array or a scalar)."""
-    dtype = like.dtype if isinstance(like, types.Array) else like
-    if dtype not in (types.float32, types.float64):
-        return None
-
-    def codegen(context, builder, sig, args):
-        lane = context.get_value_type(dtype)
-        return ir.Constant(ir.VectorType(lane, 4), [0.0] * 4)
-
-    return Vec4(dtype)(like), codegen
 
 
 @intrinsic
