@@ -9,6 +9,8 @@ printable bounds, for that physical model.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 
 from fab.psf import InkBlur
@@ -43,6 +45,9 @@ class PrintedProjector(Projector):
             self._derived = (linear, log_target(np.asarray(linear), self.row_sums(),
                                                 self.display.max_absorbance))
         return self._derived[1]
+
+    def prepare(self, operations: Iterable[str] = ("forward", "adjoint", "fused")) -> None:
+        self.inner.prepare(operations)
 
     def restrict_views(self, view_rows: np.ndarray | None,
                        view_cols: np.ndarray | None) -> PrintedProjector:

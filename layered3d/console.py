@@ -102,12 +102,12 @@ def configured(verbosity: int) -> Iterator[None]:
 
 
 def _kernel_set_up(event: KernelSetUp) -> None:
-    """Say so while numba compiles kernels (the first run on a machine: a minute or more,
-    silent otherwise), and how long it took; a cache load (about a second) is not worth a line.
+    """Say so while numba compiles a kernel (the first run on a machine: seconds to tens of
+    seconds each, silent otherwise), and how long it took; a cache load is not worth a line.
     Where numba's cache is known to be cold the line comes at once; otherwise after
     :data:`COMPILE_NOTICE_S` of set-up (a partly filled cache can look warm)."""
-    key = (event.kind, event.dtype)
-    what = f"the {event.kind.removesuffix('Projector').lower() or 'projector'} kernels ({event.dtype})"
+    key = (event.kind, event.dtype, event.operation)
+    what = f"the {event.kind} {event.operation or 'kernels'} ({event.dtype})"
     if event.seconds is None:
         said = threading.Event()
 
@@ -132,7 +132,7 @@ def _kernel_set_up(event: KernelSetUp) -> None:
 
 #: Seconds of kernel set-up after which the CLI says it is compiling (a cache load is faster).
 COMPILE_NOTICE_S = 2.0
-_notices: dict[tuple[str, str], tuple[threading.Timer, threading.Event]] = {}
+_notices: dict[tuple[str, str, str], tuple[threading.Timer, threading.Event]] = {}
 
 
 def verbosity() -> int:

@@ -16,21 +16,25 @@ class KernelSetUp:
     Attributes
     ----------
     kind
-        The projector class whose kernels are set up (its name is for people).
+        The kernels set up, named for people (``"separable"``, ``"exact"``, ``"rowwise"``).
     dtype
         Their floating-point type.
     cached
-        ``True`` if numba's cache holds compiled kernels for the current source (a load of
-        about a second), ``False`` if they are compiled now (first run: a minute or more),
-        ``None`` if it could not tell.
+        ``True`` if numba's cache holds the compiled kernel for the current source (a load of
+        under a second), ``False`` if it is compiled now (first run: seconds to tens of
+        seconds), ``None`` if it could not tell.
     seconds
         ``None`` when the set-up starts; its duration when it has ended.
+    operation
+        Which of the kernels' operations (``"forward projection"``, ``"fused pass"``, …):
+        each is compiled on its first use, so a solve compiles only what it runs.
     """
 
     kind: str
     dtype: str
     cached: bool | None
     seconds: float | None = None
+    operation: str = ""
 
 
 #: Callbacks told when kernels are set up, before (``seconds is None``) and after: the CLI

@@ -23,7 +23,7 @@ view rows (at most :data:`BAND_BYTES`), so memory grows with the band, not with 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -81,6 +81,10 @@ class PixelAverageProjector(Projector):
                     self._bands.append((a, int(sel[-1]) + 1,
                                         [p.restrict_views(sel, None) for p in self.samples]))
         return self._bands
+
+    def prepare(self, operations: Iterable[str] = ("forward", "adjoint", "fused")) -> None:
+        """Every pass of the bundle runs its samples' forward and back projections."""
+        self.samples[0].prepare(("forward", "adjoint"))
 
     # ------------------------------------------------------------------ the linear operator P̄
     def forward(self, alpha: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ from optimize.projectors.base import (
     layout_column_sums,
     log_target,
 )
-from optimize.projectors.exact import ExactProjector, warm_up_exact_kernels
+from optimize.projectors.exact import ExactProjector
 from optimize.projectors.explicit import ExplicitProjector, build_sparse_matrix
 from optimize.projectors.factory import (
     DEFAULT_REFRACTION,
@@ -35,7 +35,7 @@ from optimize.projectors.factory import (
     resolve_refraction,
 )
 from optimize.projectors.rowwise import RowwiseProjector, decoupled_rows, transposed_layout
-from optimize.projectors.separable import MatrixFreeProjector, warm_up_kernels
+from optimize.projectors.separable import MatrixFreeProjector
 
 __all__ = [
     "DEFAULT_REFRACTION",
@@ -57,6 +57,4 @@ __all__ = [
     "projector_for_layout",
     "resolve_refraction",
     "transposed_layout",
-    "warm_up_exact_kernels",
-    "warm_up_kernels",
 ]

@@ -21,9 +21,10 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
-from typing import Protocol
+from functools import partial
+from typing import ClassVar, Protocol
 
 import numpy as np
 import scipy.sparse as sp
@@ -31,8 +32,8 @@ from scipy.sparse.linalg import LinearOperator
 
 from optimize.display import Display
 from optimize.jit_events import KERNEL_LISTENERS, KernelSetUp
-from optimize.lightfield import Geometry, ObliqueGeometry, select_views
-from optimize.projectors.kernels.fused import SART, TRANSMITTANCE, pass_constants
+from optimize.lightfield import Geometry, select_views
+from optimize.projectors.kernels.fused import SART, TRANSMITTANCE, absent, pass_constants
 from optimize.rays import AxisTables, RayLayout, ray_layout
 
 
@@ -116,6 +117,12 @@ class LayoutShapes:
     def ray_shape(self) -> tuple[int, int, int, int]:
         """``(U, V, S, T)``."""
         return (*self.layout.views, *self.layout.resolution)
+
+
+#: The compiled operations of a :class:`FusedProjector`, each compiled on first use (or
+#: loaded from numba's cache), with its name for people.
+OPERATIONS = {"forward": "forward projection", "adjoint": "back projection",
+              "fused": "fused pass", "row_sums": "row sums"}
 
 
 class Projector(LayoutShapes, ABC):
@@ -286,6 +293,11 @@ class Projector(LayoutShapes, ABC):
         np.exp(q, out=q)
         return q
 
+    def prepare(self, operations: Iterable[str] = ("forward", "adjoint", "fused")) -> None:
+        """Compile whatever ``operations`` (``"forward"``, ``"adjoint"``, ``"fused"``,
+        ``"row_sums"``) need before they are timed; nothing to do here (numpy and scipy),
+        the matrix-free projectors compile their kernels (:meth:`FusedProjector.prepare`)."""
+
     def sparse_matrix(self) -> sp.csr_matrix | None:
         """``P`` as a CSR matrix (rays × layer pixels, one channel) where the projector's model
         has one cheaply (the explicit matrix, or the same rays' matrix for a matrix-free
@@ -316,6 +328,11 @@ class Kernels(Protocol):
 
     #: Rows of partial sums the fused pass writes (one per chunk or per image row).
     stat_rows: int
+    #: The kernels' name for people (``"separable"``, ``"exact"``, ``"rowwise"``).
+    name: str
+    #: Per operation of :data:`OPERATIONS`, its top-level numba functions (their cache tells a
+    #: compile from a load).
+    dispatchers: ClassVar[dict[str, tuple]]
 
     def forward(self, alpha: np.ndarray, out: np.ndarray) -> None:
         """``out = P alpha`` (checked, contiguous arrays of the projector's dtype)."""
@@ -323,12 +340,14 @@ class Kernels(Protocol):
     def adjoint(self, rays: np.ndarray, out: np.ndarray) -> None:
         """``out = Pᵀ rays``."""
 
-    def fused_pass(self, kind: int, weighted: bool, alpha: np.ndarray, target: np.ndarray | None,
-                   linear: np.ndarray, consts: tuple, out: np.ndarray, curv: np.ndarray | None,
+    def fused_pass(self, kind: int, weighted: bool, alpha: np.ndarray, target: np.ndarray,
+                   linear: np.ndarray, consts: tuple, out: np.ndarray, curv: np.ndarray,
                    stats: np.ndarray) -> None:
         """The fused pass of ``kind`` (``SART`` or ``TRANSMITTANCE`` of
         :mod:`optimize.projectors.kernels.fused`) into ``out`` (and ``curv``), its partial
-        sums into the :attr:`stat_rows` rows of ``stats``."""
+        sums into the :attr:`stat_rows` rows of ``stats``; ``target`` and ``curv`` may be
+        empty (:func:`~optimize.projectors.kernels.fused.absent`: derive the target, no
+        curvature)."""
 
 
 class FusedProjector(Projector):
@@ -343,14 +362,37 @@ class FusedProjector(Projector):
         #: Constants of the kernels' row body (:func:`~optimize.projectors.kernels.fused.pass_constants`).
         self._consts = pass_constants(self.dtype, layout.display.max_absorbance)
 
+    @abstractmethod
+    def _tiny(self) -> FusedProjector:
+        """A projector of a tiny problem with the same kernels and argument types (what
+        :meth:`prepare` compiles on)."""
+
+    def prepare(self, operations: Iterable[str] = tuple(OPERATIONS)) -> None:
+        """Compile (or load from numba's cache) the kernels of ``operations`` now, each once
+        per process and dtype, on a tiny problem, telling :data:`KERNEL_LISTENERS` (the CLI
+        says "compiling …"). Each operation also does this on its first call; solvers call
+        it for the operations they use before their clock starts, so compilation never lands
+        in a timed iteration and a solve compiles only what it uses."""
+        kernels = self._kernels
+        for operation in operations:
+            if operation == "row_sums":
+                continue  # numpy from the tables; the exact projector has its own
+            warm_up_once(kernels.name, self.dtype, operation,
+                         kernels.dispatchers.get(operation, ()), partial(self._exercise, operation))
+
+    def _exercise(self, operation: str) -> None:
+        exercise(self._tiny(), operation)
+
     def forward(self, alpha: np.ndarray) -> np.ndarray:
         a = self._check_layers(alpha)
+        self.prepare(("forward",))
         out = np.empty((*self.ray_shape, a.shape[3]), dtype=self.dtype)
         self._kernels.forward(a, out)
         return out
 
     def adjoint(self, rays: np.ndarray) -> np.ndarray:
         r = self._check_rays(rays)
+        self.prepare(("adjoint",))
         out = np.empty((*self.layer_shape, r.shape[4]), dtype=self.dtype)
         self._kernels.adjoint(r, out)
         return out
@@ -359,12 +401,14 @@ class FusedProjector(Projector):
                     linear: np.ndarray, curvature: bool, columns: int) -> tuple:
         """Run the fused pass of ``kind``: ``(out, curv or None, stats)``, ``stats`` with
         ``columns`` partial sums per row."""
+        self.prepare(("fused",))
         out = np.empty((*self.layer_shape, alpha.shape[3]), dtype=self.dtype)
-        curv = np.empty_like(out) if curvature else None
+        curv = np.empty_like(out) if curvature else absent(self.dtype, 4)
         stats = np.zeros((self._kernels.stat_rows, columns), dtype=np.float64)
-        self._kernels.fused_pass(kind, weighted, alpha, target, linear, self._consts, out, curv,
-                                 stats)
-        return out, curv, stats
+        self._kernels.fused_pass(kind, weighted, alpha,
+                                 absent(self.dtype, 5) if target is None else target, linear,
+                                 self._consts, out, curv, stats)
+        return out, (curv if curvature else None), stats
 
     def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
                                 linear: np.ndarray) -> PassResult:
@@ -431,87 +475,71 @@ def restricted(geometry: Geometry, layout: RayLayout, view_rows: np.ndarray | No
 
 # ---------------------------------------------------------------------------- warm-up
 
-_WARMED: set[tuple[type, np.dtype]] = set()
+_WARMED: set[tuple[str, np.dtype, str]] = set()
 
 
-def warm_up(projector_class: type, dtype: type | np.dtype, views: tuple[int, int],
-            angles_deg: tuple[float, float]) -> None:
-    """Compile (or load from numba's cache) the kernels of ``projector_class`` for ``dtype``,
-    1 and 3 channels, once per process, on a tiny oblique problem of ``views`` at ``angles_deg``.
-
-    Run by the matrix-free projectors when they are set up, so compilation never falls inside
-    a solver's timed iterations.
-    """
-
-    def build(dt: np.dtype) -> list[Projector]:
-        display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0)
-        return [projector_class(ray_layout(ObliqueGeometry(*angles_deg), display, views, (4, 4)), dt)]
-
-    warm_up_once(projector_class, dtype, build)
-
-
-def kernels_cached(kind: type, dtype: type | np.dtype = np.float32) -> bool | None:
-    """Whether numba's on-disk cache holds the projector kernels for the current source and
-    ``dtype``: no index file of the loaded kernel modules is stale (numba's index records the
-    source's time stamp; a changed source reads as empty), and some index holds a signature
-    with ``dtype``. ``None`` if numba's cache cannot be inspected. (``kind`` names the
-    projector; its kernels are among the modules loaded.)"""
-    import os
-    import sys as _sys
-
-    name = np.dtype(dtype).name
-    try:
-        modules = [m for n, m in _sys.modules.items()
-                   if n.startswith("optimize.projectors.kernels.") and m is not None]
-        indexed = []
-        for module in modules:
-            for value in vars(module).values():
-                cache = getattr(value, "_cache", None)
-                func = getattr(value, "py_func", None)
-                if cache is None or func is None or func.__module__ != module.__name__:
-                    continue
-                files = cache._cache_file
-                if os.path.exists(files._index_path):
-                    indexed.append(files._load_index())
-        if kind.__module__ not in _sys.modules:
-            return None
-        return bool(indexed) and all(indexed) and any(name in str(key) for entries in indexed
-                                                      for key in entries)
-    except (AttributeError, KeyError, OSError, ValueError, TypeError, EOFError):
-        return None
-
-
-def warm_up_once(kind: type, dtype: type | np.dtype,
-                 build: Callable[[np.dtype], list[Projector]]) -> None:
-    """Run :func:`exercise` on the projectors ``build(dtype)`` returns, once per process per
-    ``(kind, dtype)``: compiles (or loads from numba's cache) the kernels of ``kind``,
-    telling :data:`KERNEL_LISTENERS` before and after."""
-    key = (kind, np.dtype(dtype))
+def warm_up_once(kind: str, dtype: type | np.dtype, operation: str,
+                 dispatchers: Sequence[object], run: Callable[[], object]) -> None:
+    """Call ``run`` — which compiles (or loads from numba's cache) ``operation`` of the ``kind``
+    kernels for ``dtype`` — once per process per ``(kind, dtype, operation)``, telling
+    :data:`KERNEL_LISTENERS` before and after (``dispatchers``: the operation's top-level
+    numba functions, whose cache says whether this is a compile or a load)."""
+    key = (kind, np.dtype(dtype), operation)
     if key in _WARMED:
         return
     _WARMED.add(key)
-    event = KernelSetUp(kind.__name__, key[1].name,
-                        kernels_cached(kind, key[1]) if KERNEL_LISTENERS else None)
+    event = KernelSetUp(kind, key[1].name,
+                        kernels_cached(dispatchers, key[1]) if KERNEL_LISTENERS else None,
+                        operation=OPERATIONS.get(operation, operation))
     for listener in KERNEL_LISTENERS:
         listener(event)
     start = time.perf_counter()
-    for proj in build(key[1]):
-        exercise(proj)
+    run()
     done = replace(event, seconds=time.perf_counter() - start)
     for listener in KERNEL_LISTENERS:
         listener(done)
 
 
-def exercise(proj: Projector) -> None:
-    """Run every operation of ``proj`` once, for 1 and 3 channels (compiles its kernels)."""
+def kernels_cached(dispatchers: Sequence[object], dtype: type | np.dtype = np.float32
+                   ) -> bool | None:
+    """Whether numba's on-disk cache holds every one of ``dispatchers`` (numba functions with
+    ``cache=True``) compiled for ``dtype`` from the current source: its index file exists, is
+    not stale (numba's index records the source's time stamp; a changed source reads as
+    empty) and holds a signature with ``dtype``. ``None`` if numba's cache cannot be
+    inspected."""
+    import os
+
+    name = np.dtype(dtype).name
+    try:
+        for dispatcher in dispatchers:
+            files = dispatcher._cache._cache_file  # type: ignore[attr-defined]
+            if not os.path.exists(files._index_path):
+                return False
+            if not any(name in str(key) for key in files._load_index()):
+                return False
+        return True
+    except (AttributeError, KeyError, OSError, ValueError, TypeError, EOFError):
+        return None
+
+
+def exercise(proj: Projector, operation: str) -> None:
+    """Run ``operation`` of ``proj`` (:data:`OPERATIONS`) in every mode it has, for 1 and 3
+    channels: compiles its kernels (one signature per dtype; the modes share it)."""
     for chans in (1, 3):
         alpha = np.full((*proj.layer_shape, chans), 0.1, dtype=proj.dtype)
         rays = np.full((*proj.ray_shape, chans), 0.5, dtype=proj.dtype)
-        proj.forward(alpha)
-        proj.adjoint(rays)
-        proj.residual_backprojection(alpha, rays, rays)
-        proj.residual_backprojection(alpha, None, rays)
-        for weighted in (False, True):
-            proj.transmittance_backprojection(alpha, rays, weighted=weighted)
-            proj.transmittance_backprojection(alpha, rays, weighted=weighted, curvature=True)
-    proj.row_sums()
+        if operation == "forward":
+            proj.forward(alpha)
+        elif operation == "adjoint":
+            proj.adjoint(rays)
+        elif operation == "fused":
+            proj.residual_backprojection(alpha, rays, rays)
+            proj.residual_backprojection(alpha, None, rays)
+            for weighted in (False, True):
+                proj.transmittance_backprojection(alpha, rays, weighted=weighted)
+                proj.transmittance_backprojection(alpha, rays, weighted=weighted, curvature=True)
+        elif operation == "row_sums":
+            proj.row_sums()
+        else:
+            raise ValueError(f"unknown projector operation {operation!r}; one of "
+                             f"{', '.join(OPERATIONS)}")

@@ -7,20 +7,26 @@ camera's foot point, oblique views through per-view tables (separable per view).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import ClassVar
+
 import numpy as np
 import scipy.sparse as sp
 
 from optimize.display import Display
 from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry
 from optimize.projectors.base import (
+    OPERATIONS,
     FusedProjector,
     Kernels,
     Projector,
     Scratch,
+    exercise,
     restricted,
     warm_up_once,
 )
 from optimize.projectors.kernels import exact as exact_kernels
+from optimize.projectors.kernels.fused import absent
 from optimize.projectors.kernels.separable import default_chunks
 from optimize.projectors.separable import TableKernels, table_tuple
 from optimize.rays import AxisTables, RayLayout, axis_tables, ray_layout
@@ -40,18 +46,14 @@ def oblique_view_tables(rays: ExactRays, layout: RayLayout) -> tuple[AxisTables,
             axis_tables(x, display.width_mm, display.cols, layout.interpolation))
 
 
-def warm_up_exact_kernels(dtype: type | np.dtype = np.float32) -> None:
-    """Compile the exact kernels for ``dtype`` (perspective and oblique; see
-    :func:`warm_up_once`), so compilation never lands inside a solver's timed iterations."""
-
-    def build(dt: np.dtype) -> list[Projector]:
-        display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0,
-                          stack=Stack.uniform(2, 1.0, "glass"))
-        return [ExactProjector(ray_layout(g, display, (2, 2), (4, 4)),
-                               exact_rays(g, display, (2, 2), (4, 4)), g, dt, warm=False)
-                for g in (PerspectiveGeometry(1.0, 1.0, 20.0), ObliqueGeometry(2.0, 2.0))]
-
-    warm_up_once(ExactProjector, dtype, build)
+def tiny_exact_projector(oblique: bool, dtype: type | np.dtype) -> ExactProjector:
+    """An :class:`ExactProjector` of a tiny glass stack (perspective, or ``oblique``): what the
+    exact kernels are compiled on (:meth:`~optimize.projectors.base.FusedProjector.prepare`)."""
+    display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0,
+                      stack=Stack.uniform(2, 1.0, "glass"))
+    g: Geometry = ObliqueGeometry(2.0, 2.0) if oblique else PerspectiveGeometry(1.0, 1.0, 20.0)
+    return ExactProjector(ray_layout(g, display, (2, 2), (4, 4)),
+                          exact_rays(g, display, (2, 2), (4, 4)), g, dtype)
 
 
 class PerspectiveKernels:
@@ -59,6 +61,14 @@ class PerspectiveKernels:
     (:meth:`optimize.refraction.ExactRays.args`) over ``layout`` with their scratch: the
     :class:`Kernels <optimize.projectors.base.Kernels>` of the perspective
     :class:`ExactProjector`."""
+
+    name = "exact"
+    dispatchers: ClassVar[dict[str, tuple]] = {
+        "forward": (exact_kernels.forward_kernel,),
+        "adjoint": (exact_kernels.adjoint_kernel,),
+        "fused": (exact_kernels.fused_pass_kernel,),
+        "row_sums": (exact_kernels.row_sums_kernel,),
+    }
 
     def __init__(self, ray: tuple, layout: RayLayout, chunks: int, scratch: Scratch) -> None:
         self.ray, self.layout, self.stat_rows, self._scratch = ray, layout, chunks, scratch
@@ -101,11 +111,11 @@ class PerspectiveKernels:
     def adjoint(self, rays: np.ndarray, out: np.ndarray) -> None:
         exact_kernels.adjoint_kernel(rays, self.ray, self.chunk, self._spread(rays.shape[4]), out)
 
-    def fused_pass(self, kind: int, weighted: bool, alpha: np.ndarray, target: np.ndarray | None,
-                   linear: np.ndarray, consts: tuple, out: np.ndarray, curv: np.ndarray | None,
+    def fused_pass(self, kind: int, weighted: bool, alpha: np.ndarray, target: np.ndarray,
+                   linear: np.ndarray, consts: tuple, out: np.ndarray, curv: np.ndarray,
                    stats: np.ndarray) -> None:
         chans = alpha.shape[3]
-        zt_curv = self._spread(chans, "zt_curv") if curv is not None else None
+        zt_curv = self._spread(chans, "zt_curv") if curv.shape[0] > 0 else absent(out.dtype, 5)
         bits = self._scratch.bits((self.stat_rows, linear.shape[3] * chans))
         exact_kernels.fused_pass_kernel(alpha, self._padded(chans), target, linear, self.ray,
                                         consts, kind, weighted, self.chunk, self._spread(chans),
@@ -136,15 +146,11 @@ class ExactProjector(FusedProjector):
         ``float32`` (default) or ``float64``.
     chunks
         Image-row chunks of the back projection (default: one per thread, at most 8).
-    warm
-        Compile the kernels first (:func:`warm_up_exact_kernels`; once per process).
     """
 
     def __init__(self, layout: RayLayout, rays: ExactRays, geometry: Geometry,
-                 dtype: type | np.dtype = np.float32, chunks: int | None = None, warm: bool = True):
+                 dtype: type | np.dtype = np.float32, chunks: int | None = None):
         super().__init__(layout, dtype)
-        if warm:
-            warm_up_exact_kernels(self.dtype)
         self.model = "exact"
         self.rays = rays
         self.geometry = geometry
@@ -163,8 +169,18 @@ class ExactProjector(FusedProjector):
         return exact_matrix(self.geometry, layout.display, layout.views, layout.resolution,
                             self.dtype, layout.interpolation)
 
+    def _tiny(self) -> ExactProjector:
+        return tiny_exact_projector(self.rays.mode == OBLIQUE, self.dtype)
+
+    def prepare(self, operations: Iterable[str] = tuple(OPERATIONS)) -> None:
+        super().prepare(operations)
+        if "row_sums" in operations:  # the exact kernels' own, whatever the view mode
+            warm_up_once("exact", self.dtype, "row_sums", (exact_kernels.row_sums_kernel,),
+                         lambda: exercise(tiny_exact_projector(False, self.dtype), "row_sums"))
+
     def row_sums(self) -> np.ndarray:
         if self._row_sums is None:
+            self.prepare(("row_sums",))
             out = np.empty(self.ray_shape, dtype=self.dtype)
             exact_kernels.row_sums_kernel(self._ray, self.layer_shape[0], self._perspective.tasks,
                                           out)

@@ -11,15 +11,18 @@ without the resampled view columns of the 2-D kernels: the same operator, less m
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import ClassVar
 
 import numpy as np
 import scipy.sparse as sp
 
-from optimize.projectors.base import FusedProjector, bits_dtype, warm_up
+from optimize.display import Display
+from optimize.lightfield import ObliqueGeometry
+from optimize.projectors.base import FusedProjector, bits_dtype
 from optimize.projectors.explicit import build_sparse_matrix
 from optimize.projectors.kernels import rowwise as kernels_1d
 from optimize.projectors.separable import table_tuple
-from optimize.rays import AxisTables, RayLayout
+from optimize.rays import AxisTables, RayLayout, ray_layout
 
 #: Weights at most this far from 0 or 1 count as 0 or 1 in :func:`decoupled_rows` (float32
 #: rounding of an integer pixel position).
@@ -73,6 +76,13 @@ class RowKernels:
     rows ``rho`` through the column tables ``cols`` (``(i0, i1, w0, w1)``): the :class:`Kernels
     <optimize.projectors.base.Kernels>` of :class:`RowwiseProjector`."""
 
+    name = "rowwise"
+    dispatchers: ClassVar[dict[str, tuple]] = {
+        "forward": (kernels_1d.forward_rows_kernel,),
+        "adjoint": (kernels_1d.adjoint_rows_kernel,),
+        "fused": (kernels_1d.fused_pass_rows_kernel,),
+    }
+
     def __init__(self, rho: np.ndarray, cols: tuple, dtype: np.dtype) -> None:
         self.rho, self.cols, self.dtype = rho, cols, dtype
         self.stat_rows = rho.size
@@ -96,8 +106,8 @@ class RowKernels:
     def adjoint(self, rays: np.ndarray, out: np.ndarray) -> None:
         kernels_1d.adjoint_rows_kernel(rays, self.rho, self.cols, out)
 
-    def fused_pass(self, kind: int, weighted: bool, alpha: np.ndarray, target: np.ndarray | None,
-                   linear: np.ndarray, consts: tuple, out: np.ndarray, curv: np.ndarray | None,
+    def fused_pass(self, kind: int, weighted: bool, alpha: np.ndarray, target: np.ndarray,
+                   linear: np.ndarray, consts: tuple, out: np.ndarray, curv: np.ndarray,
                    stats: np.ndarray) -> None:
         kernels_1d.fused_pass_rows_kernel(alpha, target, linear, self.rho, self.cols,
                                           self._inverse_rows(alpha.shape[3]), consts, kind,
@@ -134,4 +144,8 @@ class RowwiseProjector(FusedProjector):
                              "layer row, the same on every layer (rows that do not couple)")
         super().__init__(replace(layout, rows=_row_tables(layout, rho)), dtype)
         self._kernels = RowKernels(rho, table_tuple(layout.cols, self.dtype), self.dtype)
-        warm_up(RowwiseProjector, self.dtype, (1, 2), (0.0, 2.0))
+
+    def _tiny(self) -> RowwiseProjector:
+        display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0)
+        return RowwiseProjector(ray_layout(ObliqueGeometry(0.0, 2.0), display, (1, 2), (4, 4)),
+                                self.dtype)

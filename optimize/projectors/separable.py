@@ -7,19 +7,18 @@ and stores no matrix.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 import scipy.sparse as sp
 
-from optimize.projectors.base import FusedProjector, Scratch, warm_up
+from optimize.display import Display
+from optimize.lightfield import ObliqueGeometry
+from optimize.projectors.base import FusedProjector, Scratch
 from optimize.projectors.explicit import build_sparse_matrix
 from optimize.projectors.kernels import separable as kernels
-from optimize.rays import AxisTables, RayLayout
-
-
-def warm_up_kernels(dtype: type | np.dtype = np.float32) -> None:
-    """Compile every kernel of :class:`MatrixFreeProjector` for ``dtype`` (see
-    :func:`optimize.projectors.base.warm_up`)."""
-    warm_up(MatrixFreeProjector, dtype, (2, 2), (2.0, 2.0))
+from optimize.projectors.kernels.fused import absent
+from optimize.rays import AxisTables, RayLayout, ray_layout
 
 
 def table_tuple(tables: AxisTables, dtype: np.dtype) -> tuple:
@@ -34,6 +33,13 @@ class TableKernels:
     (``(U·V, N, pixels)``) — with their scratch in ``scratch``: the :class:`Kernels
     <optimize.projectors.base.Kernels>` of :class:`MatrixFreeProjector` and of the oblique
     :class:`optimize.projectors.exact.ExactProjector`."""
+
+    name = "separable"
+    dispatchers: ClassVar[dict[str, tuple]] = {
+        "forward": (kernels.forward_kernel,),
+        "adjoint": (kernels.adjoint_kernel,),
+        "fused": (kernels.fused_pass_kernel,),
+    }
 
     def __init__(self, rows: tuple, cols: tuple, per_view: bool, chunks: int,
                  scratch: Scratch) -> None:
@@ -60,12 +66,13 @@ class TableKernels:
         zt = self._spread(out.shape[0], rays.shape[3], rays.shape[4])
         kernels.adjoint_kernel(rays, self.rows, self.cols, self.chunk, self.per_view, zt, out)
 
-    def fused_pass(self, kind: int, weighted: bool, alpha: np.ndarray, target: np.ndarray | None,
-                   linear: np.ndarray, consts: tuple, out: np.ndarray, curv: np.ndarray | None,
+    def fused_pass(self, kind: int, weighted: bool, alpha: np.ndarray, target: np.ndarray,
+                   linear: np.ndarray, consts: tuple, out: np.ndarray, curv: np.ndarray,
                    stats: np.ndarray) -> None:
         t_count, chans = linear.shape[3], linear.shape[4]
         zt = self._spread(out.shape[0], t_count, chans)
-        zt_curv = self._spread(out.shape[0], t_count, chans, "zt_curv") if curv is not None else None
+        zt_curv = (self._spread(out.shape[0], t_count, chans, "zt_curv") if curv.shape[0] > 0
+                   else absent(out.dtype, 5))
         kernels.fused_pass_kernel(alpha, target, linear, self.rows, self.cols, self.chunk,
                                   self.per_view, consts, kind, weighted,
                                   self._views(alpha.shape, t_count, chans), zt, zt_curv,
@@ -99,4 +106,8 @@ class MatrixFreeProjector(FusedProjector):
         self._kernels = TableKernels(table_tuple(layout.rows, self.dtype),
                                      table_tuple(layout.cols, self.dtype), False, self.chunks,
                                      self._scratch)
-        warm_up_kernels(self.dtype)
+
+    def _tiny(self) -> MatrixFreeProjector:
+        display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0)
+        return MatrixFreeProjector(ray_layout(ObliqueGeometry(2.0, 2.0), display, (2, 2), (4, 4)),
+                                   self.dtype)

@@ -282,6 +282,9 @@ class Solver(ABC):
     relaxation_interval: ClassVar[Interval | None] = (0.0, 2.0, False)
     #: The relaxation used when none is given.
     default_relaxation: ClassVar[float | None] = 1.0
+    #: The projector operations the solve runs (:meth:`~optimize.projectors.Projector.prepare`
+    #: compiles their kernels in :meth:`setup`, before the clock starts, and only theirs).
+    operations: ClassVar[tuple[str, ...]] = ("forward", "adjoint", "fused")
 
     def __init__(self, problem: Problem, *, relaxation: float | None = None,
                  initial: np.ndarray | None = None) -> None:
@@ -363,6 +366,7 @@ class Solver(ABC):
         if not self._ready:
             log.debug("%s: set-up (scratch, kernel compile/warm-up) starts", self.name)
             t0 = time.perf_counter()
+            self.problem.projector.prepare(self.operations)
             self._setup()
             self._ready = True
             log.debug("%s: set-up done in %.2f s", self.name, time.perf_counter() - t0)

@@ -29,6 +29,7 @@ class OSSART(Solver):
     subsets (see the module docstring and :func:`os_sart` for the options)."""
 
     name = "os-sart"
+    operations = ("fused",)
     relaxation_interval = (0.0, 2.0, False)
 
     def __init__(self, problem: Problem, *, relaxation: float | None = None,

@@ -21,6 +21,8 @@ class LogDomainSolver(Solver):
     projection, error, back projection; SART, FISTA): :meth:`evaluate` runs it and keeps it
     for the next :meth:`update` (:meth:`_take_pass`), and records its weighted residual."""
 
+    operations = ("fused",)
+
     def _reset_passes(self) -> None:
         self._pass: PassResult | None = None
         self.weighted: list[float] = []

@@ -103,6 +103,7 @@ class _WarmStarted(Solver):
     when the warm start is done, :meth:`_evaluate_main` / :meth:`_update_main` after)."""
 
     name = "transmittance"
+    operations = ("fused",)
     relaxation_interval = (0.0, 2.0, False)
 
     def __init__(self, problem: Problem, *, relaxation: float | None = None,

@@ -70,7 +70,7 @@ def test_exact_adjoint_identity(geo_name, interp):
     geo, d = GEOS[geo_name], _glass()
     # float64 without the warm-up: only the forward and adjoint kernels are compiled for it
     proj = ExactProjector(ray_layout(geo, d, VIEWS, RES, interp),
-                          exact_rays(geo, d, VIEWS, RES, interp), geo, np.float64, warm=False)
+                          exact_rays(geo, d, VIEWS, RES, interp), geo, np.float64)
     x, y = _rand((3, 20, 24, 2), 3), _rand((*VIEWS, *RES, 2), 4)
     lhs = np.vdot(proj.forward(x), y)
     rhs = np.vdot(x, proj.adjoint(y))

@@ -692,12 +692,13 @@ def _fused_chunks(af, target, linear, ray, consts, kind, weighted, base, zt, zt_
     """The fused work, chunk by chunk (see :func:`fused_pass_kernel`); ``af`` the flat layers
     (:func:`_layers`). Per ray row: the crossings, the gather of ``q = P alpha`` and the row
     sums, the shared row body :func:`~.fused.fused_row`, and the rows it leaves spread onto
-    the chunk's slices of ``zt`` (and ``zt_curv``, when not ``None``)."""
+    the chunk's slices of ``zt`` (and ``zt_curv``, unless it is empty: :func:`~.fused.absent`)."""
     chunks = zt.shape[0]
     u_count, v_count, s_count, t_count, chans = linear.shape
     n_layers, lanes = zt.shape[1], zt.shape[4]
     nearest = ray[12]
     size = t_count * chans
+    curvature = zt_curv.shape[0] > 0
     reduction, taylor, log_bits, series, amax = consts  # a parfor takes no nested tuple
     for ch in prange(chunks):
         row_consts = (reduction, taylor, log_bits, series, amax)
@@ -707,7 +708,7 @@ def _fused_chunks(af, target, linear, ray, consts, kind, weighted, base, zt, zt_
         r4 = np.empty(4 * t_count, dtype=af.dtype)
         zf, shift = _chunk_view(zt, ch, base)
         zc = zf
-        if zt_curv is not None:
+        if curvature:
             zc, _same = _chunk_view(zt_curv, ch, base)
         sse = 0.0
         wres = 0.0
@@ -718,11 +719,11 @@ def _fused_chunks(af, target, linear, ray, consts, kind, weighted, base, zt, zt_
                     _gather(af, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, q, rs,
                             r4)
                     _inverse_sums(rs, chans, inv)
-                    a, b = fused_row(kind, weighted, zt_curv is not None, q, inv, linear, target,
+                    a, b = fused_row(kind, weighted, curvature, q, inv, linear, target,
                                      i, j, k, row_consts, e, tg, cv, bits[ch])
                     sse += a
                     wres += b
-                    if zt_curv is not None:
+                    if curvature:
                         _scatter(cv, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, zc,
                                  shift, r4)
                     _scatter(q, chans, lanes, off, sx, sy, w00, w01, w10, w11, nearest, zf,
@@ -736,7 +737,7 @@ def _fused_chunks(af, target, linear, ray, consts, kind, weighted, base, zt, zt_
 def fused_pass_kernel(alpha, a4, target, linear, ray, consts, kind, weighted, chunk, zt, zt_curv,
                       bits, g, h, stats):
     """One fused pass over all rays with the exact crossings, as
-    :func:`.separable.fused_pass_kernel` (``kind``, ``weighted``, ``consts``, ``target`` ``None``,
+    :func:`.separable.fused_pass_kernel` (``kind``, ``weighted``, ``consts``, ``target`` empty,
     ``h`` with its scratch ``zt_curv``); each ray's row sum comes from its own weights. ``a4``
     and ``zt`` (``(chunks, N, rows, W, lanes)``) are scratch (:func:`lanes`), ``chunk = (base,
     stop)`` from :func:`chunk_rows`, ``bits`` ``(chunks, T·C)`` integer scratch.
@@ -746,5 +747,5 @@ def fused_pass_kernel(alpha, a4, target, linear, ray, consts, kind, weighted, ch
     af = _layers(alpha, a4, zt.shape[4])
     _fused_chunks(af, target, linear, ray, consts, kind, weighted, base, zt, zt_curv, bits, stats)
     _reduce_chunks(zt, base, stop, g)
-    if h is not None:
+    if h.shape[0] > 0:
         _reduce_chunks(zt_curv, base, stop, h)

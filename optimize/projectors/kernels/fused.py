@@ -21,6 +21,17 @@ SART = 0
 TRANSMITTANCE = 1
 
 
+def absent(dtype: type | np.dtype, ndim: int) -> np.ndarray:
+    """A zero-size ``ndim``-D array of ``dtype``: what the fused kernels take for an optional
+    array that is not there (no target, no curvature), tested by ``a.shape[0] == 0``.
+
+    One array type for present and absent arguments keeps one compiled signature per kernel
+    and dtype: ``None`` in its place would make numba compile the kernel once for every
+    combination (four fused passes instead of one, most of a first run's compile time).
+    """
+    return np.empty((0,) * ndim, dtype=dtype)
+
+
 def exp_constants(dtype: type | np.dtype) -> tuple[tuple, tuple]:
     """Constants of :func:`exp_neg` as tuples of ``dtype`` scalars: ``(reduction, taylor)``.
 
@@ -204,10 +215,11 @@ def fused_row(kind, weighted, curvature, q, inv, linear, target, i, j, k, consts
     scatter; rows are flat (``T·C``), ``q = P alpha`` and ``inv = 1/r`` (0 where ``r = 0``) on
     entry. Returns ``(Σ (e − linear)², Σ (target − q)² / r)`` with ``e = exp(−q)``.
 
-    ``kind`` :data:`SART`: ``q`` becomes ``(target − q) / r`` (``target`` ``None`` derives the
-    row's target from ``linear``, :func:`log_target`, into ``tg``). :data:`TRANSMITTANCE`:
-    ``q`` becomes ``w · (e − linear) · e`` with ``w = inv`` if ``weighted``, else 1, the second
-    sum is 0, and with ``curvature`` ``c`` becomes ``w · e² · r`` (:func:`_curvature_rows`).
+    ``kind`` :data:`SART`: ``q`` becomes ``(target − q) / r`` (an empty ``target``,
+    :func:`absent`, derives the row's target from ``linear``, :func:`log_target`, into ``tg``).
+    :data:`TRANSMITTANCE`: ``q`` becomes ``w · (e − linear) · e`` with ``w = inv`` if
+    ``weighted``, else 1, the second sum is 0, and with ``curvature`` ``c`` becomes ``w · e² ·
+    r`` (:func:`_curvature_rows`).
     ``e`` (and ``tg``, ``c``) are scratch rows, ``bits`` integer scratch of the float's size;
     ``consts`` from :func:`pass_constants`.
     """
@@ -217,7 +229,7 @@ def fused_row(kind, weighted, curvature, q, inv, linear, target, i, j, k, consts
     exp_neg(q, reduction, taylor, e, bits)
     if kind == SART:
         sse = _squared_error(e, lin)
-        if target is None:
+        if target.shape[0] == 0:
             log_target(lin, inv, amax, log_bits, series, tg, bits)
             return sse, _weighted_residual(q, tg, inv)
         return sse, _weighted_residual(q, target[i, j, k].reshape(size), inv)

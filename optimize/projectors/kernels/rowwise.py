@@ -63,15 +63,16 @@ def fused_pass_rows_kernel(alpha, target, linear, rho, cols, inv_rows, consts, k
     """One fused pass (as :func:`.separable.fused_pass_kernel`), row by row.
 
     Per image row ``k`` and view ``j``: ``q = P alpha`` and the row body
-    :func:`~.fused.fused_row`, its sums into ``stats[k]`` (SART: both, else the first), and
-    the rows it leaves spread onto layer row ``rho[k]`` of ``g`` (and of ``h``, the curvature,
-    when not ``None``). ``inv_rows[j]`` holds ``1 / r`` (0 where ``r = 0``) of the rays of view
-    ``j`` of any image row, repeated per channel (``(V, T·C)``: row sums do not depend on the
-    image row). ``bits_dtype`` is a zero-size integer array of the float's size (scratch type
-    of :func:`~.fused.exp_neg`).
+    :func:`~.fused.fused_row`, its sums into ``stats[k]`` (SART: both, else the first), and the
+    rows it leaves spread onto layer row ``rho[k]`` of ``g`` (and of ``h``, the curvature,
+    unless it is empty: :func:`~.fused.absent`). ``inv_rows[j]`` holds ``1 / r`` (0 where ``r =
+    0``) of the rays of view ``j`` of any image row, repeated per channel (``(V, T·C)``: row
+    sums do not depend on the image row). ``bits_dtype`` is a zero-size integer array of the
+    float's size (scratch type of :func:`~.fused.exp_neg`).
     """
     g[:] = 0
-    if h is not None:
+    curvature = h.shape[0] > 0
+    if curvature:
         h[:] = 0
     v_count, s_count, t_count, chans = linear.shape[1], linear.shape[2], linear.shape[3], linear.shape[4]
     size = t_count * chans
@@ -87,11 +88,11 @@ def fused_pass_rows_kernel(alpha, target, linear, rho, cols, inv_rows, consts, k
         y = rho[k]
         for j in range(v_count):
             _gather_row(alpha, y, j, cols, q)
-            a, b = fused_row(kind, weighted, h is not None, qf, inv_rows[j], linear, target, 0, j,
+            a, b = fused_row(kind, weighted, curvature, qf, inv_rows[j], linear, target, 0, j,
                              k, row_consts, e, tg, cf, bits)
             sse += a
             wres += b
-            if h is not None:
+            if curvature:
                 _scatter_row(cv, y, j, cols, h)
             _scatter_row(q, y, j, cols, g)
         stats[k, 0] = sse

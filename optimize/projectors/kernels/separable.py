@@ -313,13 +313,14 @@ def _fused_rows(z, target, linear, step, rows, cols, consts, kind, weighted, bas
     """The fused work of column step ``step`` (:func:`_view_step`), per ray row: ``q = P alpha``
     (from ``z``) and ``1 / r``, the shared row body :func:`~.fused.fused_row` (``kind``,
     ``weighted``, ``consts`` as there), its sums into ``stats[ch]`` (SART: both, else the first)
-    and the rows it leaves spread onto ``zt[ch]`` (and ``zt_curv[ch]`` when not ``None``: the
-    curvature rows). ``bits[ch]`` is the chunk's integer scratch."""
+    and the rows it leaves spread onto ``zt[ch]`` (and ``zt_curv[ch]`` unless it is empty,
+    :func:`~.fused.absent`: the curvature rows). ``bits[ch]`` is the chunk's integer scratch."""
     c, j, i_first, i_count, r_first = step
     chunks = zt.shape[0]
     s_count, t_count, chans = linear.shape[2], linear.shape[3], linear.shape[4]
     size = t_count * chans
-    inverse = kind == SART or weighted or zt_curv is not None
+    curvature = zt_curv.shape[0] > 0
+    inverse = kind == SART or weighted or curvature
     reduction, taylor, log_bits, series, amax = consts  # a parfor takes no nested tuple
     for ch in prange(chunks):
         row_consts = (reduction, taylor, log_bits, series, amax)
@@ -334,11 +335,11 @@ def _fused_rows(z, target, linear, step, rows, cols, consts, kind, weighted, bas
                 _combine_rows(z, r, k, rows, q)
                 if inverse:
                     _inverse_row_sums(r, k, c, rows, cols, ay, rsum, inv)
-                a, b = fused_row(kind, weighted, zt_curv is not None, q, inv, linear, target,
+                a, b = fused_row(kind, weighted, curvature, q, inv, linear, target,
                                  i_first + di, j, k, row_consts, e, tg, cv, bits[ch])
                 sse += a
                 wres += b
-                if zt_curv is not None:
+                if curvature:
                     _spread_rows(cv, r, k, rows, zt_curv[ch], base[ch])
                 _spread_rows(q, r, k, rows, zt[ch], base[ch])
         stats[ch, 0] += sse
@@ -385,11 +386,12 @@ def fused_pass_kernel(alpha, target, linear, rows, cols, chunk, per_view, consts
     SART: for the absorbance ``alpha`` computes ``q = P alpha`` ray by ray, the linear-domain
     squared error ``Σ (exp(−q) − linear)²`` (into ``stats[:, 0]``, per chunk), the weighted
     residual ``Σ (target − q)² / r`` over rays that hit a layer (``stats[:, 1]``), and the
-    back projection ``g = Pᵀ R (target − q)``; ``target`` ``None``: each ray's target is
+    back projection ``g = Pᵀ R (target − q)``; ``target`` empty (:func:`~.fused.absent`): each
+    ray's target is
     ``min(−log linear, r · amax)``, computed on the fly, so no target array the size of the
     light field is needed. Transmittance: ``g = Pᵀ [w ⊙ (e − linear) ⊙ e]`` with ``e =
     exp(−q)`` — minus the gradient of ``½ Σ w (e − linear)²`` — and ``w = 1/r`` per ray if
-    ``weighted``, else 1, ``stats[:, 0]`` the squared error; ``h`` not ``None`` (with its
+    ``weighted``, else 1, ``stats[:, 0]`` the squared error; ``h`` not empty (with its
     scratch ``zt_curv``, shaped like ``zt``): also ``h = Pᵀ [w ⊙ e² ⊙ r]``, the diagonal
     majorizer of the Gauss–Newton matrix ``Pᵀ W E² P``.
 
@@ -400,7 +402,8 @@ def fused_pass_kernel(alpha, target, linear, rows, cols, chunk, per_view, consts
     g[:] = 0
     zt[:] = 0
     stats[:] = 0
-    if h is not None:
+    curvature = h.shape[0] > 0
+    if curvature:
         h[:] = 0
         zt_curv[:] = 0
     u_count, v_count = linear.shape[0], linear.shape[1]
@@ -410,5 +413,5 @@ def fused_pass_kernel(alpha, target, linear, rows, cols, chunk, per_view, consts
         _fused_rows(z, target, linear, step, rows, cols, consts, kind, weighted, chunk[0], zt,
                     zt_curv, bits, stats)
         _scatter_view(zt, step[0], cols, chunk, g)
-        if h is not None:
+        if curvature:
             _scatter_view(zt_curv, step[0], cols, chunk, h)
