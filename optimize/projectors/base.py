@@ -35,6 +35,7 @@ from optimize.jit_events import KERNEL_LISTENERS, KernelSetUp
 from optimize.lightfield import Geometry, select_views
 from optimize.projectors.kernels.fused import SART, TRANSMITTANCE, absent, pass_constants
 from optimize.rays import AxisTables, RayLayout, ray_layout
+from optimize.threads import threads_for
 
 
 @dataclass(frozen=True)
@@ -387,15 +388,22 @@ class FusedProjector(Projector):
         a = self._check_layers(alpha)
         self.prepare(("forward",))
         out = np.empty((*self.ray_shape, a.shape[3]), dtype=self.dtype)
-        self._kernels.forward(a, out)
+        with threads_for(self._work(a.shape[3])):
+            self._kernels.forward(a, out)
         return out
 
     def adjoint(self, rays: np.ndarray) -> np.ndarray:
         r = self._check_rays(rays)
         self.prepare(("adjoint",))
         out = np.empty((*self.layer_shape, r.shape[4]), dtype=self.dtype)
-        self._kernels.adjoint(r, out)
+        with threads_for(self._work(r.shape[4])):
+            self._kernels.adjoint(r, out)
         return out
+
+    def _work(self, channels: int) -> int:
+        """Ray–layer crossings of one pass over ``channels`` (what sets its threads,
+        :func:`optimize.threads.kernel_threads`)."""
+        return self.layout.n_rays * self.layout.display.layers * channels
 
     def _fused_pass(self, kind: int, weighted: bool, alpha: np.ndarray, target: np.ndarray | None,
                     linear: np.ndarray, curvature: bool, columns: int) -> tuple:
@@ -405,9 +413,10 @@ class FusedProjector(Projector):
         out = np.empty((*self.layer_shape, alpha.shape[3]), dtype=self.dtype)
         curv = np.empty_like(out) if curvature else absent(self.dtype, 4)
         stats = np.zeros((self._kernels.stat_rows, columns), dtype=np.float64)
-        self._kernels.fused_pass(kind, weighted, alpha,
-                                 absent(self.dtype, 5) if target is None else target, linear,
-                                 self._consts, out, curv, stats)
+        with threads_for(self._work(alpha.shape[3])):
+            self._kernels.fused_pass(kind, weighted, alpha,
+                                     absent(self.dtype, 5) if target is None else target, linear,
+                                     self._consts, out, curv, stats)
         return out, (curv if curvature else None), stats
 
     def residual_backprojection(self, alpha: np.ndarray, target: np.ndarray | None,
