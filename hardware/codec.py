@@ -15,8 +15,9 @@ from dataclasses import dataclass, field
 
 from hardware.errors import FrameError
 
-#: Protocol revision announced in the banner (``READY l3d/1 ...``) and by ``VER``.
-PROTOCOL_VERSION = 1
+#: Protocol revision announced in the banner (``READY l3d/2 ...``) and by ``VER``; revision 2
+#: added the gamma curve (``GAM``, the ``gam`` state field, capability ``gamma``).
+PROTOCOL_VERSION = 2
 #: Longest payload (bytes before ``*HH``); a longer line is answered with error 5.
 MAX_PAYLOAD = 80
 #: Largest sequence number; sequence numbers run 1..MAX_SEQ and wrap to 1 (0 is never used).
@@ -78,7 +79,7 @@ class Request:
     seq : int
         Sequence number, 1..65535; the reply echoes it.
     verb : str
-        Command, 1–8 upper-case letters (``VER``, ``GET``, ``PWR``, ``PWM``).
+        Command, 1–8 upper-case letters (``VER``, ``GET``, ``PWR``, ``PWM``, ``GAM``).
     args : tuple of int
         Unsigned decimal arguments, 0..65535 each, at most 4.
     """
@@ -102,7 +103,7 @@ class Reply:
     code : int or None
         Error code (``ERR`` only).
     text : str
-        Error text (``ERR``), protocol tag (``READY``, e.g. ``l3d/1``) or event name (``EVT``).
+        Error text (``ERR``), protocol tag (``READY``, e.g. ``l3d/2``) or event name (``EVT``).
     fields : tuple of (str, str)
         ``key=value`` pairs in order (``OK``, ``READY``, ``EVT``).
     """

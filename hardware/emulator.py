@@ -49,7 +49,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hardware import codec
+from hardware import codec, gamma
 from hardware.errors import FrameError
 
 FAULT_KINDS = (
@@ -119,51 +119,75 @@ class Device:
             setattr(self, key, value)
 
 
-class _Fade:
-    """Linear PWM ramp."""
+class _LevelFade:
+    """The firmware's fade (``l3d_tick``): integer brightness levels on its millisecond
+    clock, ``start + (end - start) * elapsed / ms`` truncated toward ``start``."""
 
-    def __init__(self, value: float = 0.0) -> None:
-        self.start = self.end = value
-        self.t0 = self.t1 = 0.0
+    def __init__(self, level: int = 0) -> None:
+        self.start = self.end = level
+        self.t0_ms = self.ms = 0
 
-    def to(self, target: float, now: float, duration: float) -> None:
-        self.start, self.end = self.value(now), target
-        self.t0, self.t1 = now, now + max(0.0, duration)
+    def to(self, target: int, now_ms: int, fade_ms: int) -> None:
+        self.start, self.end = self.value(now_ms), target
+        self.t0_ms, self.ms = now_ms, fade_ms
 
-    def value(self, now: float) -> float:
-        if now >= self.t1 or self.t1 <= self.t0:
+    def value(self, now_ms: int) -> int:
+        elapsed = now_ms - self.t0_ms
+        if elapsed >= self.ms:
             return self.end
-        f = (now - self.t0) / (self.t1 - self.t0)
-        return self.start + (self.end - self.start) * f
+        step = abs(self.end - self.start) * elapsed // self.ms
+        return self.start + step if self.end > self.start else self.start - step
 
 
 class L3DDevice(Device):
-    """The reference firmware's behaviour, in Python (same grammar as ``firmware/l3d_core.c``).
+    """The reference firmware's behaviour, in Python (same grammar as ``firmware/l3d_core.c``,
+    the same integer fades and gamma curve, :mod:`hardware.gamma`).
 
     Parameters
     ----------
     pwm_max : int
         PWM range the device reports.
-    firmware : str
-        Version string.
+    firmware : str, optional
+        Version string (default ``1.1.0-emu``, or ``1.0.0-emu`` for revision 1).
     persist : bool
-        Keep power and level across resets (the firmware stores them in EEPROM).
+        Keep power, level and gamma across resets (the firmware stores them in EEPROM).
+    revision : int
+        Protocol revision: 2 (firmware 1.1: ``GAM``, ``gam=``, capability ``gamma``) or 1
+        (firmware 1.0, which has no gamma curve: ``GAM`` is an unknown command).
     """
 
     protocol = "l3d"
 
     def __init__(
-        self, pwm_max: int = 1023, firmware: str = "1.0.0-emu", persist: bool = False
+        self, pwm_max: int = 1023, firmware: str | None = None, persist: bool = False,
+        revision: int = codec.PROTOCOL_VERSION,
     ) -> None:
         super().__init__()
+        if revision not in (1, 2):
+            raise ValueError(f"l3d protocol revision must be 1 or 2, got {revision!r}")
         self.pwm_max = pwm_max
-        self.firmware = firmware
+        self.revision = revision
+        self.firmware = firmware or ("1.1.0-emu" if revision >= 2 else "1.0.0-emu")
         self.persist = persist
         self.power = False
         self.level = 0
-        self._out = _Fade()
+        self.gamma = gamma.GAMMA_LINEAR
+        self._out = _LevelFade()
         self._boot_time = time.monotonic()
         self._discarding = False
+
+    def _ms(self, now: float) -> int:
+        """The firmware's millisecond clock (since boot) at monotonic time ``now``."""
+        return int((now - self._boot_time) * 1000)
+
+    def output(self, now: float | None = None) -> int:
+        """The brightness level driven at ``now`` (default: now): ``out`` of the replies."""
+        return self._out.value(self._ms(time.monotonic() if now is None else now))
+
+    def pwm_value(self, now: float | None = None) -> int:
+        """The PWM compare value the firmware drives at ``now`` (OCR1A on the AVR; 0 is off):
+        :meth:`output` through the gamma curve."""
+        return gamma.curve(self.output(now), self.pwm_max, self.gamma)
 
     def split(self, buffer: bytearray) -> list[bytes]:
         # As the firmware: CR is ignored; a line of more than MAX_PAYLOAD + 3 bytes is
@@ -194,12 +218,13 @@ class L3DDevice(Device):
 
     def state_fields(self) -> tuple[tuple[str, str], ...]:
         now = time.monotonic()
-        return (
+        fields = (
             ("pwr", "1" if self.power else "0"),
             ("lvl", str(self.level)),
-            ("out", str(round(self._out.value(now)))),
-            ("up", str(int((now - self._boot_time) * 1000))),
+            ("out", str(self.output(now))),
+            ("up", str(self._ms(now))),
         )
+        return fields + ((("gam", str(self.gamma)),) if self.revision >= 2 else ())
 
     def handle(self, unit: bytes) -> None:
         line = unit.rstrip(b"\n")
@@ -215,11 +240,12 @@ class L3DDevice(Device):
         if verb == "VER":
             if args:
                 return self._err(req.seq, codec.E_SYNTAX)
+            caps = "fade,persist" if self.persist else "fade"
             fields = (
-                ("proto", str(codec.PROTOCOL_VERSION)),
+                ("proto", str(self.revision)),
                 ("fw", self.firmware),
                 ("pwm_max", str(self.pwm_max)),
-                ("caps", "fade,persist" if self.persist else "fade"),
+                ("caps", caps + ",gamma" if self.revision >= 2 else caps),
             )
             return self._reply(codec.Reply("OK", seq=req.seq, fields=fields))
         if verb == "GET":
@@ -236,23 +262,33 @@ class L3DDevice(Device):
                 self.power = bool(value)
             else:
                 self.level = value
-            self._out.to(self.level if self.power else 0, now, fade_ms / 1000)
+            self._out.to(self.level if self.power else 0, self._ms(now), fade_ms)
+        elif verb == "GAM" and self.revision >= 2:
+            if len(args) > 1:
+                return self._err(req.seq, codec.E_SYNTAX)
+            if args:
+                if not gamma.GAMMA_MIN <= args[0] <= gamma.GAMMA_MAX:
+                    return self._err(req.seq, codec.E_RANGE)
+                self.gamma = args[0]  # the output follows at once (pwm_value)
         else:
             return self._err(req.seq, codec.E_UNKNOWN)
         self._reply(codec.Reply("OK", seq=req.seq, fields=self.state_fields()))
 
     def stored_state(self) -> dict[str, int]:
-        return {"power": int(self.power), "level": self.level}
+        return {"power": int(self.power), "level": self.level, "gamma": self.gamma}
 
     def restore_state(self, state: dict[str, int]) -> None:
-        self._restore_ints(state, {"power": (0, 1), "level": (0, self.pwm_max)})
+        limits = {"power": (0, 1), "level": (0, self.pwm_max)}
+        if self.revision >= 2:  # a state file from before gamma existed starts linear
+            limits["gamma"] = (gamma.GAMMA_MIN, gamma.GAMMA_MAX)
+        self._restore_ints(state, limits)
         self.power = bool(self.power)
-        self._out = _Fade(self.level if self.power else 0)
+        self._out = _LevelFade(self.level if self.power else 0)
 
     def reset(self) -> None:
         if not self.persist:
-            self.power, self.level = False, 0
-        self._out = _Fade(self.level if self.power else 0)
+            self.power, self.level, self.gamma = False, 0, gamma.GAMMA_LINEAR
+        self._out = _LevelFade(self.level if self.power else 0)
         self._boot_time = time.monotonic()
         self._discarding = False
 
@@ -260,7 +296,7 @@ class L3DDevice(Device):
         self._reply(
             codec.Reply(
                 "READY",
-                text=f"l3d/{codec.PROTOCOL_VERSION}",
+                text=f"l3d/{self.revision}",
                 fields=(("fw", self.firmware), ("pwm_max", str(self.pwm_max))),
             )
         )
@@ -969,6 +1005,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-reset-on-open", action="store_true",
                         help="do not reboot when the port is opened")
     parser.add_argument("--persist", action="store_true", help="keep state across resets")
+    parser.add_argument("--l3d-revision", type=int, choices=(1, 2), default=codec.PROTOCOL_VERSION,
+                        help="l3d protocol revision of the Python model: 2 (firmware 1.1, "
+                             "default) or 1 (firmware 1.0, no gamma curve)")
     parser.add_argument("--host-core", metavar="BINARY",
                         help="serve the firmware's host build instead of the Python model")
     parser.add_argument("--avr", action="store_true",
@@ -999,7 +1038,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.protocol == "wled":
         device = WLEDDevice(persist=args.persist)
     else:
-        device = L3DDevice(persist=args.persist)
+        device = L3DDevice(persist=args.persist, revision=args.l3d_revision)
     try:
         faults = Faults(rate=args.faults, kinds=tuple(k for k in args.fault_kinds.split(",") if k),
                         seed=args.seed)

@@ -79,46 +79,177 @@ static void put_state(l3d_t *d, out_t *o)
     put_u(o, d->out);
     put_s(o, " up=");
     put_u(o, d->now_ms - d->boot_ms);
+    put_s(o, " gam=");
+    put_u(o, d->gamma);
+}
+
+/* --- gamma curve ----------------------------------------------------------------------- */
+/* duty = round(max * (level / max)^(gamma / 100)) = round(max * 2^-t) with
+ * t = (log2(max) - log2(level)) * gamma / 100, all in fixed point with FRAC_BITS fractional
+ * bits (log2(65535) * 300 < 2^32). hardware/gamma.py mirrors every operation. */
+#define FRAC_BITS 18
+
+/* round(2^32 * 2^-(2^-k)) for k = 1..FRAC_BITS (Q0.32) */
+static const uint32_t exp2_steps[FRAC_BITS] = {
+    3037000500u, 3611622603u, 3938502376u, 4112874773u, 4202935003u, 4248701965u,
+    4271771996u, 4283353945u, 4289156690u, 4292061010u, 4293513907u, 4294240540u,
+    4294603903u, 4294785595u, 4294876445u, 4294921870u, 4294944583u, 4294955939u,
+};
+
+/* Keeps a 16-bit value in 16-bit registers: after inlining, avr-gcc would otherwise multiply
+ * the halves of a 32-bit value 32 x 32 bit (__mulsi3) instead of 16 x 16 -> 32 (__umulhisi3,
+ * half the time). */
+#if defined(__GNUC__) && defined(__AVR__)
+#define KEEP_U16(x) __asm__("" : "+r"(x))
+#else
+#define KEEP_U16(x) ((void)0)
+#endif
+
+/* a * b >> 32 (Q0.32) from the three products of 16-bit halves that reach bit 32, each
+ * truncated: 16 x 16 -> 32 bit multiplies and byte shifts only, cheap on the AVR. */
+static uint32_t mul_q32(uint32_t a, uint32_t b)
+{
+    uint16_t ah = (uint16_t)(a >> 16), al = (uint16_t)a;
+    uint16_t bh = (uint16_t)(b >> 16), bl = (uint16_t)b;
+    KEEP_U16(ah);
+    KEEP_U16(al);
+    KEEP_U16(bh);
+    KEEP_U16(bl);
+    return (uint32_t)ah * bh + ((uint32_t)ah * bl >> 16) + ((uint32_t)al * bh >> 16);
+}
+
+/* mul_q32(y, y) with one product less (the two cross products are equal) */
+static uint32_t square_q32(uint32_t y)
+{
+    uint16_t h = (uint16_t)(y >> 16), l = (uint16_t)y;
+    KEEP_U16(h);
+    KEEP_U16(l);
+    return (uint32_t)h * h + (((uint32_t)h * l >> 16) << 1);
+}
+
+/* log2(x) * 2^FRAC_BITS (about 1 unit low) for x >= 1: half the mantissa, in [0.5, 1)
+ * (Q0.32), squared FRAC_BITS times; a square that reaches 0.5 gives a 1 bit, else it is
+ * doubled. */
+static uint32_t log2_fixed(uint16_t x)
+{
+    if (x == 0)
+        return 0;
+    uint8_t e = 15;
+    while (!(x & 0x8000u)) {
+        x = (uint16_t)(x << 1);
+        e--;
+    }
+    uint32_t y = (uint32_t)x << 16;
+    uint32_t r = e;
+    for (uint8_t i = 0; i < FRAC_BITS; i++) {
+        y = square_q32(y);
+        r <<= 1;
+        if (y & 0x80000000u)
+            r |= 1;
+        else
+            y <<= 1;
+    }
+    return r;
+}
+
+/* 2^-(t / 2^FRAC_BITS) in Q0.32 (just under 1.0 for t = 0): the product of the steps of
+ * t's fractional bits, shifted by its integer part. */
+static uint32_t exp2_neg_fixed(uint32_t t)
+{
+    uint32_t n = t >> FRAC_BITS;
+    if (n >= 32)
+        return 0;
+    uint32_t r = 0xFFFFFFFFu;
+    uint32_t bits = t << (32 - FRAC_BITS); /* the fractional bits, highest first */
+    for (uint8_t k = 0; k < FRAC_BITS; k++, bits <<= 1)
+        if (bits & 0x80000000u)
+            r = mul_q32(r, exp2_steps[k]);
+    return r >> n;
+}
+
+static uint16_t curve(uint16_t level, uint16_t max, uint32_t log2_max, uint16_t gamma)
+{
+    if (level == 0)
+        return 0;
+    if (level >= max)
+        return max;
+    if (gamma == L3D_GAMMA_LINEAR)
+        return level;
+    uint32_t t = (log2_max - log2_fixed(level)) * gamma / 100u;
+    uint32_t r = exp2_neg_fixed(t); /* round(r * max / 2^32), from r's 16-bit halves: */
+    uint32_t duty = ((r >> 16) * max + (((r & 0xFFFFu) * max) >> 16) + 0x8000u) >> 16;
+    return duty ? (uint16_t)duty : 1; /* a level above 0 lights at least one step */
+}
+
+uint16_t l3d_curve(uint16_t level, uint16_t pwm_max, uint16_t gamma)
+{
+    return curve(level, pwm_max, log2_fixed(pwm_max), gamma);
 }
 
 /* --- state ----------------------------------------------------------------------------- */
+/* Drive brightness `out`: the PWM gets its value through the gamma curve. */
+static void drive(l3d_t *d, uint16_t out)
+{
+    d->out = out;
+    uint16_t duty = curve(out, d->pwm_max, d->log2_max, d->gamma);
+    if (duty != d->duty) {
+        d->duty = duty;
+        d->pwm(d->user, duty);
+    }
+}
+
+static void save(l3d_t *d)
+{
+    if (d->save)
+        d->save(d->user, d->power, d->level, d->gamma);
+}
+
+/* Fades run in the brightness domain (perceptually even steps with a gamma curve). */
 static void fade_to(l3d_t *d, uint16_t target, uint32_t fade_ms)
 {
     d->fade_from = d->out;
     d->fade_to = target;
     d->fade_t0 = d->now_ms;
     d->fade_ms = fade_ms;
-    if (fade_ms == 0) {
-        d->out = target;
-        d->pwm(d->user, target);
-    }
+    if (fade_ms == 0)
+        drive(d, target);
 }
 
 void l3d_set_power(l3d_t *d, uint8_t power, uint32_t fade_ms)
 {
     d->power = power ? 1 : 0;
-    if (d->save)
-        d->save(d->user, d->power, d->level);
+    save(d);
     fade_to(d, d->power ? d->level : 0, fade_ms);
 }
 
 void l3d_set_level(l3d_t *d, uint16_t level, uint32_t fade_ms)
 {
     d->level = level;
-    if (d->save)
-        d->save(d->user, d->power, d->level);
+    save(d);
     fade_to(d, d->power ? d->level : 0, fade_ms);
 }
 
-void l3d_init(l3d_t *d, uint8_t power, uint16_t level, uint32_t now_ms)
+void l3d_set_gamma(l3d_t *d, uint16_t gamma)
+{
+    d->gamma = gamma;
+    save(d);
+    drive(d, d->out);
+}
+
+void l3d_init(l3d_t *d, uint8_t power, uint16_t level, uint16_t gamma, uint32_t now_ms)
 {
     d->power = power ? 1 : 0;
     d->level = level > d->pwm_max ? d->pwm_max : level;
+    d->gamma = gamma < L3D_GAMMA_MIN || gamma > L3D_GAMMA_MAX ? L3D_GAMMA_LINEAR : gamma;
+    d->log2_max = log2_fixed(d->pwm_max);
     d->now_ms = d->boot_ms = now_ms;
     d->len = 0;
     d->overflow = 0;
-    d->out = 0;
-    fade_to(d, d->power ? d->level : 0, 0);
+    d->out = d->fade_from = d->fade_to = d->power ? d->level : 0;
+    d->fade_t0 = now_ms;
+    d->fade_ms = 0;
+    d->duty = curve(d->out, d->pwm_max, d->log2_max, d->gamma);
+    d->pwm(d->user, d->duty);
 }
 
 void l3d_tick(l3d_t *d, uint32_t now_ms)
@@ -130,15 +261,13 @@ void l3d_tick(l3d_t *d, uint32_t now_ms)
     uint16_t v;
     if (elapsed >= d->fade_ms) {
         v = d->fade_to;
-    } else {
-        int32_t span = (int32_t)d->fade_to - (int32_t)d->fade_from;
-        v = (uint16_t)((int32_t)d->fade_from +
-                       (int32_t)((int64_t)span * (int64_t)elapsed / (int64_t)d->fade_ms));
+    } else { /* from + span * elapsed / fade_ms, truncated toward `from`; fits 32 bits */
+        uint16_t a = d->fade_from, b = d->fade_to;
+        uint32_t step = (uint32_t)(b > a ? b - a : a - b) * elapsed / d->fade_ms;
+        v = (uint16_t)(b > a ? a + step : a - step);
     }
-    if (v != d->out) {
-        d->out = v;
-        d->pwm(d->user, v);
-    }
+    if (v != d->out)
+        drive(d, v);
 }
 
 void l3d_banner(l3d_t *d)
@@ -275,7 +404,7 @@ static void handle_line(l3d_t *d, const char *line, uint8_t len)
         put_s(&o, d->firmware);
         put_s(&o, " pwm_max=");
         put_u(&o, d->pwm_max);
-        put_s(&o, d->save ? " caps=fade,persist" : " caps=fade");
+        put_s(&o, d->save ? " caps=fade,persist,gamma" : " caps=fade,gamma");
         send(d, &o);
         return;
     }
@@ -300,6 +429,18 @@ static void handle_line(l3d_t *d, const char *line, uint8_t len)
             l3d_set_power(d, (uint8_t)value, (uint32_t)fade);
         else
             l3d_set_level(d, (uint16_t)value, (uint32_t)fade);
+    } else if (vlen == 3 && memcmp(verb, "GAM", 3) == 0) {
+        if (na > 1) {
+            reply_err(d, seq, L3D_E_SYNTAX);
+            return;
+        }
+        if (na == 1) {
+            if (args[0] < (int32_t)L3D_GAMMA_MIN || args[0] > (int32_t)L3D_GAMMA_MAX) {
+                reply_err(d, seq, L3D_E_RANGE);
+                return;
+            }
+            l3d_set_gamma(d, (uint16_t)args[0]);
+        }
     } else {
         reply_err(d, seq, L3D_E_UNKNOWN);
         return;

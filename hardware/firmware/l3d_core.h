@@ -10,10 +10,14 @@
 
 #include <stdint.h>
 
-#define L3D_PROTOCOL_VERSION 1
+#define L3D_PROTOCOL_VERSION 2                 /* 2: GAM, gam=, caps gamma */
 #define L3D_MAX_PAYLOAD 80                     /* bytes before "*HH" */
 #define L3D_MAX_LINE (L3D_MAX_PAYLOAD + 3)     /* payload + "*HH" */
 #define L3D_MAX_FADE_MS 60000u
+/* Gamma exponent in hundredths: 1.00 (linear, the default) .. 3.00 */
+#define L3D_GAMMA_LINEAR 100u
+#define L3D_GAMMA_MIN 100u
+#define L3D_GAMMA_MAX 300u
 
 enum {
     L3D_E_CHECKSUM = 1,
@@ -29,7 +33,8 @@ struct l3d {
     /* configuration, set before l3d_init() */
     void (*write)(void *user, const char *data, uint8_t len); /* send bytes */
     void (*pwm)(void *user, uint16_t value);                  /* drive the output */
-    void (*save)(void *user, uint8_t power, uint16_t level);  /* persist, or NULL */
+    void (*save)(void *user, uint8_t power, uint16_t level,
+                 uint16_t gamma);                             /* persist, or NULL */
     void *user;
     uint16_t pwm_max;
     const char *firmware; /* version string: printable, no spaces, '*' or '=' */
@@ -37,7 +42,10 @@ struct l3d {
     /* state */
     uint8_t power;
     uint16_t level;
-    uint16_t out;
+    uint16_t gamma;    /* hundredths */
+    uint16_t out;      /* brightness driven now (fades run in this domain) */
+    uint16_t duty;     /* what pwm() got last: l3d_curve(out, pwm_max, gamma) */
+    uint32_t log2_max; /* l3d_log2(pwm_max), kept for l3d_curve */
     uint16_t fade_from, fade_to;
     uint32_t fade_t0, fade_ms;
     uint32_t now_ms, boot_ms;
@@ -51,10 +59,17 @@ struct l3d {
 /* CRC-8, polynomial 0x07, initial value 0 (CRC-8/SMBUS). */
 uint8_t l3d_crc8(const char *data, uint8_t len);
 
-/* Start with the given state (e.g. restored from EEPROM) at time now_ms. */
-void l3d_init(l3d_t *d, uint8_t power, uint16_t level, uint32_t now_ms);
+/* The gamma curve (PROTOCOL.md, "Gamma curve"): the PWM compare value for brightness
+ * `level`, round(pwm_max * (level / pwm_max)^(gamma / 100)) in fixed point; 0 for level 0,
+ * at least 1 above, `level` itself for gamma 100, non-decreasing. hardware/gamma.py does the
+ * same integer operations. */
+uint16_t l3d_curve(uint16_t level, uint16_t pwm_max, uint16_t gamma);
 
-/* Send the boot banner "READY l3d/1 fw=... pwm_max=...". */
+/* Start with the given state (e.g. restored from EEPROM) at time now_ms; a gamma outside
+ * L3D_GAMMA_MIN..MAX (an EEPROM without it) starts linear. */
+void l3d_init(l3d_t *d, uint8_t power, uint16_t level, uint16_t gamma, uint32_t now_ms);
+
+/* Send the boot banner "READY l3d/2 fw=... pwm_max=...". */
 void l3d_banner(l3d_t *d);
 
 /* Feed one received byte. */
@@ -69,5 +84,8 @@ void l3d_event(l3d_t *d, const char *name);
 /* Change state as the PWR / PWM commands do (for local controls such as a button). */
 void l3d_set_power(l3d_t *d, uint8_t power, uint32_t fade_ms);
 void l3d_set_level(l3d_t *d, uint16_t level, uint32_t fade_ms);
+/* Change the gamma (hundredths, L3D_GAMMA_MIN..MAX) as the GAM command does: the output
+ * follows at once, a fade in progress goes on through the new curve. */
+void l3d_set_gamma(l3d_t *d, uint16_t gamma);
 
 #endif

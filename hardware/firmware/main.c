@@ -5,7 +5,8 @@
  *   gate of a logic-level N-MOSFET (e.g. IRLZ44N, 100 ohm gate resistor, 10 k pull-down)
  *   that switches the 12 V LED strip's ground.
  * - Optional push button on PD2 = D2 to ground: toggles power, sends "EVT BUTTON ...".
- * - Power and level are kept in EEPROM (written only when they change).
+ * - Power, level and gamma are kept in EEPROM (written only when they change); an EEPROM
+ *   written by firmware 1.0 (no gamma yet: erased bytes) starts linear.
  *
  * Build: make (needs gcc-avr, avr-libc); flash: make flash PORT=/dev/ttyACM0.
  */
@@ -21,7 +22,7 @@
 #endif
 #define BAUD 57600UL
 #define PWM_MAX 1023u
-#define FW_VERSION "1.0.0"
+#define FW_VERSION "1.1.0"
 #define EE_MAGIC 0xB1
 
 static volatile uint32_t millis_count;
@@ -72,13 +73,15 @@ static void pwm_write(void *user, uint16_t value)
 static uint8_t *const ee_magic = (uint8_t *)0;
 static uint8_t *const ee_power = (uint8_t *)1;
 static uint16_t *const ee_level = (uint16_t *)2;
+static uint16_t *const ee_gamma = (uint16_t *)4; /* hundredths; 0xFFFF (erased): linear */
 
-static void save(void *user, uint8_t power, uint16_t level)
+static void save(void *user, uint8_t power, uint16_t level, uint16_t gamma)
 {
     (void)user;
     eeprom_update_byte(ee_magic, EE_MAGIC);
     eeprom_update_byte(ee_power, power);
     eeprom_update_word(ee_level, level);
+    eeprom_update_word(ee_gamma, gamma);
 }
 
 static l3d_t dev;
@@ -109,11 +112,13 @@ int main(void)
 
     uint8_t power = 0;
     uint16_t level = 0;
+    uint16_t gamma = L3D_GAMMA_LINEAR;
     if (eeprom_read_byte(ee_magic) == EE_MAGIC) {
         power = eeprom_read_byte(ee_power) ? 1 : 0;
         level = eeprom_read_word(ee_level);
         if (level > PWM_MAX)
             level = PWM_MAX;
+        gamma = eeprom_read_word(ee_gamma); /* l3d_init takes an invalid one as linear */
     }
 
     dev.write = uart_write;
@@ -123,7 +128,7 @@ int main(void)
     dev.pwm_max = PWM_MAX;
     dev.firmware = FW_VERSION;
     sei();
-    l3d_init(&dev, power, level, millis());
+    l3d_init(&dev, power, level, gamma, millis());
     l3d_banner(&dev);
 
     uint8_t button_prev = 1;
