@@ -6,16 +6,18 @@ Stands alone (no dependency on the rest of layered3d). Quick use::
     with Backlight("/dev/ttyACM0") as light:       # or protocol="wled"
         light.power = True
         light.brightness = 70.0
+        light.gamma = 2.2                            # l3d firmware 1.1; default 1.0 (linear)
         print(light.status())
 """
 
-from hardware.driver import Backlight, Status, check_brightness
+from hardware.driver import Backlight, Status, check_brightness, check_gamma
 from hardware.errors import (
     BacklightDisconnected,
     BacklightError,
     BacklightTimeout,
     DeviceError,
     FrameError,
+    NotSupportedError,
     PortBusyError,
     PortNotFoundError,
     PortPermissionError,
@@ -34,6 +36,7 @@ __all__ = [
     "FrameError",
     "L3DProtocol",
     "LinkStats",
+    "NotSupportedError",
     "PortBusyError",
     "PortNotFoundError",
     "PortPermissionError",
@@ -41,4 +44,5 @@ __all__ = [
     "WLEDProtocol",
     "WrongProtocolError",
     "check_brightness",
+    "check_gamma",
 ]

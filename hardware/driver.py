@@ -12,6 +12,7 @@ from typing import TypeVar
 
 from hardware.adapter import SerialAdapter, Transport
 from hardware.errors import BacklightDisconnected, BacklightError
+from hardware.gamma import GAMMA_MAX, GAMMA_MIN
 from hardware.protocols import (
     PROTOCOLS,
     DeviceInfo,
@@ -55,6 +56,10 @@ class Status:
         Seconds since the device booted, where reported.
     port : str
         The port.
+    gamma : float or None
+        Exponent of the device's output curve (PWM duty = (brightness / 100 %) ** gamma;
+        1.0, the default, is linear); ``None`` for a device without one (l3d firmware 1.0,
+        WLED).
     """
 
     power: bool
@@ -66,6 +71,7 @@ class Status:
     protocol: str
     uptime_s: float | None
     port: str
+    gamma: float | None = None
 
 
 def check_brightness(value: object) -> float:
@@ -92,6 +98,38 @@ def check_brightness(value: object) -> float:
     if not math.isfinite(v) or not 0.0 <= v <= 100.0:
         raise ValueError(f"brightness must be in 0..100 %, got {value!r}")
     return v
+
+
+def check_gamma(value: object) -> int:
+    """Validate a gamma exponent.
+
+    Parameters
+    ----------
+    value : object
+        The exponent: a number in 1.0..3.0 in steps of 0.01 (the device's resolution).
+
+    Returns
+    -------
+    int
+        The exponent in hundredths, as the l3d protocol carries it (``2.2`` -> 220).
+
+    Raises
+    ------
+    ValueError
+        If it is not a real number, outside 1.0..3.0 (NaN, infinities, bools and strings
+        included) or finer than 0.01.
+    """
+    lo, hi = GAMMA_MIN / 100, GAMMA_MAX / 100
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"gamma must be a number in {lo:.1f}..{hi:.1f}, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or not lo <= v <= hi:
+        raise ValueError(f"gamma must be in {lo:.1f}..{hi:.1f} (1.0 is linear), got {value!r}")
+    hundredths = round(v * 100)
+    if abs(v * 100 - hundredths) > 1e-6:
+        raise ValueError(f"gamma must be given in steps of 0.01 (the device's resolution), "
+                         f"got {value!r}")
+    return hundredths
 
 
 def _check_fade(value: object) -> float:
@@ -195,6 +233,7 @@ class Backlight:
         self.info: DeviceInfo | None = None
         self._lock = threading.RLock()
         self._desired: tuple[bool, int] | None = None  # (power, level) the device confirmed
+        self._gamma: int | None = None  # the gamma (hundredths) set through this driver
         self._closed = True
         if open:
             self.open()
@@ -270,15 +309,20 @@ class Backlight:
             self.stats.reconnects += 1
             log.info("reconnected to %s: %s firmware %s", self.port, self.info.protocol,
                      self.info.firmware)
-            if self._desired is not None:
+            if self._has_state():
                 self._run(self._restore_once)
             return self.info
 
     # -- the exchange loop ----------------------------------------------------------------
-    def _restore_once(self) -> DeviceState:
-        assert self._desired is not None
-        power, level = self._desired
-        return self.protocol.restore(power, level)
+    def _has_state(self) -> bool:
+        return self._desired is not None or self._gamma is not None
+
+    def _restore_once(self) -> None:
+        # the gamma first: the restored level then lights through the right curve at once
+        if self._gamma is not None and self.protocol.supports_gamma:
+            self.protocol.set_gamma(self._gamma)
+        if self._desired is not None:
+            self.protocol.restore(*self._desired)
 
     def _run(self, op: Callable[[], T]) -> T:
         with self._lock:
@@ -294,10 +338,10 @@ class Backlight:
                 except DeviceReset as reset:
                     self.stats.resyncs += 1
                     log.info("the device on %s reset; resynchronising%s", self.port,
-                             " and restoring its state" if self._desired is not None else "")
+                             " and restoring its state" if self._has_state() else "")
                     if reset.info is not None:
                         self.info = self._merge_info(reset.info)
-                    if self._desired is not None:
+                    if self._has_state():
                         try:
                             self._restore_once()
                         except DeviceReset:
@@ -352,6 +396,7 @@ class Backlight:
             protocol=info.protocol,
             uptime_s=state.uptime_s,
             port=self.port,
+            gamma=None if state.gamma is None else state.gamma / 100,
         )
 
     def set_power(self, on: bool, fade: float | None = None) -> Status:
@@ -404,6 +449,57 @@ class Backlight:
             return self._remember(self.protocol.set_level(level, fade_ms, power))
 
         return self._status(self._run(op))
+
+    @property
+    def supports_gamma(self) -> bool:
+        """Whether the device has a settable gamma curve (l3d firmware 1.1, protocol
+        revision 2, capability ``gamma``)."""
+        return self.protocol.supports_gamma
+
+    def set_gamma(self, gamma: float) -> Status:
+        """Set the exponent of the device's output curve: PWM duty = (brightness / 100 %) **
+        gamma, fades running in the brightness domain.
+
+        The default, 1.0, is linear (duty = brightness), what the display's linear-light
+        maths assumes; 2.0–2.4 makes brightness steps perceptually even. The device keeps it
+        across resets where it persists (``persist`` capability); the driver re-applies it
+        after a reset otherwise.
+
+        Parameters
+        ----------
+        gamma : float
+            1.0–3.0 in steps of 0.01.
+
+        Returns
+        -------
+        Status
+            The state with the new curve (``gamma`` as the device confirmed it).
+
+        Raises
+        ------
+        ValueError
+            If ``gamma`` is not a number in 1.0..3.0 in steps of 0.01; nothing is sent.
+        NotSupportedError
+            If the device has no gamma curve (l3d firmware 1.0, WLED); nothing is sent.
+        """
+        hundredths = check_gamma(gamma)
+
+        def op() -> DeviceState:
+            state = self.protocol.set_gamma(hundredths)
+            self._gamma = hundredths
+            return state
+
+        return self._status(self._run(op))
+
+    @property
+    def gamma(self) -> float | None:
+        """The output curve's exponent (queries the device; ``None`` where the device has no
+        gamma curve); assign to change (see :meth:`set_gamma`)."""
+        return self.status().gamma
+
+    @gamma.setter
+    def gamma(self, value: float) -> None:
+        self.set_gamma(value)
 
     def on(self, fade: float | None = None) -> Status:
         """Switch on (see :meth:`set_power`)."""

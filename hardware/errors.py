@@ -57,6 +57,11 @@ class DeviceError(BacklightError):
         self.code = code
 
 
+class NotSupportedError(BacklightError):
+    """The device lacks a feature the call needs (gamma on firmware 1.0 or on WLED); nothing
+    was sent. The message names the port, the feature and the firmware."""
+
+
 class FrameError(ValueError):
     """A line that is not a valid protocol frame (bad checksum, syntax, length).
 

@@ -21,6 +21,7 @@ from hardware.errors import (
     BacklightTimeout,
     DeviceError,
     FrameError,
+    NotSupportedError,
     WrongProtocolError,
 )
 
@@ -38,7 +39,7 @@ class DeviceInfo:
     pwm_max : int
         Largest PWM level (brightness 100 %).
     capabilities : tuple of str
-        Optional features (``fade``, ``persist``, ...).
+        Optional features (``fade``, ``persist``, ``gamma``, ...).
     name : str
         Device name where the protocol has one.
     """
@@ -64,12 +65,16 @@ class DeviceState:
         PWM level driven right now (differs from ``level`` while fading or when off).
     uptime_s : float or None
         Seconds since the device booted, where reported.
+    gamma : int or None
+        Gamma exponent of the output curve in hundredths (100: linear), where the device
+        has one (l3d revision 2).
     """
 
     power: bool
     level: int
     output: int
     uptime_s: float | None = None
+    gamma: int | None = None
 
 
 @dataclass
@@ -143,6 +148,22 @@ class Protocol(ABC):
     @abstractmethod
     def set_level(self, level: int, fade_ms: int, power: bool) -> DeviceState:
         """Set the PWM level (``power`` is the power state to keep); returns the new state."""
+
+    @property
+    def supports_gamma(self) -> bool:
+        """Whether the device has a settable gamma curve."""
+        return False
+
+    def set_gamma(self, gamma: int) -> DeviceState:
+        """Set the output's gamma exponent (hundredths); returns the new state.
+
+        Raises
+        ------
+        NotSupportedError
+            The device has no gamma curve (nothing is sent).
+        """
+        raise NotSupportedError(f"{self.adapter.port}: the device does not support gamma "
+                                f"({self.name} protocol)")
 
     def restore(self, power: bool, level: int) -> DeviceState:
         """Re-apply a state after a device reset (no fade)."""
@@ -346,6 +367,8 @@ class L3DProtocol(Protocol):
             output = int(reply.get("out") or "0")
             up = reply.get("up")
             uptime_ms = int(up) if up is not None else None
+            gam = reply.get("gam")
+            gamma = int(gam) if gam is not None else None
         except ValueError as exc:
             raise DeviceError(
                 f"{self.adapter.port}: malformed state reply {reply.fields}", codec.E_SYNTAX
@@ -355,7 +378,8 @@ class L3DProtocol(Protocol):
             self._last_uptime_ms = uptime_ms
             if last is not None and uptime_ms < last:
                 raise DeviceReset(self.info)  # rebooted, banner lost
-        return DeviceState(power, level, output, None if uptime_ms is None else uptime_ms / 1000)
+        return DeviceState(power, level, output, None if uptime_ms is None else uptime_ms / 1000,
+                           gamma)
 
     def get_state(self) -> DeviceState:
         """Query ``GET``."""
@@ -368,6 +392,34 @@ class L3DProtocol(Protocol):
     def set_level(self, level: int, fade_ms: int, power: bool) -> DeviceState:
         """Send ``PWM <level> <fade_ms>`` (the power state is left as it is)."""
         return self._state(self.exchange("PWM", level, fade_ms))
+
+    @property
+    def supports_gamma(self) -> bool:
+        """Whether ``VER`` listed the capability ``gamma`` (revision 2, firmware 1.1)."""
+        return self.info is not None and "gamma" in self.info.capabilities
+
+    def set_gamma(self, gamma: int) -> DeviceState:
+        """Send ``GAM <gamma>`` (hundredths).
+
+        Raises
+        ------
+        NotSupportedError
+            The device did not list the capability ``gamma`` (firmware 1.0: nothing is sent),
+            or answered ``GAM`` with "unknown command".
+        """
+        info = self.info
+        if not self.supports_gamma:
+            what = "" if info is None else f" (firmware {info.firmware}, {info.protocol}"\
+                f" without the capability 'gamma')"
+            raise NotSupportedError(f"{self.adapter.port}: the device does not support gamma"
+                                    f"{what}; update it to l3d/2 firmware 1.1 or later")
+        try:
+            return self._state(self.exchange("GAM", gamma))
+        except DeviceError as exc:
+            if exc.code != codec.E_UNKNOWN:
+                raise
+            raise NotSupportedError(f"{self.adapter.port}: the device does not support gamma "
+                                    "(it answered GAM with 'unknown command')") from exc
 
 
 # ---------------------------------------------------------------------------------------------

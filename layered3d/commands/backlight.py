@@ -1,8 +1,10 @@
 """``layered3d backlight``: switch and dim the backlight over a serial line.
 
-``layered3d backlight --port PORT [--protocol l3d|wled] on | off | set PERCENT | status``;
-``--port emulator`` starts a built-in emulated device to try it out; like the firmware's
-EEPROM, it keeps power and brightness from one call to the next (in
+``layered3d backlight --port PORT [--protocol l3d|wled] [--gamma G] on | off | set PERCENT |
+status``; ``--gamma`` sets the exponent of the firmware's output curve first (l3d firmware 1.1;
+1.0, the default, is linear). ``--port emulator`` starts a built-in emulated device to try it
+out; like the firmware's EEPROM, it keeps power, brightness and gamma from one call to the
+next (in
 ``$XDG_STATE_HOME/layered3d/emulator-PROTOCOL.json``, or ``--emulator-state FILE``;
 ``--emulator-reset`` starts from the factory state). ``--port emulator --avr`` runs the real
 firmware instead, the AVR build in a simulated ATmega328P (simavr), whose EEPROM image is
@@ -15,7 +17,7 @@ import argparse
 import contextlib
 from pathlib import Path
 
-from hardware import Backlight, Status, avrsim, check_brightness
+from hardware import Backlight, Status, avrsim, check_brightness, check_gamma
 from hardware.emulator import (
     Device,
     Emulator,
@@ -51,6 +53,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--boot-timeout", type=float, default=2.5,
                    help="seconds to wait for the boot banner after opening (default 2.5)")
     p.add_argument("--fade", type=float, default=0.0, help="fade time in seconds (default 0)")
+    p.add_argument("--gamma", type=float, default=None, metavar="G",
+                   help="first set the exponent of the output curve, PWM duty = brightness^G "
+                        "(1.0-3.0 in steps of 0.01; 1.0 is linear, the factory setting; the "
+                        "device keeps it like power and brightness; l3d firmware 1.1 or later)")
     p.add_argument("--emulator-state", metavar="FILE",
                    help="with --port emulator: the file holding the emulated device's stored "
                         "power and brightness between calls (default "
@@ -76,7 +82,14 @@ def _describe(st: Status) -> str:
     return (
         f"{'on' if st.power else 'off'}, brightness {st.brightness:.1f} % "
         f"(level {st.level}/{st.pwm_max}), output {st.output:.1f} %"
+        + ("" if st.gamma is None else f", gamma {st.gamma:.2f}")
     )
+
+
+def _gamma_line(st: Status) -> str:
+    if st.gamma is None:
+        return "n/a (the device has no gamma curve: linear)"
+    return f"{st.gamma:.2f} ({'linear' if st.gamma == 1.0 else f'PWM duty = brightness^{st.gamma:.2f}'})"
 
 
 def _model_device(protocol: str, state_file: str | None, reset: bool,
@@ -106,11 +119,13 @@ def _avr_device(protocol: str, state_file: str | None, reset: bool) -> Device:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``layered3d backlight``; returns the exit code."""
-    if args.action == "set":
-        try:  # before touching the port
+    try:  # before touching the port
+        if args.action == "set":
             check_brightness(args.percent)
-        except ValueError as exc:
-            raise UsageError(str(exc)) from None
+        if args.gamma is not None:
+            check_gamma(args.gamma)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     with contextlib.ExitStack() as stack:
         port = args.port
         if port == EMULATOR:
@@ -136,6 +151,8 @@ def run(args: argparse.Namespace) -> int:
                 fade=args.fade,
             )
         )
+        if args.gamma is not None:
+            light.set_gamma(args.gamma)
         if args.action == "on":
             print(_describe(light.on()))
         elif args.action == "off":
@@ -151,5 +168,6 @@ def run(args: argparse.Namespace) -> int:
             print(f"power       {'on' if st.power else 'off'}")
             print(f"brightness  {st.brightness:.1f} % (level {st.level}/{st.pwm_max})")
             print(f"output      {st.output:.1f} %")
+            print(f"gamma       {_gamma_line(st)}")
             print(f"uptime      {uptime}")
     return 0

@@ -87,7 +87,7 @@ def l3d_backend(request: pytest.FixtureRequest) -> str:
 @pytest.fixture
 def firmware_version(l3d_backend: str) -> str:
     """The version string the current backend reports."""
-    return {"python": "1.0.0-emu", "firmware": "1.0.0-host", "avr": "1.0.0"}[l3d_backend]
+    return {"python": "1.1.0-emu", "firmware": "1.1.0-host", "avr": "1.1.0"}[l3d_backend]
 
 
 @pytest.fixture

@@ -1,10 +1,12 @@
 """The AVR firmware in a simulated ATmega328P: the MOSFET pin's PWM, read from the simulated
-Timer1 registers, against the brightness the driver set.
+Timer1 registers, against the brightness the driver set, gamma and fade included.
 
-The firmware maps a level straight to OCR1A (``pwm_write`` in ``main.c``; ``l3d_core.c``
-applies no gamma curve, fades are linear in the level), Timer1 runs in 10-bit fast PWM
-(TOP 1023), and level 0 disconnects OC1A and drives PB1 low. So the duty of level L > 0 is
-(L + 1) / 1024, and the driver's level is round(percent / 100 * 1023), at least 1 above 0.
+The firmware writes the level through its gamma curve to OCR1A (``l3d_curve`` in
+``l3d_core.c``, ``pwm_write`` in ``main.c``; at the factory setting, gamma 1.00, OCR1A is the
+level itself), fades run in the brightness domain, Timer1 runs in 10-bit fast PWM (TOP 1023),
+and level 0 disconnects OC1A and drives PB1 low. So at gamma 1.00 the duty of level L > 0 is
+(L + 1) / 1024, and the driver's level is round(percent / 100 * 1023), at least 1 above 0;
+with a gamma G, OCR1A is ``hardware.gamma.curve(L, 1023, G)``, the Python emulator's value.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import pytest
 from hardware.avrsim import AVRBuild, AVRDevice, PWMSample, parse_pwm_line
 from hardware.driver import Backlight
 from hardware.emulator import Emulator
+from hardware.gamma import curve
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -131,6 +134,111 @@ def test_the_eeprom_keeps_the_state_across_a_reset(avr_sim: AVRBuild, tmp_path: 
     assert len(image) == 1024 and image[:2] == b"\xb1\x01"  # magic, power on
 
 
+def _drive(s: PWMSample) -> tuple[str, int | None]:
+    """What the pin does: ("pwm", OCR1A) or ("low", None) (OCR1A does not matter then)."""
+    return (s.mode, s.ocr if s.mode == "pwm" else None)
+
+
+def _dedup(items: list) -> list:
+    return [x for i, x in enumerate(items) if i == 0 or x != items[i - 1]]
+
+
+@pytest.mark.parametrize("gamma", [2.2, 3.0])
+def test_pwm_duty_follows_the_gamma_curve(chip, gamma: float):
+    light, device = chip
+    assert light.set_gamma(gamma).gamma == gamma
+    light.on()
+    for percent in (0.01, 1.0, 25.0, 50.0, 99.0, 100.0):
+        level = light.set_brightness(percent).level
+        ocr = curve(level, 1023, round(gamma * 100))
+        pin = device.wait_pwm(lambda s, ocr=ocr: s.mode == "pwm" and s.ocr == ocr)
+        # the duty of the exact power, within half a count (never 0: above 0 lights)
+        exact = 1023 * (level / 1023) ** gamma
+        assert abs(pin.ocr - max(exact, 1)) <= 0.51 and pin.top == 1023
+        assert pin.duty == pytest.approx((ocr + 1) / 1024, abs=1e-12)
+    assert device.wait_pwm(lambda s: s.ocr == 1023).duty == 1.0
+
+
+def test_the_emulator_and_the_avr_binary_agree_on_ocr1a(chip):
+    """A dense sample of levels at three gammas: OCR1A from the simulated Timer1, in order,
+    is the Python emulator's curve (every low level, where rounding matters, then a stride)."""
+    light, device = chip
+    levels = [*range(21), *range(21, 1023, 43), 1022, 1023]
+    light.on()
+    for g in (150, 220, 300):
+        light.protocol.set_level(0, 0, True)
+        light.protocol.set_gamma(g)
+        device.wait_pwm(lambda s: s.mode == "low")
+        start = len(device.pwm_history())
+        for level in levels:
+            light.protocol.set_level(level, 0, True)
+        device.wait_pwm(lambda s: s.mode == "pwm" and s.ocr == 1023)
+        seen = _dedup([_drive(s) for s in device.pwm_history()[start - 1:]])
+        want = _dedup([("pwm", curve(v, 1023, g)) if v else ("low", None) for v in levels])
+        assert seen == want, g
+
+
+@pytest.mark.parametrize(("from_pct", "to_pct", "fade_s"), [(10, 90, 0.4), (100, 0, 0.3)])
+def test_fade_runs_in_the_brightness_domain_through_the_curve(chip, from_pct, to_pct, fade_s):
+    """With gamma 2.2 the brightness moves linearly in time and OCR1A follows it through the
+    curve: each value is the curve's at a level on the linear ramp, monotonic, ending
+    exactly at the target's."""
+    light, device = chip
+    light.set_gamma(2.2)
+    light.set_brightness(from_pct)
+    light.on()
+    a, b = light._to_level(from_pct), light._to_level(to_pct)
+    device.wait_pwm(lambda s: s.mode == "pwm" and s.ocr == curve(a, 1023, 220))
+    start = len(device.pwm_history())
+    light.set_brightness(to_pct, fade=fade_s)
+    fade = _fade_samples(device, start, fade_s + 0.3)
+    assert len({s.ocr for s in fade}) > 50  # a ramp, not a jump
+    assert _drive(fade[-1]) == (("pwm", curve(b, 1023, 220)) if b else ("low", None))
+    step = 1 if b > a else -1
+    assert all((y.duty - x.duty) * step >= 0 for x, y in itertools.pairwise(fade))
+    # the levels that give each OCR1A value; the ramp's level at the sample's time must be
+    # one of them (within 1 % of the range: the firmware's millisecond steps)
+    levels_of: dict[int, list[int]] = {}
+    for v in range(min(a, b), max(a, b) + 1):
+        levels_of.setdefault(curve(v, 1023, 220), []).append(v)
+    t0 = fade[-1].t_us - fade_s * 1e6
+    for s in fade:
+        if s.mode != "pwm":
+            continue
+        assert s.ocr in levels_of, s
+        want = a + (b - a) * (s.t_us - t0) / (fade_s * 1e6)
+        lo, hi = min(levels_of[s.ocr]), max(levels_of[s.ocr])
+        assert lo - 0.01 * 1023 <= want <= hi + 0.01 * 1023, (s, want, lo, hi)
+
+
+def test_the_eeprom_keeps_the_gamma_across_a_reset(avr_sim: AVRBuild, tmp_path: Path,
+                                                   fast: dict):
+    """The firmware restores its gamma at boot and lights the strip through it before the
+    host says anything; an EEPROM written by firmware 1.0 (no gamma) boots linear."""
+    image = tmp_path / "ee.bin"
+    device = AVRDevice(avr_sim, eeprom=image)
+    with Emulator(device) as emu:
+        with Backlight(emu.port, **fast) as light:
+            light.set_gamma(2.5)
+            light.set_brightness(40)
+            light.on()
+        time.sleep(0.1)  # the emulator sees the port closed (and resets on the next open)
+        with Backlight(emu.port, **fast) as light:
+            booted = device.wait_pwm(lambda s: s.mode == "pwm")
+            st = light.status()
+    level = round(0.4 * 1023)
+    assert (st.gamma, st.level, booted.ocr) == (2.5, level, curve(level, 1023, 250))
+    assert booted.t_us < 50_000  # lit by the firmware's own start-up
+    assert image.read_bytes()[:6] == b"\xb1\x01" + level.to_bytes(2, "little") + b"\xfa\x00"
+
+    old = tmp_path / "old.bin"  # firmware 1.0's layout: magic, power, level; the rest erased
+    old.write_bytes(b"\xb1\x01" + (300).to_bytes(2, "little") + b"\xff" * 1020)
+    device = AVRDevice(avr_sim, eeprom=old)
+    with Emulator(device) as emu, Backlight(emu.port, **fast) as light:
+        assert device.wait_pwm(lambda s: s.mode == "pwm").ocr == 300
+        assert light.status().gamma == 1.0
+
+
 def test_parse_pwm_line():
     assert parse_pwm_line("pwm 12 512 1023 pwm") == PWMSample(12, 512, 1023, "pwm")
     for bad in ("Loaded 220 .data", "pwm 1 2 3", "pwm 1 2 3 blink", "pwm a 2 3 low"):
@@ -155,7 +263,7 @@ def test_the_emulator_command_serves_the_avr_firmware(avr_sim: AVRBuild, fast: d
         port = proc.stdout.readline().strip()
         assert port, proc.stderr.read() if proc.stderr else ""
         with Backlight(port, **fast) as light:
-            assert light.info.firmware == "1.0.0"
+            assert light.info.firmware == "1.1.0"
             assert light.set_brightness(20).level == round(0.2 * 1023)
     finally:
         proc.send_signal(signal.SIGTERM)

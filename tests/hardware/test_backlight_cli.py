@@ -11,7 +11,7 @@ from layered3d.cli import main
 def test_status_with_builtin_emulator(capsys):
     assert main(["backlight", "--port", "emulator", "status"]) == 0
     out = capsys.readouterr().out
-    assert "protocol    l3d/1" in out and "power       off" in out
+    assert "protocol    l3d/2" in out and "power       off" in out
 
 
 @pytest.mark.parametrize(
@@ -97,7 +97,7 @@ def test_avr_firmware_via_cli_keeps_its_eeprom_between_calls(capsys, tmp_path, m
     out = capsys.readouterr()
     assert "the AVR firmware in a simulated ATmega328P" in out.err
     out = _status(capsys, "--avr")
-    assert "firmware 1.0.0\n" in out and "power       on" in out and "level 614/1023" in out
+    assert "firmware 1.1.0\n" in out and "power       on" in out and "level 614/1023" in out
     assert "level 614/1023" not in _status(capsys, "--avr", "--emulator-reset")
     own = tmp_path / "bench.eeprom"
     assert "level 614/1023" in main_set_and_status(capsys, own)

@@ -93,8 +93,8 @@ def _normalise(line: bytes) -> object:
 
 
 def _valid_line() -> st.SearchStrategy[bytes]:
-    verbs = st.sampled_from(["VER", "GET", "PWR", "PWM", "FOO", "PW"])
-    args = st.lists(st.integers(0, 70000), max_size=5)
+    verbs = st.sampled_from(["VER", "GET", "PWR", "PWM", "GAM", "FOO", "PW"])
+    args = st.lists(st.one_of(st.integers(0, 70000), st.integers(95, 305)), max_size=5)
     return st.builds(
         lambda seq, verb, a: (
             b"%d %s" % (seq, verb.encode()) + b"".join(b" %d" % x for x in a)
@@ -120,7 +120,7 @@ LINES = st.one_of(
 def test_firmware_core_answers_like_the_python_model(core: _Core, lines: list[bytes]):
     """Random and near-valid lines get identical replies from l3d_core.c and L3DDevice."""
     model = L3DDevice()
-    model.level, model.power = _state(core)
+    model.level, model.power, model.gamma = _state(core)
     got: list[bytes] = []
     model.emit = got.append
     data = b"".join(line + b"\n" for line in lines)
@@ -130,7 +130,7 @@ def test_firmware_core_answers_like_the_python_model(core: _Core, lines: list[by
     assert [_normalise(x) for x in core.ask(data)] == [_normalise(x) for x in got]
 
 
-def _state(core: _Core) -> tuple[int, bool]:
+def _state(core: _Core) -> tuple[int, bool, int]:
     lines = core.ask(codec.encode_request(codec.Request(65534, "GET")))
     reply = codec.parse_reply(lines[-1])
-    return int(reply.get("lvl") or 0), reply.get("pwr") == "1"
+    return int(reply.get("lvl") or 0), reply.get("pwr") == "1", int(reply.get("gam") or 0)

@@ -22,7 +22,7 @@ from hardware.errors import DeviceError
 
 def test_open_reads_banner_and_version(light: Backlight, firmware_version: str):
     assert light.info is not None
-    assert light.info.protocol == "l3d/1"
+    assert light.info.protocol == "l3d/2"
     assert light.info.pwm_max == 1023
     assert "fade" in light.info.capabilities
     assert light.info.firmware == firmware_version
@@ -133,7 +133,7 @@ def _req(seq: int, verb: str, *args: int) -> bytes:
 def test_wire_replies_echo_sequence_and_codes(l3d_emulator):
     with _raw(l3d_emulator.port) as ser:
         r = _ask(ser, _req(41, "VER"))
-        assert (r.kind, r.seq, r.get("proto"), r.get("pwm_max")) == ("OK", 41, "1", "1023")
+        assert (r.kind, r.seq, r.get("proto"), r.get("pwm_max")) == ("OK", 41, "2", "1023")
         r = _ask(ser, _req(65535, "PWM", 1023, 0))
         assert (r.kind, r.seq, r.get("lvl"), r.get("pwr")) == ("OK", 65535, "1023", "0")
         r = _ask(ser, _req(3, "PWR", 1))

@@ -25,7 +25,7 @@ def memory_light(new_device, fast):
 
 def test_banner_and_every_command_in_memory(memory_light, firmware_version):
     light, _device = memory_light
-    assert light.info is not None and light.info.protocol == "l3d/1"
+    assert light.info is not None and light.info.protocol == "l3d/2"
     assert light.info.firmware == firmware_version
     assert light.adapter.port == "memory://l3d"
     st = light.status()

@@ -106,7 +106,7 @@ def test_drive_an_emulated_backlight_through_the_page(client, emulator, page):
     failed = _server_errors(page)
     _open_tab(page)
     _connect(page, port)
-    expect(page.locator("#bl-connection-line")).to_contain_text(f"Connected to {port}: l3d/1")
+    expect(page.locator("#bl-connection-line")).to_contain_text(f"Connected to {port}: l3d/2")
     expect(page.locator("#bl-state")).to_have_text("off")
 
     page.click("#bl-power-on")
@@ -254,7 +254,7 @@ def test_the_real_firmware_in_a_simulated_chip_through_the_page(client, workbenc
     page.click("#bl-connect")
     expect(page.locator("#bl-connection-line")).to_contain_text(
         "real firmware, simulated chip", timeout=120000)
-    expect(page.locator('#bl-status dd[data-key="firmware"]')).to_have_text("1.0.0 (l3d/1)")
+    expect(page.locator('#bl-status dd[data-key="firmware"]')).to_have_text("1.1.0 (l3d/2)")
     page.click("#bl-power-on")
     page.fill("#bl-fade", "0")
     page.fill("#bl-brightness-value", "50")

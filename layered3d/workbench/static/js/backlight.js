@@ -157,6 +157,8 @@ function render(s) {
     ["power", st.power ? "on" : "off"],
     ["brightness", `${fmt(st.brightness, 1)} % (level ${st.level} of ${st.pwm_max})`],
     ["output now", `${fmt(st.output, 1)} %`],
+    ["gamma", st.gamma === null || st.gamma === undefined ? "n/a (linear)"
+      : st.gamma === 1 ? "1.00 (linear)" : `${fmt(st.gamma, 2)} (duty = brightness^${fmt(st.gamma, 2)})`],
     ["firmware", `${st.firmware} (${st.protocol})`],
     ["uptime", st.uptime_s === null ? "n/a" : `${fmt(st.uptime_s, 1)} s`],
     ["port", s.port === "emulator" ? `emulator (${st.port})` : st.port],
