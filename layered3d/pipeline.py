@@ -35,7 +35,7 @@ from optimize.resultdir import (
     write_layers,
     write_result_json,
 )
-from optimize.solvers.base import Cancel, HistoryEntry, SolveResult, Step, StopRules
+from optimize.solvers.base import Cancel, HistoryEntry, ProgressCallback, SolveResult, Step, StopRules
 from optimize.solvers.registry import SOLVER_NAMES, check_options, get_solver, run_solver
 from optimize.supersample import pixel_average_projector
 from optimize.tiling import solve_tiled
@@ -179,7 +179,7 @@ def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
 
 def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,
                    proj, rules: StopRules, on_step, on_tile, executor, workers: int,
-                   cancel: Cancel | None = None
+                   cancel: Cancel | None = None, on_progress: ProgressCallback | None = None
                    ) -> tuple[np.ndarray, list[HistoryEntry], str, dict, list[dict]]:
     """Solve as planned; returns absorbance with the solved channels, history, stop rule, solver, tiles."""
     data = lf_data[..., :1] if plan.channels_solved == 1 and lf_data.shape[4] > 1 else lf_data
@@ -187,7 +187,7 @@ def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,
     if plan.grid is None:
         problem = prepare_problem(proj, data)
         result = solver(problem, rules=rules, relaxation=settings.relaxation, initial=None,
-                        callback=on_step, cancel=cancel)
+                        callback=on_step, cancel=cancel, progress=on_progress)
         return result.absorbance, result.history, result.stopped_by, result.solver, []
     tiled = solve_tiled(proj.layout, ArrayWindow(data), data.shape[4], plan.grid, solver, rules=rules,
                         relaxation=settings.relaxation, projector=settings.projector,
@@ -320,11 +320,14 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
                  executor=None, workers: int = 1,
                  on_tile: Callable[[int, int, object], object] | None = None,
                  print_model: PrintModel | None = None, job: dict | None = None,
-                 cancel: Cancel | None = None) -> dict:
+                 cancel: Cancel | None = None,
+                 on_progress: ProgressCallback | None = None) -> dict:
     """Solve for the layers of ``lf`` on ``display`` and write every output to ``out_dir``.
 
     Returns the metrics written to ``metrics.json``. ``on_step`` receives every solver step
-    (progress bars, early stop); ``on_stage`` a short text when a new stage begins. With a
+    (progress bars, early stop), ``on_progress`` the heartbeats of an untiled solve within
+    long iterations (:class:`~optimize.solvers.base.Progress`, ``lsq``); ``on_stage`` a short
+    text when a new stage begins. With a
     ``printer`` profile the model includes its ink spread (``P K``): the layers written are
     what to print. The views written, their error maps and ``psnr_as_printed_db`` show the
     masks as printed (:mod:`optimize.as_printed`); ``psnr_model_db`` is the solver model's.
@@ -339,8 +342,8 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     printer's, :func:`fab.print_model.print_model`, with the default view samples). ``job``
     (:meth:`layered3d.jobfile.Job.to_dict`) is recorded in ``result.json`` for ``rerun``.
     ``cancel`` (a :class:`threading.Event` or a process's event), once set, stops an untiled
-    solve after the iteration in progress (``stopped_by == "cancelled"``); the layers reached
-    are written as usual.
+    solve after the iteration in progress (``lsq``: within it; ``stopped_by ==
+    "cancelled"``); the layers reached are written as usual.
     """
     stage = on_stage or (lambda _text: None)
     t_start = time.perf_counter()
@@ -365,7 +368,8 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     stage("solving" if plan.grid is None else f"solving {len(plan.grid.tiles())} tiles")
     rules = settings.rules()
     alpha, history, stopped_by, solver_info, tiles = _solve_planned(
-        lf.data, settings, plan, proj, rules, on_step, on_tile, executor, workers, cancel)
+        lf.data, settings, plan, proj, rules, on_step, on_tile, executor, workers, cancel,
+        on_progress)
     if alpha.shape[3] != lf.channels:
         alpha = np.repeat(alpha, lf.channels, axis=3)
     amax = display.max_absorbance

@@ -126,9 +126,9 @@ def run(args: argparse.Namespace) -> int:
     closers = []
 
     def callback_for(name: str):
-        on_step, close = solver_progress(solve.iterations, name.upper())
-        closers.append(close)
-        return on_step
+        shown = solver_progress(solve.iterations, name.upper())
+        closers.append(shown.close)
+        return shown.on_step
 
     try:
         results = compare_solvers(problem, names, rules, relaxation=solve.relaxation,

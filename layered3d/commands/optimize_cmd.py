@@ -6,6 +6,7 @@ import argparse
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 from fab.print_model import print_model as printer_print_model
 from layered3d.console import progress, say
@@ -23,7 +24,10 @@ from layered3d.planning import add_plan_options, build_plan, plan_text, tile_exe
 from layered3d.progress import solver_progress
 from layered3d.spec import JobSpec
 from optimize.as_printed import DEFAULT_VIEW_SAMPLES
-from optimize.solvers.base import Cancel, Step
+from optimize.solvers.base import Cancel, Progress, Step
+
+#: An event type of a callback (:class:`Step` or :class:`Progress`).
+E = TypeVar("E")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -48,13 +52,15 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str | Path, scen
                      job: dict | None = None, shown_out: str | os.PathLike | None = None,
                      observer: Callable[[Step], object] | None = None,
                      cancel: Cancel | None = None,
-                     on_stage: Callable[[str], object] | None = None) -> dict:
+                     on_stage: Callable[[str], object] | None = None,
+                     on_progress: Callable[[Progress], object] | None = None) -> dict:
     """Print the plan, run the pipeline with progress, print the outcome; returns metrics.
 
     ``out`` is where the files are written (a staging folder, see
     :func:`layered3d.outputs.output_folder`); ``shown_out`` the folder named in the messages
     (default ``out``). ``observer`` also receives every solver step (after the progress bar),
-    ``on_stage`` every stage's text, and ``cancel`` stops the solve (see
+    ``on_progress`` every heartbeat within a long iteration (after the bar), ``on_stage``
+    every stage's text, and ``cancel`` stops the solve (see
     :func:`layered3d.pipeline.run_optimize`).
     """
     if geometry_source:
@@ -76,11 +82,15 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str | Path, scen
         say(f"printer: {printer.name} ({printer.dpi:g} dpi, ink spread {printer.psf.model}"
               f"{'' if printer.calibrated else ', UNCALIBRATED'}): layers {display.rows}×{display.cols}, "
               f"minimum transmission {display.min_transmission:g}")
+    on_step: Callable[[Step], object] | None = None
+    on_beat: Callable[[Progress], object] | None = None
+    close: Callable[[], None] = _nothing
     if plan.grid is None:
-        bar, close = solver_progress(settings.iterations, settings.solver.upper())
-        on_step: Callable[[Step], object] | None = bar if observer is None else _both(bar, observer)
-    else:
-        on_step, close = None, lambda: None
+        shown = solver_progress(settings.iterations, settings.solver.upper())
+        on_step = shown.on_step if observer is None else _both(shown.on_step, observer)
+        on_beat = shown.on_progress if on_progress is None else _both(shown.on_progress,
+                                                                      on_progress)
+        close = shown.close
 
     def stage(text: str) -> None:
         progress(f"  {text} …")
@@ -94,7 +104,7 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str | Path, scen
     try:
         metrics = run_optimize(lf, display, settings, out, scene=scene, input_desc=input_desc,
                                input_options=input_options, on_step=on_step,
-                               on_stage=stage, cancel=cancel,
+                               on_stage=stage, cancel=cancel, on_progress=on_beat,
                                printer=printer, plan=plan, executor=executor, workers=workers,
                                on_tile=on_tile, print_model=print_model, job=job)
     finally:
@@ -115,15 +125,19 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str | Path, scen
     return metrics
 
 
-def _both(first: Callable[[Step], object], second: Callable[[Step], object]
-          ) -> Callable[[Step], object]:
-    """One step callback calling ``first`` then ``second``; ``True`` from either stops."""
-    def on_step(step: Step) -> bool:
-        a = first(step) is True
-        b = second(step) is True
+def _nothing() -> None:
+    """Close nothing (a tiled solve shows its tiles, no bar)."""
+
+
+def _both(first: Callable[[E], object], second: Callable[[E], object]
+          ) -> Callable[[E], bool]:
+    """One callback calling ``first`` then ``second``; ``True`` from either stops."""
+    def on_event(event: E) -> bool:
+        a = first(event) is True
+        b = second(event) is True
         return a or b
 
-    return on_step
+    return on_event
 
 
 def run(args: argparse.Namespace) -> int:
@@ -134,15 +148,18 @@ def run(args: argparse.Namespace) -> int:
 
 def run_job(spec: JobSpec, *, observer: Callable[[Step], object] | None = None,
             cancel: Cancel | None = None, on_stage: Callable[[str], object] | None = None,
-            on_plan: Callable[[object], object] | None = None) -> dict:
+            on_plan: Callable[[object], object] | None = None,
+            on_progress: Callable[[Progress], object] | None = None) -> dict:
     """Run the optimize job ``spec`` as ``layered3d optimize`` does (plan, progress and outcome
     printed; the result folder staged and swapped in whole); returns the metrics. A job file,
     a form or the command line build ``spec``.
 
-    ``observer`` receives every solver step (``True`` stops the solve), ``on_stage`` each
-    stage's text, ``on_plan`` the :class:`optimize.plan.Plan` before the solve; ``cancel``
-    (an event) stops the solve after the iteration in progress and keeps the layers reached:
-    the workbench streams and cancels its jobs through them."""
+    ``observer`` receives every solver step (``True`` stops the solve), ``on_progress`` the
+    heartbeats within long iterations (:class:`~optimize.solvers.base.Progress`),
+    ``on_stage`` each stage's text, ``on_plan`` the :class:`optimize.plan.Plan` before the
+    solve; ``cancel`` (an event) stops the solve after the iteration in progress (``lsq``:
+    within it) and keeps the layers reached: the workbench streams and cancels its jobs
+    through them."""
     out_dir = spec.output.out
     if out_dir is None:
         raise UsageError("optimize needs --out DIR (the result folder)")
@@ -168,4 +185,4 @@ def run_job(spec: JobSpec, *, observer: Callable[[Step], object] | None = None,
                                 view_samples=spec.printer.view_samples,
                                 job=job.to_dict() if job is not None else None,
                                 shown_out=out_dir, observer=observer, cancel=cancel,
-                                on_stage=on_stage)
+                                on_stage=on_stage, on_progress=on_progress)

@@ -7,9 +7,9 @@ they were submitted. Each job's events (:mod:`layered3d.workbench.worker`) are k
 in memory while the server runs and written with its record to ``jobs/ID.json`` whenever its
 state changes, so finished jobs are listed again after a restart. Cancelling a queued job
 drops it; cancelling a running one sets its event, and the solve stops after the iteration in
-progress and writes the layers reached. :meth:`JobManager.shutdown` (Ctrl-C) cancels every job,
-waits a few seconds and terminates what is left: the staged result folders of
-:func:`layered3d.outputs.output_folder` make a killed job leave no partial result.
+progress (``lsq``: within it) and writes the layers reached. :meth:`JobManager.shutdown`
+(Ctrl-C) cancels every job, waits a few seconds and terminates what is left: the staged result
+folders of :func:`layered3d.outputs.output_folder` make a killed job leave no partial result.
 """
 
 from __future__ import annotations
@@ -99,6 +99,11 @@ class Job:
         d["event_count"] = len(self.events)
         steps = [e for e in self.events if e.get("t") == "step"]
         d["last_step"] = steps[-1] if steps else None
+        # a heartbeat within the iteration under way (none once that iteration has ended)
+        latest = next((e for e in reversed(self.events) if e.get("t") in ("step", "progress")),
+                      None)
+        under_way = self.state == "running" and latest is not None and latest["t"] == "progress"
+        d["last_progress"] = latest if under_way else None
         stages = [e["text"] for e in self.events if e.get("t") == "stage"]
         d["stage"] = stages[-1] if stages else None
         return d
@@ -211,7 +216,7 @@ class JobManager:
             event = self._cancel.get(job_id)
             if event is not None:
                 event.set()
-            job.events.append({"t": "stage", "text": "cancelling after this iteration"})
+            job.events.append({"t": "stage", "text": "cancelling: the solve stops at its next check"})
         self._changed(job)
         return True
 

@@ -2,9 +2,12 @@
 
 The child writes its console output to the job's log and sends events to the server through a
 multiprocessing queue: ``{"t": "plan", ...}``, ``{"t": "stage", "text"}``, ``{"t": "step",
-"i", "s", "psnr", "rmse"}`` after every solver iteration, then ``{"t": "done", ...}`` or
-``{"t": "error", "message"}``. The request handlers never solve in the server process: a slow
-or crashing job cannot stall or take down the page.
+"i", "s", "psnr", "rmse", "n"}`` after every solver iteration (``n``: the iterations the
+solve takes at most), ``{"t": "progress", "i", "n", "s", "text", "done", "total", "unit",
+"counts"}`` heartbeats within a long iteration (``lsq``; at most two a second, never part of
+the history), then ``{"t": "done", ...}`` or ``{"t": "error", "message"}``. The request
+handlers never solve in the server process: a slow or crashing job cannot stall or take down
+the page.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ def _redirect(log_path: str) -> None:
 def _optimize(payload: dict, send, cancel) -> dict:
     from layered3d.commands.optimize_cmd import run_job
     from layered3d.jobfile import Job
+    from layered3d.progress import progress_text
     from layered3d.spec import JobSpec
 
     options = dict(payload["options"])
@@ -44,16 +48,22 @@ def _optimize(payload: dict, send, cancel) -> dict:
 
     def observer(step) -> None:
         send({"t": "step", "i": step.iteration, "s": round(step.seconds, 4),
-              "psnr": round(step.psnr_db, 4), "rmse": round(step.rmse, 6)})
+              "psnr": round(step.psnr_db, 4), "rmse": round(step.rmse, 6), "n": step.iterations})
         if not seen and cancel is not None and cancel.is_set():
             seen.append(step.iteration)  # the solver stops at this iterate (it checks next)
             send({"t": "stage", "text": f"cancel seen at iteration {step.iteration}"})
+
+    def on_progress(p) -> None:
+        send({"t": "progress", "i": p.iteration, "n": p.iterations, "s": round(p.seconds, 4),
+              "text": progress_text(p), "done": p.done, "total": p.total, "unit": p.unit,
+              "counts": dict(p.counts)})
 
     def on_plan(plan) -> None:
         send({"t": "plan", "plan": plan.to_dict()})
 
     metrics = run_job(spec, observer=observer, cancel=cancel,
-                      on_stage=lambda text: send({"t": "stage", "text": text}), on_plan=on_plan)
+                      on_stage=lambda text: send({"t": "stage", "text": text}), on_plan=on_plan,
+                      on_progress=on_progress)
     keep = ("psnr_as_printed_db", "psnr_model_db", "psnr_as_printed_srgb_db", "iterations",
             "seconds", "total_seconds", "stopped_by", "solver_model")
     done = {k: metrics[k] for k in keep if k in metrics}

@@ -7,6 +7,12 @@ kernels), an update (:meth:`Solver.step`, one iteration) and an objective
 owns everything around them (the clock, the history, the stopping rules, the callbacks and
 cancellation), so a solve can be stepped by hand, stopped, resumed (run again, or
 :meth:`Solver.state` into a new solver with :meth:`Solver.restore`) and observed.
+
+Observers get two kinds of event: a :class:`Step` after every completed iteration (the
+history records these, one entry each), and, from solvers whose iterations are long (``lsq``
+solves a whole colour channel in one), :class:`Progress` heartbeats while an iteration is
+under way (throttled; never recorded). A solver sends those through :meth:`Solver.heartbeat`,
+which also ends the iteration early (:class:`StepCancelled`) once the run's ``cancel`` is set.
 """
 
 from __future__ import annotations
@@ -50,17 +56,61 @@ class HistoryEntry:
 
 @dataclass(frozen=True)
 class Step:
-    """What a callback receives after each iteration (``alpha`` must not be modified)."""
+    """What a callback receives after each iteration (``alpha`` must not be modified).
+
+    ``iterations`` is the most iterations the solve takes under its rules as the solver
+    applies them (``lsq``: one per colour channel, whatever was asked); ``None`` where unknown.
+    """
 
     iteration: int
     seconds: float
     rmse: float
     psnr_db: float
     alpha: np.ndarray
+    iterations: int | None = None
 
 
 #: A callback returns ``True`` to stop the solve (early stop); anything else continues.
 Callback = Callable[[Step], object]
+
+
+@dataclass(frozen=True)
+class Progress:
+    """A heartbeat while an iteration is under way: how far it has got (no iterate, no error).
+
+    Attributes
+    ----------
+    iteration
+        The iteration in progress (one more than those completed).
+    iterations
+        The most iterations the solve takes (as :attr:`Step.iterations`).
+    seconds
+        Solve time so far (set-up excluded).
+    part
+        What the iteration is doing, for people (``"channel 2/3"``).
+    done, total, unit
+        How far that part has got: ``done`` of ``total`` (``None``: not known) ``unit``.
+    counts
+        Further counters, e.g. ``{"operator applications": 1234}``.
+    """
+
+    iteration: int
+    iterations: int
+    seconds: float
+    part: str
+    done: int
+    total: int | None
+    unit: str
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+#: Receives :class:`Progress` heartbeats; what it returns is ignored (``cancel`` stops a solve).
+ProgressCallback = Callable[[Progress], object]
+
+
+class StepCancelled(Exception):
+    """Raised by :meth:`Solver.heartbeat` inside an iteration once the run's ``cancel`` is set;
+    :meth:`Solver.run` catches it and ends the solve at the last completed iterate."""
 
 
 @dataclass(frozen=True)
@@ -164,7 +214,7 @@ class Recorder:
         if not (math.isfinite(rmse) and math.isfinite(psnr_db)):
             raise FloatingPointError(f"non-finite error at iteration {iteration}: rmse={rmse}")
         self.history.append(HistoryEntry(iteration, seconds, rmse, psnr_db))
-        step = Step(iteration, seconds, rmse, psnr_db, alpha)
+        step = Step(iteration, seconds, rmse, psnr_db, alpha, self.rules.iterations)
         if self.callback is not None and self.callback(step) is True:
             self.stopped_by = "callback"
             return True
@@ -247,13 +297,24 @@ def check_relaxation(solver: str, value: object, interval: Interval) -> float:
                      f"got {value!r}")
 
 
+@dataclass
+class _Beat:
+    """Where :meth:`Solver.heartbeat` sends its events during one :meth:`Solver.run`."""
+
+    callback: ProgressCallback | None
+    cancel: Cancel | None
+    recorder: Recorder
+    last: float
+
+
 class Solver(ABC):
     """An iterative solver of a :class:`~optimize.problem.Problem`, one update per step.
 
     Subclasses set :attr:`name` (and :attr:`relaxation_interval`, :attr:`default_relaxation`)
     and implement :meth:`_setup`, :meth:`evaluate`, :meth:`update`, :attr:`iterate` and
     :meth:`describe`; optionally :meth:`info`, :meth:`final_absorbance`, :meth:`adapt_rules`,
-    :meth:`ended_by` and :meth:`_state` / :meth:`_restore` (resuming).
+    :meth:`ended_by` and :meth:`_state` / :meth:`_restore` (resuming). A solver whose
+    iterations are long calls :meth:`heartbeat` while one is under way.
 
     Parameters
     ----------
@@ -274,6 +335,8 @@ class Solver(ABC):
         One :class:`HistoryEntry` per iterate measured by :meth:`run`, over all runs.
     stopped_by
         The rule that ended the last :meth:`run` (``None`` before one).
+    progress_interval
+        Least seconds between two :class:`Progress` events (default 0.5: two a second).
     """
 
     #: Registry name.
@@ -282,6 +345,8 @@ class Solver(ABC):
     relaxation_interval: ClassVar[Interval | None] = (0.0, 2.0, False)
     #: The relaxation used when none is given.
     default_relaxation: ClassVar[float | None] = 1.0
+    #: Least seconds between two :class:`Progress` events (an instance may set its own).
+    progress_interval: float = 0.5
 
     def __init__(self, problem: Problem, *, relaxation: float | None = None,
                  initial: np.ndarray | None = None) -> None:
@@ -299,6 +364,7 @@ class Solver(ABC):
         self.history: list[HistoryEntry] = []
         self.stopped_by: str | None = None
         self._ready = False
+        self._beat: _Beat | None = None
 
     @property
     def _required_relaxation(self) -> float:
@@ -372,6 +438,29 @@ class Solver(ABC):
         self.setup()
         return self.problem.error(self.evaluate())
 
+    def heartbeat(self, part: str, done: int, total: int | None = None, unit: str = "",
+                  counts: dict[str, int] | None = None) -> None:
+        """Report how far the iteration under way has got, from inside :meth:`update`.
+
+        Cheap enough to call from every operator application: the run's progress callback
+        gets a :class:`Progress` at most every :attr:`progress_interval` seconds. Raises
+        :class:`StepCancelled` once the run's ``cancel`` is set (:meth:`update` must then
+        leave :attr:`iterate` as it was, the last completed iterate). Outside :meth:`run`
+        (:meth:`step` called by hand) it does nothing.
+        """
+        beat = self._beat
+        if beat is None:
+            return
+        if beat.callback is not None:
+            now = time.perf_counter()
+            if now - beat.last >= self.progress_interval:
+                beat.last = now
+                beat.callback(Progress(self.iteration + 1, beat.recorder.rules.iterations,
+                                       beat.recorder.elapsed(), part, int(done), total, unit,
+                                       dict(counts or {})))
+        if beat.cancel is not None and beat.cancel.is_set():
+            raise StepCancelled(f"{self.name}: cancelled during iteration {self.iteration + 1}")
+
     def step(self) -> bool:
         """Advance one iteration; ``False`` where the solver had ended by itself."""
         self.setup()
@@ -381,7 +470,8 @@ class Solver(ABC):
         return True
 
     def run(self, rules: StopRules | None = None, callback: Callback | None = None,
-            cancel: Cancel | None = None) -> SolveResult:
+            cancel: Cancel | None = None, progress: ProgressCallback | None = None
+            ) -> SolveResult:
         """Step until a stopping rule holds; a later call resumes where this one stopped.
 
         Parameters
@@ -393,8 +483,12 @@ class Solver(ABC):
             Called with a :class:`Step` after every iteration (and for the first iterate of
             the solve); returning ``True`` stops the solve (``stopped_by == "callback"``).
         cancel
-            Checked after every measured iterate; once set, the solve stops
-            (``stopped_by == "cancelled"``) with the layers of the last iterate measured.
+            Checked after every measured iterate (and by :meth:`heartbeat` within an
+            iteration); once set, the solve stops (``stopped_by == "cancelled"``) with the
+            layers of the last iterate measured.
+        progress
+            Receives :class:`Progress` heartbeats while an iteration is under way, from
+            solvers that send them (``lsq``); at most every :attr:`progress_interval` seconds.
 
         Returns
         -------
@@ -410,9 +504,24 @@ class Solver(ABC):
         rec = Recorder(rules, callback, self.history, self.seconds)
         track = rules.tolerance is not None  # the relative change costs three passes: only if asked
         previous = np.empty_like(self.iterate) if track else None
-        change: float | None = None
         # resumed: the iterate was measured by the run that stopped here
         measured = bool(self.history) and self.history[-1].iteration == self.iteration
+        self._beat = _Beat(progress, cancel, rec, time.perf_counter())
+        try:
+            self._loop(rec, previous, measured, cancel)
+        finally:
+            self._beat = None
+        self.stopped_by = rec.stopped_by = self.ended_by(rec.stopped_by)
+        last = self.history[-1] if self.history else None
+        log.info("%s: solve stopped by %s at iteration %d after %.2f s%s", self.name,
+                 self.stopped_by, self.iteration, self.seconds,
+                 f", {last.psnr_db:.2f} dB PSNR" if last is not None else "")
+        return self.problem.result(self.final_absorbance(), rec, self.describe(), **self.info())
+
+    def _loop(self, rec: Recorder, previous: np.ndarray | None, measured: bool,
+              cancel: Cancel | None) -> None:
+        """:meth:`run`'s measure–check–step loop; leaves the rule that ended it in ``rec``."""
+        change: float | None = None
         while True:
             rmse, psnr_db = self.problem.error(self.evaluate())
             if measured:
@@ -430,18 +539,18 @@ class Solver(ABC):
                 break
             if previous is not None:
                 np.copyto(previous, self.iterate)
-            if not self.step():
+            try:
+                stepped = self.step()
+            except StepCancelled:
+                log.info("%s: cancelled during iteration %d", self.name, self.iteration + 1)
+                rec.stopped_by = "cancelled"
+                break
+            if not stepped:
                 rec.stopped_by = "converged"
                 break
             self.seconds = rec.elapsed()
             if previous is not None:
                 change = relative_change(self.iterate, previous, scratch=previous)
-        self.stopped_by = rec.stopped_by = self.ended_by(rec.stopped_by)
-        last = self.history[-1] if self.history else None
-        log.info("%s: solve stopped by %s at iteration %d after %.2f s%s", self.name,
-                 self.stopped_by, self.iteration, self.seconds,
-                 f", {last.psnr_db:.2f} dB PSNR" if last is not None else "")
-        return self.problem.result(self.final_absorbance(), rec, self.describe(), **self.info())
 
     # ------------------------------------------------------------------ resuming
 

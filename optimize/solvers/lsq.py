@@ -5,10 +5,16 @@ Solves SART's weighted log-domain problem ``min Σ (b − P alpha)² / r`` over
 trust-region reflective algorithm the thesis used through MATLAB's ``lsqlin`` — one channel at
 a time, on ``R^½ P`` as a ``LinearOperator`` (the projector's, explicit or matrix-free). It is
 slow (minutes for what SART does in a second), so larger problems are refused.
+
+``lsq_linear`` takes no callback, so the operator it is given counts its own applications:
+each one sends a :meth:`~optimize.solvers.base.Solver.heartbeat` (the channel, its
+trust-region steps so far, the operator applications; throttled by the base class) and
+raises there once the run is cancelled, so a cancel stops a channel at once.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -18,7 +24,7 @@ from scipy.sparse.linalg import LinearOperator
 
 from optimize.problem import Problem
 from optimize.projectors import log_target
-from optimize.solvers.base import Callback, Solver, SolveResult, StopRules
+from optimize.solvers.base import Callback, Solver, SolveResult, StepCancelled, StopRules
 from optimize.solvers.docs import shared_doc
 from optimize.validation import require_int_at_least, require_positive
 
@@ -54,6 +60,61 @@ def _weighted_operator(problem: Problem) -> tuple[LinearOperator | sp.csr_matrix
         return base.rmatvec(yy).astype(np.float64)
 
     return LinearOperator(base.shape, matvec=matvec, rmatvec=rmatvec, dtype=np.float64), w
+
+
+class CountedOperator(LinearOperator):
+    """``operator`` (a sparse matrix or a ``LinearOperator``, float64) that calls ``before``
+    ahead of every application and counts them and ``lsq_linear``'s trust-region steps.
+
+    A trust-region step of ``trf`` ends with ``r = A x − b`` followed by the gradient
+    ``Aᵀ r``; the adjoint applied to exactly the last forward product minus :attr:`b` is
+    counted as one (the first such pair is the start point, before any step). Were scipy to
+    evaluate them otherwise, :attr:`trust_steps` would not grow (tests/optimize/
+    test_lsq_progress.py checks it against ``lsq_linear``'s ``nit``); the applications count
+    regardless.
+
+    Attributes
+    ----------
+    applications
+        Forward and adjoint products since :meth:`start`.
+    trust_steps
+        Trust-region steps completed since :meth:`start` (``-1`` before the start point).
+    """
+
+    def __init__(self, operator: LinearOperator | sp.csr_matrix, before: Callable[[], None]
+                 ) -> None:
+        super().__init__(dtype=np.dtype(np.float64), shape=operator.shape)
+        self._forward = operator.dot
+        self._adjoint = operator.T.dot
+        self._before = before
+        self.b = np.zeros(operator.shape[0])
+        self._last: np.ndarray | None = None
+        self.applications = 0
+        self.trust_steps = -1
+
+    def start(self, b: np.ndarray) -> None:
+        """Reset the counts for a new right-hand side ``b`` (a new channel)."""
+        self.b = b
+        self._last = None
+        self.applications = 0
+        self.trust_steps = -1
+
+    def _matvec(self, x: np.ndarray) -> np.ndarray:
+        self._before()
+        self.applications += 1
+        y = np.asarray(self._forward(x), dtype=np.float64).ravel()
+        self._last = y.copy()
+        return y
+
+    def _rmatvec(self, x: np.ndarray) -> np.ndarray:
+        self._before()
+        self.applications += 1
+        r = np.ravel(x)
+        last = self._last
+        if (last is not None and r.shape == last.shape and r.size
+                and r[0] == last[0] - self.b[0] and np.array_equal(r, last - self.b)):
+            self.trust_steps += 1
+        return np.asarray(self._adjoint(r), dtype=np.float64).ravel()
 
 
 class LSQ(Solver):
@@ -92,7 +153,8 @@ class LSQ(Solver):
 
     def _setup(self) -> None:
         problem = self.problem
-        self._operator, self._w = _weighted_operator(problem)
+        operator, self._w = _weighted_operator(problem)
+        self._operator = CountedOperator(operator, self._beat_now)
         self.alpha = np.zeros(problem.layer_array_shape, dtype=problem.projector.dtype)
         self._unreached = problem.inverse_column_sums[..., 0] == 0
         # the log-domain target, built here and not through problem.target, which would keep
@@ -101,7 +163,18 @@ class LSQ(Solver):
                                   problem.max_absorbance)
         self.statuses: list[int] = []
         self.trf_iterations: list[int] = []
+        self.cancelled_channel: int | None = None
         self._weighted = 0.0
+
+    def _beat_now(self) -> None:
+        """Before each operator application: a heartbeat (throttled; raises when cancelled)."""
+        op = self._operator
+        c, channels = len(self.statuses) + 1, self.problem.channels
+        start = "" if op.trust_steps >= 0 else ", unconstrained start"
+        self.heartbeat(f"channel {c}/{channels}{start}", max(op.trust_steps, 0),
+                       self.max_iter, "trust-region steps",
+                       {"channel": c, "channels": channels,
+                        "operator applications": op.applications})
 
     @property
     def iterate(self) -> np.ndarray:
@@ -117,8 +190,15 @@ class LSQ(Solver):
         if c >= self.problem.channels:
             return False
         b = self._w * self._target[..., c].astype(np.float64).ravel()
-        res = lsq_linear(self._operator, b, bounds=(0.0, self.problem.max_absorbance),
-                         method="trf", tol=self.tol, lsq_solver="lsmr", max_iter=self.max_iter)
+        self._operator.start(b)
+        self.cancelled_channel = None
+        try:
+            res = lsq_linear(self._operator, b, bounds=(0.0, self.problem.max_absorbance),
+                             method="trf", tol=self.tol, lsq_solver="lsmr",
+                             max_iter=self.max_iter)
+        except StepCancelled:  # the layers keep the channels solved so far; this one stays clear
+            self.cancelled_channel = c
+            raise
         x = res.x.reshape(self.problem.projector.layer_shape)
         x[self._unreached] = 0.0  # columns no ray reaches do not enter the objective: clear
         self.alpha[..., c] = x
@@ -136,9 +216,18 @@ class LSQ(Solver):
     def describe(self) -> dict:
         return {"name": "lsq", "method": "trf", "tol": self.tol}
 
+    def channel_states(self) -> list[str]:
+        """Per colour channel: ``solved``, ``cancelled`` (its solve was stopped part-way: left
+        clear) or ``not solved`` (not started: left clear)."""
+        states = ["solved"] * len(self.statuses)
+        while len(states) < self.problem.channels:
+            states.append("cancelled" if len(states) == self.cancelled_channel else "not solved")
+        return states
+
     def info(self) -> dict:
         return {"objective": self._weighted, "status": list(self.statuses),
-                "trf_iterations": list(self.trf_iterations), "rays": self.rays}
+                "trf_iterations": list(self.trf_iterations), "rays": self.rays,
+                "channels": self.channel_states()}
 
     def _state(self) -> dict:
         return {"alpha": self.alpha.copy(), "statuses": list(self.statuses),
@@ -177,7 +266,9 @@ def lsq(problem: Problem, *, rules: StopRules | None = None, relaxation: float |
         History: iteration 0, then one entry per solved channel (iteration = channels
         solved). ``info["trf_iterations"]``: trust-region iterations per channel;
         ``info["objective"]``: ``Σ (b − P alpha)² / r`` at the result;
-        ``info["status"]``: ``lsq_linear``'s status per channel.
+        ``info["status"]``: ``lsq_linear``'s status per channel; ``info["channels"]``:
+        ``solved``, ``cancelled`` or ``not solved`` per channel (see
+        :meth:`LSQ.channel_states`).
 
     Raises
     ------

@@ -16,7 +16,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from optimize.problem import Problem
-from optimize.solvers.base import Callback, Cancel, Interval, Solver, SolveResult, StopRules, check_relaxation
+from optimize.solvers.base import (
+    Callback,
+    Cancel,
+    Interval,
+    ProgressCallback,
+    Solver,
+    SolveResult,
+    StopRules,
+    check_relaxation,
+)
 from optimize.solvers.fista import FISTA
 from optimize.solvers.lsq import LSQ
 from optimize.solvers.os_sart import OSSART
@@ -131,7 +140,8 @@ def make_solver(name: str, problem: Problem, *, relaxation: float | None = None,
 def run_solver(name: str, problem: Problem, *, rules: StopRules | None = None,
                relaxation: float | None = None, initial: np.ndarray | None = None,
                callback: Callback | None = None, options: dict | None = None,
-               cancel: Cancel | None = None) -> SolveResult:
+               cancel: Cancel | None = None, progress: ProgressCallback | None = None
+               ) -> SolveResult:
     """Run the solver ``name`` on ``problem`` to its stopping rules.
 
     Parameters
@@ -143,11 +153,14 @@ def run_solver(name: str, problem: Problem, *, rules: StopRules | None = None,
     callback
         Receives every :class:`~optimize.solvers.base.Step`; ``True`` stops the solve.
     cancel
-        Once set (a :class:`threading.Event`), the solve stops after the iteration in progress.
+        Once set (a :class:`threading.Event`), the solve stops after the iteration in progress
+        (``lsq``: within it, at its next operator application).
+    progress
+        Receives :class:`~optimize.solvers.base.Progress` heartbeats during long iterations.
     """
     solver = make_solver(name, problem, relaxation=relaxation, initial=initial, options=options)
     try:
-        return solver.run(rules, callback, cancel)
+        return solver.run(rules, callback, cancel, progress)
     finally:
         close = getattr(solver, "close", None)
         if close is not None:

@@ -27,7 +27,8 @@ function eta(job, step) {
   if (!step || step.i === 0) return "";
   const perIt = step.s / step.i;
   const left = [];
-  if (plan.iterations) left.push((plan.iterations - step.i) * perIt);
+  const iterations = step.n || plan.iterations;
+  if (iterations) left.push((iterations - step.i) * perIt);
   if (plan.time_budget) left.push(plan.time_budget - step.s);
   if (!left.length) return "";
   return `, ETA ${fmt(Math.max(0, Math.min(...left)), 1)} s`;
@@ -41,13 +42,17 @@ export function watch(job) {
   $("job-events").textContent = "";
   $("job-progress").textContent = job.state === "queued" ? "queued: starts when the jobs before it end" : job.state;
   stream = new EventSource(`/api/jobs/${job.id}/events`);
-  const total = job.plan && job.plan.iterations ? `/${job.plan.iterations}` : "";
+  const planned = job.plan && job.plan.iterations ? `/${job.plan.iterations}` : "";
+  // a step or heartbeat may carry the solve's own iteration count (lsq: one per channel)
+  const total = (e) => (e.n ? `/${e.n}` : planned);
   stream.onmessage = (msg) => {
     const e = JSON.parse(msg.data);
     if (e.t === "step") {
       points.s.push(e.s); points.psnr.push(e.psnr);
       redraw();
-      $("job-progress").textContent = `iteration ${e.i}${total}, ${fmt(e.psnr, 2)} dB after ${fmt(e.s, 2)} s${eta(job, e)}`;
+      $("job-progress").textContent = `iteration ${e.i}${total(e)}, ${fmt(e.psnr, 2)} dB after ${fmt(e.s, 2)} s${eta(job, e)}`;
+    } else if (e.t === "progress") {  // a heartbeat within a long iteration: not a chart point
+      $("job-progress").textContent = `iteration ${e.i}${total(e)} under way: ${e.text}`;
     } else if (e.t === "stage") {
       $("job-events").textContent += `${e.text} …\n`;
     } else if (e.t === "plan") {
@@ -75,7 +80,9 @@ export async function refreshJobs() {
   state.jobs = data.jobs;
   const rows = data.jobs.filter((j) => j.kind === "optimize").slice(0, 20).map((j) => {
     const step = j.last_step;
-    const progress = step ? `it ${step.i}, ${fmt(step.psnr, 2)} dB` : (j.stage || "");
+    const beat = j.last_progress;
+    const progress = beat ? `it ${beat.i} under way: ${beat.text}`
+      : step ? `it ${step.i}, ${fmt(step.psnr, 2)} dB` : (j.stage || "");
     const actions = [];
     if (j.state === "queued" || j.state === "running")
       actions.push(el("button", { type: "button", class: "cancel", "data-job": j.id, text: "Cancel", onclick: () => cancel(j.id) }));
