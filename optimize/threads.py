@@ -30,8 +30,9 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 #: Ray–layer crossings a pass gives each thread at least (below that, fewer threads): measured
-#: with ``bench/bench_threads.py`` (2-core AMD EPYC, 2026-12-21), where a second thread began
-#: to pay on a pass at about 2 × 10⁵ crossings per thread (a 3×3 × 96² RGB pass on 5 layers).
+#: with ``bench/bench_threads.py --sweep`` (2-core AMD EPYC, 2026-12-21, load 1.7–2.5): passes
+#: of 0.05–0.2 M crossings ran 0.72–0.95× as fast on two threads as on one; from 0.5 M
+#: crossings two threads won mostly (0.95–2.5×), from 2 M always (1.5–1.8×).
 MIN_WORK_PER_THREAD = 200_000
 
 #: Seconds a free-core estimate is reused (the load average moves slowly; reading it is cheap
