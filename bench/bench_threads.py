@@ -126,14 +126,16 @@ def competitors(count: int) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
 
 
-def run_table(repeats: int, iterations: int) -> list[dict]:
+def run_table(repeats: int, iterations: int, scenes: list[str], conditions: list[str]
+              ) -> list[dict]:
     """Every scene × setting × condition, ``repeats`` times."""
     rows = []
-    for condition in ("quiet", "loaded"):
+    for condition in conditions:
         procs = competitors(2) if condition == "loaded" else []
         try:
             time.sleep(2.0 if procs else 0.0)
-            for scene, (name, views, size) in SCENES.items():
+            for scene in scenes:
+                name, views, size = SCENES[scene]
                 for setting, env in SETTINGS.items():
                     kind = "explicit" if setting == "explicit" else "matrix-free"
                     runs = [child(CHILD, [name, json.dumps(views), str(size), kind,
@@ -184,6 +186,8 @@ def record(rows: list[dict], sweep: list[dict], command: str, iterations: int) -
     by = {(r["condition"], r["scene"], r["setting"]): r for r in rows}
     for condition in ("quiet", "loaded"):
         for scene in SCENES:
+            if (condition, scene, "policy") not in by:
+                continue
             cells = [by[(condition, scene, s)] for s in SETTINGS]
             txt = [f"{c['min']:.3f} / {c['median']:.3f}" for c in cells]
             ratio = cells[3]["median"] / cells[0]["median"]
@@ -206,12 +210,16 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=50)
     ap.add_argument("--sweep", action="store_true", help="also time one pass against size")
     ap.add_argument("--no-table", action="store_true", help="the sweep alone")
+    ap.add_argument("--scenes", nargs="+", choices=list(SCENES), default=list(SCENES))
+    ap.add_argument("--conditions", nargs="+", choices=["quiet", "loaded"],
+                    default=["quiet", "loaded"])
     ap.add_argument("--json", help="write the rows here")
     ap.add_argument("--record", action="store_true", help="append to bench/RESULTS.md")
     args = ap.parse_args()
     print(machine(), f"load {os.getloadavg()[0]:.2f}", flush=True)
     sweep = run_sweep() if args.sweep else []
-    rows = [] if args.no_table else run_table(args.repeats, args.iterations)
+    rows = [] if args.no_table else run_table(args.repeats, args.iterations, args.scenes,
+                                              args.conditions)
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": rows, "sweep": sweep}, indent=1))
     if args.record and rows:
