@@ -16,8 +16,10 @@ from hardware.errors import DeviceError
 
 
 @pytest.fixture
-def memory_light(new_device, fast):
+def memory_light(new_device, fast, l3d_backend):
     device = new_device()
+    if l3d_backend == "avr":  # simavr runs slower than the chip on a loaded machine (load 8:
+        fast.update(timeout=1.0, boot_timeout=3.0)  # no VER reply within 0.4 s, 5 tries)
     with Backlight("memory", adapter=MemoryAdapter(device), **fast) as light:
         yield light, device
     device.close()
