@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 import tomli_w
-from scipy.interpolate import PchipInterpolator
 
 from fab.errors import ProfileError
 from optimize.atomic import write_bytes
@@ -76,6 +75,8 @@ class ToneCurve:
         if len(tt) == 2:
             out = np.interp(t, tt, vv)
         else:
+            from scipy.interpolate import PchipInterpolator  # here: optimize starts without scipy
+
             out = PchipInterpolator(tt, vv, extrapolate=False)(t)
         return np.clip(out, vv[0], vv[-1])
 
@@ -87,6 +88,8 @@ class ToneCurve:
         v = np.clip(v, vv[0], vv[-1])
         if len(vv) == 2:
             return np.interp(v, vv, tt)
+        from scipy.interpolate import PchipInterpolator  # here: optimize starts without scipy
+
         return PchipInterpolator(vv, tt, extrapolate=False)(v)
 
 

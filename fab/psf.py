@@ -31,14 +31,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import ndimage, sparse
-from scipy.sparse.linalg import LinearOperator
 
 from fab.errors import FabricationError
 from fab.profile import PrinterProfile, PSFSpec, printed_grid
 from optimize.as_printed import nearest_index
+
+if TYPE_CHECKING:  # scipy is imported where it is used: optimize without a printer needs none
+    from scipy import sparse
+    from scipy.sparse.linalg import LinearOperator
 
 
 def gaussian_kernel_1d(sigma: float, truncate: float = 4.0) -> np.ndarray:
@@ -79,6 +82,8 @@ def printed_axis_blur(kernel: np.ndarray, n_layer: int, n_printed: int) -> spars
     """``D G U`` on one axis: ``n_layer`` layer pixels upsampled (nearest) to ``n_printed``
     printer pixels over the same extent, correlated there with the odd-length ``kernel``
     (zero boundary), averaged back over each layer pixel; ``(n_layer, n_layer)``, float64."""
+    from scipy import sparse
+
     k = np.asarray(kernel, dtype=np.float64)
     r = len(k) // 2
     g = sparse.diags([np.full(n_printed - abs(o), w) for o, w in zip(range(-r, r + 1), k)
@@ -134,6 +139,8 @@ class InkBlur:
             raise FabricationError("give one of a 2-D kernel, kernel_y and kernel_x, or terms")
         self.terms: list[tuple[sparse.csr_matrix, sparse.csr_matrix]] | None = None
         if terms is not None:
+            from scipy import sparse
+
             self.terms = [(sparse.csr_matrix(a, dtype=np.float64),
                            sparse.csr_matrix(b, dtype=np.float64)) for a, b in terms]
             shapes = sorted({(a.shape, b.shape) for a, b in self.terms})
@@ -250,6 +257,8 @@ class InkBlur:
                     my, mx = my.T.tocsr(), mx.T.tocsr()
                 total += self._along(mx, self._along(my, a, 1), 2)
             return total
+        from scipy import ndimage
+
         out = a
         if self.kernel2d is not None:
             k2d = self.kernel2d[::-1, ::-1] if flip else self.kernel2d
@@ -295,6 +304,8 @@ class InkBlur:
 
     def as_linear_operator(self, shape: Sequence[int], dtype: type | np.dtype = np.float32) -> LinearOperator:
         """A ``scipy.sparse.linalg.LinearOperator`` on flattened ``shape`` = (N, H, W, C)."""
+        from scipy.sparse.linalg import LinearOperator
+
         shp = tuple(int(s) for s in shape)
         n = int(np.prod(shp))
 

@@ -22,6 +22,7 @@ import sys
 from collections.abc import Sequence
 
 from layered3d import console
+from layered3d.commands import COMMANDS
 from layered3d.errors import EXIT_INTERRUPTED, REPORTED_ERRORS, error_text, exit_code
 from layered3d.jobfile import AFTER_COMMAND_DESTS, prepare_job
 
@@ -48,32 +49,16 @@ exit codes:
 
 _VERBOSE_FLAG = re.compile(r"^-v+$")
 
-#: Subcommand modules, in the order ``layered3d --help`` lists them.
-COMMAND_MODULES: tuple[str, ...] = (
-    "layered3d.commands.demo",
-    "layered3d.commands.example",
-    "layered3d.commands.info",
-    "layered3d.commands.convert",
-    "layered3d.commands.optimize_cmd",
-    "layered3d.commands.rerun",
-    "layered3d.commands.compare_solvers",
-    "layered3d.commands.plan_cmd",
-    "layered3d.commands.refocus_cmd",
-    "layered3d.commands.simulate_cmd",
-    "layered3d.commands.pdf",
-    "layered3d.commands.target",
-    "layered3d.commands.printer_profile",
-    "layered3d.commands.backlight",
-    "layered3d.commands.charuco_board",
-    "layered3d.commands.camera_calibrate",
-    "layered3d.commands.check_alignment",
-    "layered3d.commands.printer_calibrate",
-    "layered3d.commands.workbench",
-)
 
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Build the top-level parser with every registered subcommand.
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the top-level parser with every registered subcommand."""
+    ``only`` (a command name) builds that command's parser alone: every other command gets a
+    parser with its help but no options, and its module is not imported (nor what it
+    imports), so that ``layered3d COMMAND`` starts as fast as that command allows; any other
+    name (``""``) builds none (enough for ``layered3d --help``, which lists the commands from
+    :data:`layered3d.commands.COMMANDS`, and for its errors). ``None`` builds them all.
+    """
     parser = argparse.ArgumentParser(
         prog="layered3d",
         description="Layered 3D light field displays: masks, printing, alignment, backlight.",
@@ -88,8 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.set_defaults(**{AFTER_COMMAND_DESTS[0]: False, AFTER_COMMAND_DESTS[1]: 0})
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    for name, command in COMMANDS.items():
+        if only is None or name == only:
+            importlib.import_module(command.module).register(sub)
+        else:
+            sub.add_parser(name, help=command.help)
     for command in sub.choices.values():
         command.add_argument("--config", metavar="JOB.toml",
                              help="job file: any of these options as TOML keys named like the "
@@ -164,10 +152,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the process exit code (0 success, 1 runtime error, 2 usage error,
     130 interrupted; argparse exits 2 itself for a command line it cannot parse)."""
     limit_heap_growth()
-    parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     _head, rest = split_global(argv)
     command = rest[0] if rest and not rest[0].startswith("-") else ""
+    parser = build_parser(only=command)
     sub = command_parser(parser, command)
     try:
         job = prepare_job(sub, command, rest[1:]) if sub is not None else None

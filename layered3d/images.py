@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from layered3d import colormaps
 from optimize.atomic import atomic_path
 from optimize.colour import to_uint8_srgb
+
+# OpenCV (PNG encoding) is imported where it is used: ``--help`` and the commands that write
+# no image start without it.
 
 #: Error maps are colour-mapped over [0, ERROR_MAP_MAX] RMSE (same scale for every view).
 ERROR_MAP_MAX = 0.25
@@ -24,7 +28,10 @@ def _opencv_order(pixels: np.ndarray) -> np.ndarray:
 
 
 def write_png(path: str | os.PathLike, pixels: np.ndarray) -> None:
-    """Write an ``(H, W)`` or ``(H, W, 3)`` RGB uint8/uint16 array as PNG, atomically."""
+    """Write an ``(H, W)``, ``(H, W, 1)`` or ``(H, W, 3)`` RGB uint8/uint16 array as PNG,
+    atomically."""
+    import cv2
+
     img = _opencv_order(pixels)
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), img, [cv2.IMWRITE_PNG_COMPRESSION, 3]):
@@ -33,6 +40,8 @@ def write_png(path: str | os.PathLike, pixels: np.ndarray) -> None:
 
 def srgb_png_bytes(linear: np.ndarray) -> bytes:
     """A linear ``(H, W, C)`` image in [0, 1] as the bytes of an 8-bit sRGB PNG."""
+    import cv2
+
     ok, data = cv2.imencode(".png", _opencv_order(to_uint8_srgb(linear)),
                             [cv2.IMWRITE_PNG_COMPRESSION, 3])
     if not ok:
@@ -51,11 +60,9 @@ def write_layer_png(path: str | os.PathLike, transmittance: np.ndarray) -> None:
 
 
 def error_colours(err: np.ndarray, vmax: float = ERROR_MAP_MAX) -> np.ndarray:
-    """Colour-map an ``(H, W)`` error map to uint8 RGB (matplotlib's *inferno*)."""
-    from matplotlib import colormaps
-
-    rgba = colormaps["inferno"](np.clip(err / vmax, 0.0, 1.0))
-    return np.round(rgba[..., :3] * 255).astype(np.uint8)
+    """Colour-map an ``(H, W)`` error map to uint8 RGB (matplotlib's *inferno*,
+    :mod:`layered3d.colormaps`)."""
+    return colormaps.apply("inferno", np.clip(err / vmax, 0.0, 1.0))
 
 
 def write_error_png(path: str | os.PathLike, err: np.ndarray, vmax: float = ERROR_MAP_MAX) -> None:
@@ -63,7 +70,11 @@ def write_error_png(path: str | os.PathLike, err: np.ndarray, vmax: float = ERRO
     write_png(path, error_colours(err, vmax))
 
 
-def write_many(jobs: list[tuple], workers: int = 4) -> None:
+#: Threads that encode PNGs at once (:func:`write_many`; the output stage's pool).
+WRITE_THREADS = 4
+
+
+def write_many(jobs: list[tuple], workers: int = WRITE_THREADS) -> None:
     """Run ``(function, *args)`` image writes on a thread pool (PNG encoding releases the GIL)."""
     with ThreadPoolExecutor(max_workers=workers) as pool:
         for f in [pool.submit(fn, *args) for fn, *args in jobs]:
@@ -101,43 +112,53 @@ def parallax_path(views: tuple[int, int]) -> list[tuple[int, int]]:
     return path
 
 
-def write_parallax(path: str | os.PathLike, views_dir: str | os.PathLike,
-                   views: tuple[int, int], prefix: str = "sim") -> Path | None:
-    """Write an animated PNG (APNG, every browser shows it) of the views ``{prefix}_rII_cJJ.png``
-    in ``views_dir`` along :func:`parallax_path`; ``None`` (nothing written) for one view."""
-    import imageio.v3 as iio
+def parallax_frame(pixels: np.ndarray) -> np.ndarray:
+    """A view's 8-bit sRGB pixels ``(H, W[, C])`` as a parallax animation frame: RGB, shrunk
+    by area averaging to :data:`PARALLAX_MAX_SIDE` where larger."""
+    img = pixels[..., 0] if pixels.ndim == 3 and pixels.shape[2] == 1 else pixels
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    scale = PARALLAX_MAX_SIDE / max(img.shape[:2])
+    if scale < 1:
+        import cv2
+
+        size = (max(1, round(img.shape[1] * scale)), max(1, round(img.shape[0] * scale)))
+        img = cv2.resize(np.ascontiguousarray(img), size, interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(img)
+
+
+def write_parallax(path: str | os.PathLike, frames: Mapping[tuple[int, int], np.ndarray],
+                   views: tuple[int, int]) -> Path | None:
+    """Write an animated PNG (APNG, every browser shows it) of the views along
+    :func:`parallax_path`, ``frames[(i, j)]`` each (:func:`parallax_frame`); ``None`` (nothing
+    written) for one view.
+
+    A preview: written with fast compression (zlib level 1; every frame stays exact).
+
+    Raises
+    ------
+    KeyError
+        If ``frames`` lacks a view of the path.
+    """
+    from PIL import Image
 
     order = parallax_path(views)
     if not order:
         return None
-    frames = []
-    for i, j in order:
-        f = Path(views_dir) / f"{prefix}_{view_name(i, j)}.png"
-        img = cv2.imread(str(f), cv2.IMREAD_COLOR)
-        if img is None:
-            raise OSError(f"{f}: could not read the view for the parallax animation")
-        scale = PARALLAX_MAX_SIDE / max(img.shape[:2])
-        if scale < 1:
-            size = (max(1, round(img.shape[1] * scale)), max(1, round(img.shape[0] * scale)))
-            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-        frames.append(img[..., ::-1])
+    missing = [ij for ij in order if ij not in frames]
+    if missing:
+        raise KeyError(f"parallax animation: no frame for the views {missing[:3]}")
+    images = [Image.fromarray(frames[ij]) for ij in order]
     with atomic_path(path) as tmp:
-        iio.imwrite(tmp, np.stack(frames), extension=".png", duration=PARALLAX_FRAME_MS, loop=0)
+        images[0].save(tmp, format="PNG", save_all=True, append_images=images[1:],
+                       duration=PARALLAX_FRAME_MS, loop=0, compress_level=1)
     return Path(path)
 
 
 def write_colour_bar(path: str | os.PathLike, vmax: float = ERROR_MAP_MAX,
                      label: str = "per-pixel RMSE over channels (linear light)") -> None:
     """Write the error maps' colour scale (:func:`error_colours`: *inferno* over 0–``vmax``) as
-    a small horizontal bar with ticks, for reports."""
-    from matplotlib import colormaps
-    from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import Normalize
-    from matplotlib.figure import Figure  # here: the CLI starts without matplotlib
+    a small horizontal bar with ticks, for reports (:mod:`layered3d.rasterplot`)."""
+    from layered3d.rasterplot import plot_colour_bar
 
-    fig = Figure(figsize=(4.2, 0.9), dpi=110)
-    ax = fig.add_axes((0.05, 0.55, 0.9, 0.25))
-    fig.colorbar(ScalarMappable(Normalize(0.0, vmax), colormaps["inferno"]), cax=ax,
-                 orientation="horizontal", label=label, extend="max")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+    plot_colour_bar(path, "inferno", vmax, label)

@@ -7,6 +7,7 @@ import functools
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -19,8 +20,15 @@ from fab.psf import InkBlur
 from layered3d import images
 from layered3d.jobfile import job_toml
 from layered3d.report import write_report
-from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, as_printed_views, printed_layers
+from optimize.as_printed import (
+    DEFAULT_VIEW_SAMPLES,
+    PrintModel,
+    as_printed_views,
+    printed_layers,
+    row_blocks,
+)
 from optimize.atomic import write_json, write_text
+from optimize.colour import to_uint8_srgb
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
@@ -233,48 +241,99 @@ class ViewErrors:
         return self._total(self.printed_srgb_rmse)
 
 
+@dataclass(frozen=True)
+class WrittenViews:
+    """What :func:`write_views` wrote and measured: the per-view errors and the 8-bit sRGB
+    frames of the report's parallax animations (:func:`layered3d.images.parallax_frame`),
+    keyed by view ``(i, j)``, of the views as printed and of the input."""
+
+    errors: ViewErrors
+    printed_frames: dict[tuple[int, int], np.ndarray]
+    input_frames: dict[tuple[int, int], np.ndarray]
+
+
+def _write_view(views_dir: Path, name: str, printed: np.ndarray, given: np.ndarray,
+                shown: bool, framed: bool) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Write one view as printed, its error map and (``shown``) the input; returns the
+    parallax frames of both where the view is on the animation's path (``framed``)."""
+    sim = to_uint8_srgb(printed)
+    images.write_png(views_dir / f"sim_{name}.png", sim)
+    images.write_error_png(views_dir / f"error_{name}.png", error_map(printed, given))
+    source = None
+    if shown:
+        source = to_uint8_srgb(given)
+        images.write_png(views_dir / f"input_{name}.png", source)
+    if not framed:
+        return None, None
+    return images.parallax_frame(sim), None if source is None else images.parallax_frame(source)
+
+
 def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, views_dir: Path, *,
                 display: Display, geometry, transmittance: np.ndarray,
-                print_model: PrintModel) -> ViewErrors:
+                print_model: PrintModel, pool: ThreadPoolExecutor | None = None) -> WrittenViews:
     """Simulate every view as printed, write it with its error map (and the input for the
-    report's views), and return the per-view errors in the solver model and as printed.
+    report's views), and return the per-view errors in the solver model and as printed, with
+    the parallax animations' frames.
 
-    One view row at a time (projectors restricted to it), so the simulated light field never
-    exists whole: peak memory stays that of the solve. ``alpha`` (the solver model's
-    absorbance) and ``transmittance`` (the masks to print) may hold one channel for a grey
-    light field; the views are repeated to the light field's channels.
+    A block of view rows at a time (:func:`optimize.as_printed.row_blocks`; projectors
+    restricted to it), so the simulated light field never exists whole where it is large:
+    peak memory stays that of the solve. The PNGs are encoded on ``pool``'s threads (zlib and
+    OpenCV release the GIL) while the next block renders; at most two blocks are in flight.
+    ``alpha`` (the solver model's absorbance) and ``transmittance`` (the masks to print) may
+    hold one channel for a grey light field; the views are repeated to the light field's
+    channels.
     """
     u_count, v_count = light_field.shape[:2]
     errors = [np.empty((u_count, v_count)) for _ in range(6)]
-    # the input views the report shows, and those of its input parallax animation
-    shown_views = set(report_views((u_count, v_count))) | set(
-        images.parallax_path((u_count, v_count)))
+    # the input views the report shows, and those of the parallax animations
+    path = set(images.parallax_path((u_count, v_count)))
+    shown_views = set(report_views((u_count, v_count))) | path
     printed = printed_layers(display, transmittance, print_model)
     channels = light_field.shape[4]
+    row_bytes = int(np.prod(light_field.shape[1:])) * 4
+    blocks = row_blocks(range(u_count), row_bytes)
 
     def full(row: np.ndarray) -> np.ndarray:
         return np.repeat(row, channels, axis=-1) if row.shape[-1] != channels else row
 
-    for i, row in as_printed_views(printed, geometry, light_field.shape[:2],
-                                   light_field.shape[2:4], print_model.view_samples):
-        model_row = full(proj.restrict_views(np.array([i]), None).emitted(alpha)[0])
-        row = full(row)
-        errors[0][i], errors[1][i] = (a[0] for a in per_view_metrics(model_row[None],
-                                                                     light_field[i][None]))
-        errors[2][i], errors[3][i] = (a[0] for a in per_view_metrics(row[None],
-                                                                     light_field[i][None]))
-        errors[4][i], errors[5][i] = (a[0] for a in per_view_metrics(
-            row[None], light_field[i][None], srgb=True))
-        jobs: list[tuple] = []
-        for j in range(v_count):
-            name = images.view_name(i, j)
-            jobs.append((images.write_srgb_png, views_dir / f"sim_{name}.png", row[j]))
-            jobs.append((images.write_error_png, views_dir / f"error_{name}.png",
-                         error_map(row[j], light_field[i, j])))
-            if (i, j) in shown_views:
-                jobs.append((images.write_srgb_png, views_dir / f"input_{name}.png", light_field[i, j]))
-        images.write_many(jobs)
-    return ViewErrors(*errors)
+    own_pool = pool is None
+    workers = pool or ThreadPoolExecutor(max_workers=images.WRITE_THREADS)
+    pending: list[list[tuple[tuple[int, int], Future]]] = []
+    written: list[tuple[tuple[int, int], Future]] = []
+    try:
+        for block in blocks:
+            model = (proj if len(block) == u_count else
+                     proj.restrict_views(np.array(block), None)).emitted(alpha)
+            jobs = []
+            for b, (i, row) in enumerate(as_printed_views(
+                    printed, geometry, light_field.shape[:2], light_field.shape[2:4],
+                    print_model.view_samples, view_rows=block)):
+                model_row, row, given = full(model[b]), full(row), light_field[i]
+                errors[0][i], errors[1][i] = (a[0] for a in per_view_metrics(model_row[None],
+                                                                             given[None]))
+                errors[2][i], errors[3][i] = (a[0] for a in per_view_metrics(row[None],
+                                                                             given[None]))
+                errors[4][i], errors[5][i] = (a[0] for a in per_view_metrics(
+                    row[None], given[None], srgb=True))
+                for j in range(v_count):
+                    jobs.append(((i, j), workers.submit(
+                        _write_view, views_dir, images.view_name(i, j), row[j], given[j],
+                        (i, j) in shown_views, (i, j) in path)))
+            del model
+            pending.append(jobs)
+            if len(pending) > 1:  # the block before this one is written before the next renders
+                older = pending.pop(0)
+                for _ij, f in older:
+                    f.result()
+                written += older
+        written += [job for jobs in pending for job in jobs]
+        results = [(ij, f.result()) for ij, f in written]
+    finally:
+        if own_pool:
+            workers.shutdown(wait=True, cancel_futures=True)
+    printed_frames = {ij: sim for ij, (sim, _source) in results if sim is not None}
+    input_frames = {ij: source for ij, (_sim, source) in results if source is not None}
+    return WrittenViews(ViewErrors(*errors), printed_frames, input_frames)
 
 
 def left_clear(proj: Projector | None, transmittance: np.ndarray, plan: Plan) -> int:
@@ -371,90 +430,101 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     amax = display.max_absorbance
     transmittance = np.clip(np.exp(-alpha.astype(np.float64)), math.exp(-amax), 1.0).astype(np.float32)
     stage("simulating and writing outputs")
-    write_layers(out / LAYERS_FILE, transmittance)
-    images.write_many([(images.write_layer_png, out / f"layer_{n:02d}.png", transmittance[n])
-                       for n in range(display.layers)])
-    # the solver-model views come from the solve's own model, one view row at a time by
-    # matrix-free kernels (an explicit matrix would be rebuilt per row; tiles have no projector
-    # of the whole); the views written and the as-printed numbers come from the print model
-    if settings.projector == "explicit" and plan.grid is None:
-        out_proj = build_projector(lf, display, replace(settings, projector="matrix-free"), printer,
-                                   plan.refraction_model)
-    else:
-        out_proj = proj
-    pm = print_model or printer_print_model(printer, display, DEFAULT_VIEW_SAMPLES)
-    errors = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
-                         images.ensure_dir(out / "views"), display=display, geometry=lf.geometry,
-                         transmittance=transmittance[..., :plan.channels_solved], print_model=pm)
-    model_rmse, model_psnr = errors.model
-    printed_rmse, printed_psnr = errors.printed
-    srgb_rmse, srgb_psnr = errors.printed_srgb
-    if tiles:  # the tiled solve has no global iterations: record start and end
-        clear = float(np.mean([np.mean((1.0 - lf.data[i].astype(np.float64)) ** 2)
-                               for i in range(lf.views[0])]))
-        h = history[-1]
-        history = [HistoryEntry(0, 0.0, math.sqrt(clear), psnr_from_mse(clear)),
-                   HistoryEntry(h.iteration, h.seconds, model_rmse, model_psnr)]
-    missed = proj.missed_rays()
-    unreached = left_clear(proj if plan.grid is None else None, transmittance, plan)
-    write_text(out / "history.csv", SolveResult(transmittance, alpha, history, stopped_by,
-                                                solver_info).history_csv())
-    total_seconds = time.perf_counter() - t_start
-    final = history[-1]
-    metrics = {
-        "psnr_as_printed_db": printed_psnr,
-        "rmse_as_printed": printed_rmse,
-        "psnr_model_db": model_psnr,
-        "rmse_model": model_rmse,
-        "psnr_as_printed_srgb_db": srgb_psnr,
-        "rmse_as_printed_srgb": srgb_rmse,
-        "as_printed": pm.summary(display),
-        "solver_model": model_description(settings, proj.model, printer),
-        "seconds": final.seconds,
-        "setup_seconds": setup_seconds,
-        "total_seconds": total_seconds,
-        "iterations": final.iteration,
-        "stopped_by": stopped_by,
-        "layers": display.layers,
-        "ray_model": proj.model,
-        "resolution": [display.rows, display.cols],
-        "views": list(lf.views),
-        "light_field_resolution": list(lf.resolution),
-        "channels": lf.channels,
-        "solver": solver_info,
-        "interpolation": settings.interpolation,
-        "ray_samples": settings.ray_samples,
-        "projector": settings.projector,
-        "unreached_pixels": unreached,
-        "layer_pixels": display.layers * display.rows * display.cols,
-        "missed_rays": missed,
-        "channels_solved": plan.channels_solved,
-        "tiles": tiles,
-        "per_view_psnr_as_printed_db": np.round(errors.printed_psnr, 3).tolist(),
-        "per_view_rmse_as_printed": np.round(errors.printed_rmse, 6).tolist(),
-        "per_view_psnr_as_printed_srgb_db": np.round(errors.printed_srgb_psnr, 3).tolist(),
-        "per_view_psnr_model_db": np.round(errors.model_psnr, 3).tolist(),
-        "per_view_rmse_model": np.round(errors.model_rmse, 6).tolist(),
-    }
-    write_json(out / "metrics.json", metrics)
-    record = ResultRecord(
-        display=display, geometry=lf.geometry.to_dict(), views=lf.views,
-        resolution=lf.resolution, channels=lf.channels, interpolation=settings.interpolation,
-        input=input_desc, scene=scene, solver=solver_info,
-        created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        printer=None if printer is None else {
-            "name": printer.name, "source": printer.source, "dpi": printer.dpi,
-            "calibrated": printer.calibrated, "psf": printer.psf.model,
-            "layer_min_transmission": printer.layer_min_transmission},
-        metrics={k: metrics[k] for k in ("psnr_as_printed_db", "rmse_as_printed",
-                                         "psnr_as_printed_srgb_db", "psnr_model_db",
-                                         "rmse_model", "seconds", "iterations")},
-        ray_samples=settings.ray_samples, view_samples=pm.view_samples,
-        input_options=input_options or None, job=job or None)
-    meta = record.to_dict()
-    write_result_json(out / RESULT_FILE, record)
-    if job:  # the same job as a file to edit and run with --config
-        write_text(out / "job.toml", job_toml(job))
-    write_report(out, meta=meta, metrics=metrics, history=history,
-                 views=report_views(lf.views), transmittance=transmittance)
+    # one pool encodes every PNG and the layers' archive (zlib releases the GIL) while the
+    # views render
+    with ThreadPoolExecutor(max_workers=images.WRITE_THREADS) as pool:
+        files = [pool.submit(write_layers, out / LAYERS_FILE, transmittance)]
+        files += [pool.submit(images.write_layer_png, out / f"layer_{n:02d}.png", transmittance[n])
+                  for n in range(display.layers)]
+        # the solver-model views come from the solve's own model, a block of view rows at a
+        # time by matrix-free kernels (an explicit matrix would be rebuilt per block; tiles have
+        # no projector of the whole); the views written and the as-printed numbers come from
+        # the print model
+        if settings.projector == "explicit" and plan.grid is None:
+            out_proj = build_projector(lf, display, replace(settings, projector="matrix-free"),
+                                       printer, plan.refraction_model)
+        else:
+            out_proj = proj
+        pm = print_model or printer_print_model(printer, display, DEFAULT_VIEW_SAMPLES)
+        written = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
+                              images.ensure_dir(out / "views"), display=display,
+                              geometry=lf.geometry,
+                              transmittance=transmittance[..., :plan.channels_solved],
+                              print_model=pm, pool=pool)
+        errors = written.errors
+        model_rmse, model_psnr = errors.model
+        printed_rmse, printed_psnr = errors.printed
+        srgb_rmse, srgb_psnr = errors.printed_srgb
+        if tiles:  # the tiled solve has no global iterations: record start and end
+            clear = float(np.mean([np.mean((1.0 - lf.data[i].astype(np.float64)) ** 2)
+                                   for i in range(lf.views[0])]))
+            h = history[-1]
+            history = [HistoryEntry(0, 0.0, math.sqrt(clear), psnr_from_mse(clear)),
+                       HistoryEntry(h.iteration, h.seconds, model_rmse, model_psnr)]
+        missed = proj.missed_rays()
+        unreached = left_clear(proj if plan.grid is None else None, transmittance, plan)
+        write_text(out / "history.csv", SolveResult(transmittance, alpha, history, stopped_by,
+                                                    solver_info).history_csv())
+        total_seconds = time.perf_counter() - t_start
+        final = history[-1]
+        metrics = {
+            "psnr_as_printed_db": printed_psnr,
+            "rmse_as_printed": printed_rmse,
+            "psnr_model_db": model_psnr,
+            "rmse_model": model_rmse,
+            "psnr_as_printed_srgb_db": srgb_psnr,
+            "rmse_as_printed_srgb": srgb_rmse,
+            "as_printed": pm.summary(display),
+            "solver_model": model_description(settings, proj.model, printer),
+            "seconds": final.seconds,
+            "setup_seconds": setup_seconds,
+            "total_seconds": total_seconds,
+            "iterations": final.iteration,
+            "stopped_by": stopped_by,
+            "layers": display.layers,
+            "ray_model": proj.model,
+            "resolution": [display.rows, display.cols],
+            "views": list(lf.views),
+            "light_field_resolution": list(lf.resolution),
+            "channels": lf.channels,
+            "solver": solver_info,
+            "interpolation": settings.interpolation,
+            "ray_samples": settings.ray_samples,
+            "projector": settings.projector,
+            "unreached_pixels": unreached,
+            "layer_pixels": display.layers * display.rows * display.cols,
+            "missed_rays": missed,
+            "channels_solved": plan.channels_solved,
+            "tiles": tiles,
+            "per_view_psnr_as_printed_db": np.round(errors.printed_psnr, 3).tolist(),
+            "per_view_rmse_as_printed": np.round(errors.printed_rmse, 6).tolist(),
+            "per_view_psnr_as_printed_srgb_db": np.round(errors.printed_srgb_psnr, 3).tolist(),
+            "per_view_psnr_model_db": np.round(errors.model_psnr, 3).tolist(),
+            "per_view_rmse_model": np.round(errors.model_rmse, 6).tolist(),
+        }
+        write_json(out / "metrics.json", metrics)
+        record = ResultRecord(
+            display=display, geometry=lf.geometry.to_dict(), views=lf.views,
+            resolution=lf.resolution, channels=lf.channels, interpolation=settings.interpolation,
+            input=input_desc, scene=scene, solver=solver_info,
+            created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            printer=None if printer is None else {
+                "name": printer.name, "source": printer.source, "dpi": printer.dpi,
+                "calibrated": printer.calibrated, "psf": printer.psf.model,
+                "layer_min_transmission": printer.layer_min_transmission},
+            metrics={k: metrics[k] for k in ("psnr_as_printed_db", "rmse_as_printed",
+                                             "psnr_as_printed_srgb_db", "psnr_model_db",
+                                             "rmse_model", "seconds", "iterations")},
+            ray_samples=settings.ray_samples, view_samples=pm.view_samples,
+            input_options=input_options or None, job=job or None)
+        meta = record.to_dict()
+        write_result_json(out / RESULT_FILE, record)
+        if job:  # the same job as a file to edit and run with --config
+            write_text(out / "job.toml", job_toml(job))
+        write_report(out, meta=meta, metrics=metrics, history=history,
+                     views=report_views(lf.views), transmittance=transmittance,
+                     printed_frames=written.printed_frames, input_frames=written.input_frames,
+                     pool=pool)
+        for f in files:
+            f.result()
     return metrics

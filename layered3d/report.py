@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import html
+from collections.abc import Mapping
+from concurrent.futures import Executor, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from layered3d import images
-from optimize.atomic import atomic_path, write_text
+from optimize.atomic import write_text
 from optimize.display import Display
 from optimize.lightfield import geometry_text
 from optimize.solvers.base import HistoryEntry
@@ -37,45 +39,16 @@ def iteration_ticks(history: list[HistoryEntry], most: int = 8) -> tuple[list[fl
 
 
 def _plot_history(path: Path, history: list[HistoryEntry], as_printed_db: float | None = None) -> None:
-    from matplotlib.figure import Figure  # here: the CLI starts without matplotlib
+    from layered3d import rasterplot  # here: Pillow is imported by the commands that draw
 
-    fig = Figure(figsize=(6, 3.6), dpi=110)
-    ax = fig.subplots()
-    secs = [h.seconds for h in history]
-    ax.plot(secs, [h.psnr_db for h in history], marker=".", lw=1.2, label="solver model")
-    if as_printed_db is not None:
-        ax.plot([secs[-1]], [as_printed_db], marker="*", ms=12, ls="none", color="tab:red",
-                label=f"as printed: {as_printed_db:.2f} dB")
-        ax.legend(loc="lower right", fontsize=8)
-    ax.set_xlabel("wall time (s)")
-    ax.set_ylabel("PSNR (dB) vs input")
-    ax.set_title("Error against run time")
-    ax.grid(alpha=0.3)
-    # the iteration axis marks each labelled iteration at the time it happened (no
-    # interpolation between iterations: a slow iteration shows as a wide gap)
-    top = ax.secondary_xaxis("top")
-    positions, labels = iteration_ticks(history)
-    top.set_xticks(positions, labels)
-    top.set_xlabel("iteration (at the time it ended)")
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+    rasterplot.plot_history(path, [h.seconds for h in history], [h.psnr_db for h in history],
+                            iteration_ticks(history), as_printed_db)
 
 
 def _plot_view_psnr(path: Path, per_view: list[list[float]]) -> None:
-    a = np.asarray(per_view)
-    from matplotlib.figure import Figure  # here: the CLI starts without matplotlib
+    from layered3d import rasterplot
 
-    fig = Figure(figsize=(4.2, 3.6), dpi=110)
-    ax = fig.subplots()
-    im = ax.imshow(a, cmap="viridis")
-    ax.set_xlabel("view column j")
-    ax.set_ylabel("view row i")
-    ax.set_title("PSNR per view as printed (dB)")
-    fig.colorbar(im, ax=ax)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+    rasterplot.plot_view_psnr(path, per_view)
 
 
 def _parallax_html(parallax: Path | None, parallax_input: Path | None) -> str:
@@ -136,18 +109,35 @@ def link_pdf(out: Path, pdf: str, description: str) -> None:
 
 
 def write_report(out: Path, *, meta: dict, metrics: dict, history: list[HistoryEntry],
-                 views: list[tuple[int, int]], transmittance: np.ndarray) -> Path:
-    """Write ``out/report.html`` (and its plots and layer previews) for a finished
-    optimisation with layers ``transmittance`` ``(N, H, W, C)``; returns its path."""
-    _plot_history(out / "psnr_time.png", history, metrics["psnr_as_printed_db"])
-    _plot_view_psnr(out / "psnr_views.png", metrics["per_view_psnr_as_printed_db"])
-    images.write_many([(images.write_srgb_png, out / f"preview_layer_{n:02d}.png", transmittance[n])
-                       for n in range(transmittance.shape[0])])
-    parallax = images.write_parallax(out / "views" / "parallax.png", out / "views",
-                                     tuple(meta["views"]))
-    parallax_input = images.write_parallax(out / "views" / "parallax_input.png", out / "views",
-                                           tuple(meta["views"]), prefix="input")
-    images.write_colour_bar(out / "error_scale.png")
+                 views: list[tuple[int, int]], transmittance: np.ndarray,
+                 printed_frames: Mapping[tuple[int, int], np.ndarray],
+                 input_frames: Mapping[tuple[int, int], np.ndarray],
+                 pool: Executor | None = None) -> Path:
+    """Write ``out/report.html`` (and its plots, layer previews and parallax animations) for
+    a finished optimisation with layers ``transmittance`` ``(N, H, W, C)``; returns its path.
+
+    ``printed_frames`` and ``input_frames`` are the animations' frames (views as printed, the
+    input; :func:`layered3d.pipeline.write_views` returns them). The previews and animations
+    are encoded on ``pool``'s threads (default: a pool of its own) while the plots draw.
+    """
+    grid = (int(meta["views"][0]), int(meta["views"][1]))
+    own_pool = pool is None
+    workers = pool or ThreadPoolExecutor(max_workers=images.WRITE_THREADS)
+    try:
+        files = [workers.submit(images.write_srgb_png, out / f"preview_layer_{n:02d}.png",
+                                transmittance[n]) for n in range(transmittance.shape[0])]
+        animations = [workers.submit(images.write_parallax, out / "views" / name, frames, grid)
+                      for name, frames in (("parallax.png", printed_frames),
+                                           ("parallax_input.png", input_frames))]
+        _plot_history(out / "psnr_time.png", history, metrics["psnr_as_printed_db"])
+        _plot_view_psnr(out / "psnr_views.png", metrics["per_view_psnr_as_printed_db"])
+        images.write_colour_bar(out / "error_scale.png")
+        for f in files:
+            f.result()
+        parallax, parallax_input = (f.result() for f in animations)
+    finally:
+        if own_pool:
+            workers.shutdown(wait=True, cancel_futures=True)
     d = meta["display"]
     display = Display.from_dict(d)
     e = html.escape

@@ -776,7 +776,7 @@ class JobSpec(_Options):
         from layered3d.cli import build_parser, command_parser  # (the commands import this)
 
         _choice("command", command, JOB_COMMANDS, none_ok=False)
-        parser = command_parser(build_parser(), command)
+        parser = command_parser(build_parser(only=command), command)
         if parser is None:  # pragma: no cover - every JOB_COMMANDS entry is registered
             raise UsageError(f"layered3d has no command {command!r}")
         ns = options_namespace(parser, options, where, command)

@@ -38,7 +38,7 @@ from the measured convergence (``bench/bench_as_printed.py``).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -52,6 +52,9 @@ from optimize.validation import require_finite_array, require_int_at_least
 DEFAULT_VIEW_SAMPLES = 4
 #: Largest ``view_samples`` accepted (``K² `` rays per view pixel).
 MAX_VIEW_SAMPLES = 16
+#: Most bytes of float32 views rendered at once (:func:`row_blocks`): a few view rows at the
+#: thesis reference size (9×9 × 512² RGB, 28 MiB a row), the whole light field of small ones.
+VIEW_BLOCK_BYTES = 64 * 2**20
 
 
 def _refraction(display: Display | None, words: bool = False) -> str:
@@ -253,28 +256,44 @@ def sample_geometries(geometry: Geometry, display: Display, resolution: tuple[in
             for dy, dx in sample_offsets(view_samples)]
 
 
+def row_blocks(rows: Iterable[int], row_bytes: int, block_bytes: int = VIEW_BLOCK_BYTES
+               ) -> list[list[int]]:
+    """``rows`` (view rows) in consecutive blocks of at most ``block_bytes`` (at least one row
+    each), a row taking ``row_bytes``."""
+    rows = list(rows)
+    step = max(1, int(block_bytes) // max(1, int(row_bytes)))
+    return [rows[k:k + step] for k in range(0, len(rows), step)]
+
+
 def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[int, int],
                      resolution: tuple[int, int], view_samples: int = DEFAULT_VIEW_SAMPLES,
-                     view_rows: list[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+                     view_rows: Iterable[int] | None = None,
+                     block_bytes: int = VIEW_BLOCK_BYTES) -> Iterator[tuple[int, np.ndarray]]:
     """Render the printed layers view row by view row: yields ``(i, (V, S, T, C) float32)``.
 
     Every view pixel is the mean transmittance of its ``view_samples²`` rays, each traced
-    exactly through the stack. One view and sub-pixel point at a time is traced, so memory
-    stays that of one view's pixels.
+    exactly through the stack. A block of view rows (at most ``block_bytes`` of float32 views,
+    :func:`row_blocks`; the float64 sum takes twice that) and one sub-pixel point are traced
+    per kernel call: every call resamples the layers for each view column, so rows rendered
+    together share that work. The views are the same whatever the blocks.
     """
     u_count, v_count = views
     chans = printed.absorbance.shape[3]
     subs = sample_geometries(geometry, printed.display, resolution, view_samples)
     cols = list(range(v_count))
-    for i in (range(u_count) if view_rows is None else view_rows):
-        row = np.zeros((v_count, *resolution, chans), dtype=np.float64)
-        for geo in subs:  # one view row of one sub-pixel point per kernel call
-            proj = make_projector(select_views(geo, [i], cols, views), printed.display,
-                                  (1, v_count), resolution, printed.interpolation,  # type: ignore[arg-type]
+    row_bytes = v_count * resolution[0] * resolution[1] * chans * 4
+    for block in row_blocks(range(u_count) if view_rows is None else view_rows, row_bytes,
+                            block_bytes):
+        acc = np.zeros((len(block), v_count, *resolution, chans), dtype=np.float64)
+        for geo in subs:  # one block of view rows of one sub-pixel point per kernel call
+            proj = make_projector(select_views(geo, block, cols, views), printed.display,
+                                  (len(block), v_count), resolution,
+                                  printed.interpolation,  # type: ignore[arg-type]
                                   refraction="exact")
-            row += proj.emitted(printed.absorbance)[0]
-        row /= len(subs)
-        yield i, np.clip(row, 0.0, 1.0).astype(np.float32)
+            acc += proj.emitted(printed.absorbance)
+        acc /= len(subs)
+        for b, i in enumerate(block):
+            yield i, np.clip(acc[b], 0.0, 1.0).astype(np.float32)
 
 
 def simulate_as_printed(display: Display, transmittance: np.ndarray, geometry: Geometry,

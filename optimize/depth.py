@@ -21,7 +21,6 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.ndimage import uniform_filter
 
 from optimize.display import Display
 from optimize.dof import Bound, default_frequency, depth_of_field
@@ -129,6 +128,8 @@ def _shift(img: np.ndarray, dy: float, dx: float) -> tuple[np.ndarray, np.ndarra
 
 def _costs(views: list[tuple[np.ndarray, float, float]], slopes: np.ndarray, window: int) -> np.ndarray:
     """Window-averaged variance across views per candidate slope: ``(slopes, S, T)``."""
+    from scipy.ndimage import uniform_filter  # here: a solve without --baseline auto needs no scipy
+
     s_count, t_count = views[0][0].shape
     out = np.empty((slopes.size, s_count, t_count), dtype=np.float32)
     for n, m in enumerate(slopes):
@@ -187,6 +188,8 @@ def estimate_depth_range(data: np.ndarray, geometry: Geometry, display: Display,
     max_size
         Views larger than this are block-averaged down first.
     """
+    from scipy.ndimage import uniform_filter
+
     a = np.asarray(data)
     if a.ndim != 5:
         raise ValueError(f"light field must have shape (U, V, S, T, C), got {a.shape}")

@@ -41,13 +41,16 @@ mm and the back one at ``30.05604`` mm; the straight air line would have crossed
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from optimize.display import Display
 from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry
 from optimize.rays import Interpolation, axis_tables, crossings, image_coordinates
+
+if TYPE_CHECKING:  # scipy is imported where it is used (explicit matrices only)
+    import scipy.sparse as sp
 
 #: :attr:`ExactRays.mode` of oblique views (per-view offsets, separable per view).
 OBLIQUE = 0
@@ -231,6 +234,9 @@ def exact_matrix(geometry: Geometry, display: Display, views: tuple[int, int],
     ``interpolation`` is ``"bilinear"`` (default) or ``"nearest"``. Memory grows with
     rays × layers × 4: small problems.
     """
+    import scipy.sparse as sp
+
+
     y, x = exact_crossings(geometry, display, views, resolution)
     ty = axis_tables(y, display.height_mm, display.rows, interpolation)
     tx = axis_tables(x, display.width_mm, display.cols, interpolation)

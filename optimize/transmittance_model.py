@@ -36,12 +36,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
-import scipy.sparse as sp
 from numba import njit, prange
-from scipy.optimize import minimize
 
 from optimize.display import Display
 from optimize.lightfield import ObliqueGeometry
@@ -52,6 +51,9 @@ from optimize.rays import AxisTables, RayLayout, ray_layout
 from optimize.solvers.base import Recorder, SolveResult, StopRules, relative_change
 from optimize.solvers.fista import fista
 from optimize.validation import require_int_at_least
+
+if TYPE_CHECKING:  # scipy is imported where it is used (explicit matrices, L-BFGS-B)
+    import scipy.sparse as sp
 
 #: Methods of :func:`solve_bilinear_transmittance`.
 METHODS = ("fista", "lbfgsb")
@@ -337,6 +339,9 @@ class BilinearTransmittanceModel(LayoutShapes):
 
     def matrices(self) -> list[sp.csr_matrix]:
         """The explicit ``W_n`` per layer: CSR ``(rays, H·W)`` float64, row ``((i·V + j)·S + k)·T + l``."""
+        import scipy.sparse as sp
+
+
         u_count, v_count = self.layout.views
         s_count, t_count = self.layout.resolution
         n_layers, height, width = self.layer_shape
@@ -531,6 +536,9 @@ def _fista(model, column_sums, lin, t0, reached, rec, done, step, error, result)
 
 def _lbfgsb(model, column_sums, lin, t0, reached, rec, done, memory, error, result) -> SolveResult:
     """scipy L-BFGS-B on ``x = t / d``, ``d = √(1 / column sums)`` (float64)."""
+    from scipy.optimize import minimize
+
+
     t_min = model.layout.display.min_transmission
     cs = np.broadcast_to(column_sums, t0.shape)
     mask = np.broadcast_to(reached, t0.shape)

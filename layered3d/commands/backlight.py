@@ -25,6 +25,7 @@ from hardware.emulator import (
     load_device_state,
     save_device_state,
 )
+from layered3d.commands import command_help
 from layered3d.console import progress
 from layered3d.errors import UsageError, UserError
 
@@ -35,7 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``backlight`` subcommand."""
     p = subparsers.add_parser(
         "backlight",
-        help="switch and dim the LED backlight over serial",
+        help=command_help("backlight"),
         description="Switch and dim the LED backlight over a serial line (l3d firmware or WLED).",
         epilog="examples: layered3d backlight --port /dev/ttyACM0 set 70\n"
         "          layered3d backlight --port emulator status",

@@ -6,13 +6,14 @@ import argparse
 
 from calibration.charuco import calibrate_camera, load_board
 from calibration.photo import read_photo
+from layered3d.commands import command_help
 from layered3d.console import progress, say, warn
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``camera-calibrate`` subcommand."""
     p = subparsers.add_parser(
-        "camera-calibrate", help="camera intrinsics from photos of a ChArUco board",
+        "camera-calibrate", help=command_help("camera-calibrate"),
         description="Detect the ChArUco board in every photo and fit the camera matrix and "
         "lens distortion (OpenCV calibrateCamera). Use the same camera, zoom, focus and image "
         "size as for the alignment photos.")

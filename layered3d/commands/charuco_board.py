@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from calibration.charuco import BoardSpec, write_board_pdf
+from layered3d.commands import command_help
 from layered3d.console import say
 
 
@@ -12,7 +13,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``charuco-board`` subcommand."""
     p = subparsers.add_parser(
         "charuco-board",
-        help="write a printable ChArUco board (OUT.pdf) and its description (OUT.json)",
+        help=command_help("charuco-board"),
         description="Write a ChArUco board PDF at its exact size and the board description "
         "(OUT with .json) that `layered3d camera-calibrate --board` reads.")
     p.add_argument("--out", required=True, metavar="PDF", help="PDF to write")

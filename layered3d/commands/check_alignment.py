@@ -16,6 +16,7 @@ from calibration.compare import compare_with_simulation
 from calibration.errors import CalibrationError
 from calibration.photo import decode, read_photo, write_photo
 from calibration.stack_layout import StackLayout, find_sidecar, load_layout
+from layered3d.commands import command_help
 from layered3d.console import progress, say, warn
 from layered3d.errors import UsageError, UserError
 from layered3d.images import error_colours, write_png
@@ -35,7 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``check-alignment`` subcommand."""
     p = subparsers.add_parser(
         "check-alignment",
-        help="measure each layer's misalignment from photos of the lit stack",
+        help=command_help("check-alignment"),
         description="Detect every layer's fiducials in the photos, estimate each camera pose "
         "from the reference layer, fit every other layer's offset, rotation and scale with "
         "parallax modelled, combine all photos, and compare each photo with the simulated "

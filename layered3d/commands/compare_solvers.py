@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from fab.print_model import print_model as printer_print_model
+from layered3d.commands import command_help
 from layered3d.compare_report import plot_comparison, table_csv, table_text, write_compare_report
 from layered3d.console import say
 from layered3d.errors import UsageError
@@ -59,8 +60,7 @@ def _targets(text: str) -> list[float]:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``compare-solvers`` subcommand."""
-    p = sub.add_parser("compare-solvers", help="run several solvers on one problem; "
-                       "PSNR against run time", description=__doc__,
+    p = sub.add_parser("compare-solvers", help=command_help("compare-solvers"), description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_input_options(p)
     add_display_options(p)

@@ -13,6 +13,7 @@ import argparse
 from pathlib import Path
 
 from layered3d import images
+from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.errors import UsageError, UserError
 from layered3d.options import add_input_options, open_input_lazy, resolve_geometry
@@ -24,7 +25,7 @@ from optimize.lightfield import LightField
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``convert`` subcommand."""
-    p = sub.add_parser("convert", help="write a light field as .npz (+ JSON geometry) or a quilt",
+    p = sub.add_parser("convert", help=command_help("convert"),
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_input_options(p)
     p.add_argument("--out", required=True, metavar="FILE", help="FILE.npz or FILE[_qsCxRaA].png")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from layered3d.commands import command_help
 from layered3d.commands.optimize_cmd import solve_and_report
 from layered3d.commands.pdf import DEFAULT_PRINTER, write_and_describe
 from layered3d.console import say
@@ -18,7 +19,7 @@ from optimize.scenes import SCENE_NAMES, sample_scene
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``demo`` subcommand."""
-    p = sub.add_parser("demo", help="optimise, simulate and report on a built-in sample scene",
+    p = sub.add_parser("demo", help=command_help("demo"),
                        description=__doc__)
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--scene", default="perspective-rgb", choices=SCENE_NAMES,

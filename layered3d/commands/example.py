@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import shlex
 
+from layered3d.commands import command_help
 from optimize.examples import EXAMPLES, write_example
 
 #: What to run next on each example (``{input}`` is replaced), as in the README.
@@ -22,7 +23,7 @@ NEXT = {
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``example`` subcommand."""
-    p = sub.add_parser("example", help="write a small example dataset in one input layout",
+    p = sub.add_parser("example", help=command_help("example"),
                        description=__doc__ + " Layouts: folder (views/), hci (an HCI benchmark "
                        "folder), stanford (a Stanford archive folder), quilt (a Looking Glass "
                        "quilt image in DIR), array (lf.npy in DIR).")

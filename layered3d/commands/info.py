@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from layered3d.commands import command_help
 from layered3d.options import add_input_options, finite_float, open_input_lazy, resolve_geometry
 from layered3d.spec import InputSpec
 from optimize.formats.stats import BRIGHT_TARGET, exposure_outliers, light_field_stats
@@ -25,7 +26,7 @@ IMAGE_PLANE_NOTE = ("each ray is a straight line in air through its pixel on the
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``info`` subcommand."""
-    p = sub.add_parser("info", help="describe a light field: format, size, colour, geometry",
+    p = sub.add_parser("info", help=command_help("info"),
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_input_options(p)
     p.add_argument("--min-transmission", type=finite_float, default=0.01, metavar="T",

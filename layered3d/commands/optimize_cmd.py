@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fab.print_model import print_model as printer_print_model
+from layered3d.commands import command_help
 from layered3d.console import progress, say
 from layered3d.errors import UsageError
 from layered3d.options import (
@@ -28,7 +29,7 @@ from optimize.solvers.base import Cancel, Step
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``optimize`` subcommand."""
-    p = sub.add_parser("optimize", help="optimise attenuation layers for a light field",
+    p = sub.add_parser("optimize", help=command_help("optimize"),
                        description=__doc__ + "\n\n" + (
                            "Two-value options are vertical first (rows, height); one value means both."),
                        formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -11,6 +11,7 @@ from fab.keepout import DEFAULT_VIEW_ANGLE_DEG
 from fab.mask_pdf import sidecar_path_for, write_mask_pdf
 from fab.profile import load_profile
 from fab.result_dir import load_result
+from layered3d.commands import command_help
 from layered3d.console import say, warn
 
 #: Profile of ``pdf`` and ``demo`` when none is named (uncalibrated; the output says so).
@@ -21,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``pdf`` subcommand."""
     p = subparsers.add_parser(
         "pdf",
-        help="write the optimised masks as a printer-calibrated PDF with fiducials",
+        help=command_help("pdf"),
         description="Write every mask of RESULT_DIR at its exact physical size, tone-mapped "
         "through the printer profile, losslessly at the printer's pixels (a coarser mask "
         "upsampled without interpolation: each layer pixel a square of printer pixels), with "

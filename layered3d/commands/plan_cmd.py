@@ -12,6 +12,7 @@ import argparse
 
 import numpy as np
 
+from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.images import write_png
 from layered3d.options import (
@@ -29,7 +30,7 @@ from optimize.dof import default_frequency, emitted_epi_spectrum
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``plan`` subcommand."""
-    p = sub.add_parser("plan", help="show what a solve would do and why (plan.json), without solving",
+    p = sub.add_parser("plan", help=command_help("plan"),
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_input_options(p)
     add_display_options(p)

@@ -8,6 +8,7 @@ from pathlib import Path
 from calibration.photo import read_photo
 from calibration.printer_calibration import calibrate_printer
 from fab.profile import load_profile
+from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.errors import UsageError
 
@@ -16,7 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``printer-calibrate`` subcommand."""
     p = subparsers.add_parser(
         "printer-calibrate",
-        help="fit a printer profile from a photo of the printed target over the backlight",
+        help=command_help("printer-calibrate"),
         description="Divide the photo of the printed target (over the lit backlight) by a "
         "photo of the bare backlight taken with the same exposure, read every step-wedge "
         "patch (tone curves, darkest transmittance) and the knife edge (Gaussian ink spread), "

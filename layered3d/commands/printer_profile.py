@@ -6,13 +6,14 @@ import argparse
 
 from fab.profile import PSFSpec, load_profile
 from fab.profile_fit import fit_profile, read_measurements
+from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.errors import UsageError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``printer-profile`` subcommand with ``fit`` and ``show``."""
-    p = subparsers.add_parser("printer-profile", help="fit or show a printer profile")
+    p = subparsers.add_parser("printer-profile", help=command_help("printer-profile"))
     sub = p.add_subparsers(dest="action", metavar="ACTION")
     sub.required = True
     f = sub.add_parser(

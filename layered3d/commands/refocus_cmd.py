@@ -14,6 +14,7 @@ import argparse
 import numpy as np
 
 from layered3d import images
+from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.options import add_display_options, add_input_options, load_input
 from layered3d.outputs import output_folder
@@ -27,7 +28,7 @@ from optimize.refocus import back_project
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``refocus`` subcommand."""
-    p = sub.add_parser("refocus", help="back-project the light field onto every layer (refocus)",
+    p = sub.add_parser("refocus", help=command_help("refocus"),
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_input_options(p)
     add_display_options(p)

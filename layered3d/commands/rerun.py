@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.errors import UsageError, UserError
 from layered3d.jobfile import Job, apply_job
@@ -18,7 +19,7 @@ from optimize.resultdir import RESULT_FILE, read_record
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``rerun`` subcommand."""
-    p = sub.add_parser("rerun", help="run the job a result recorded again (same layers)",
+    p = sub.add_parser("rerun", help=command_help("rerun"),
                        description=__doc__)
     p.add_argument("result", metavar="RESULT_DIR", help="an optimize result directory")
     p.add_argument("--out", metavar="DIR",
@@ -54,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from layered3d.cli import build_parser, command_parser
 
     job = recorded_job(args.result)
-    parser = build_parser()
+    parser = build_parser(only=job.command)
     sub = command_parser(parser, job.command)
     if sub is None or job.command == "rerun":
         raise UserError(f"{args.result}: the recorded job runs {job.command!r}, which this "

@@ -27,6 +27,7 @@ from fab.print_model import print_model as printer_print_model
 from fab.profile import load_profile
 from fab.psf import InkBlur
 from layered3d import images
+from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.errors import UsageError, UserError
 from layered3d.options import finite_float, open_lazy, positive_int, stack_from_spec
@@ -48,7 +49,7 @@ _NEGATIVE_PAIR = re.compile(r"^-\d*\.?\d+(,-?\d*\.?\d+)?$")
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand."""
-    p = sub.add_parser("simulate", help="render views of optimised layers (also new viewpoints)",
+    p = sub.add_parser("simulate", help=command_help("simulate"),
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("result", metavar="DIR", help="result directory of `layered3d optimize`")
     p.add_argument("--views", nargs="+", default=["all"], metavar="I,J",

@@ -6,6 +6,7 @@ import argparse
 
 from fab.profile import load_profile
 from fab.target import target_sidecar_path, write_target
+from layered3d.commands import command_help
 from layered3d.console import say
 
 
@@ -13,7 +14,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``target`` subcommand."""
     p = subparsers.add_parser(
         "target",
-        help="write a printer calibration target (step wedges, ink spread, rulers, fiducials)",
+        help=command_help("target"),
         description="Write a calibration target at the profile's dpi: a step wedge per "
         "channel (gray, red, green, blue; >= 21 steps from no ink to full ink), knife edges "
         "and dots to measure ink spread, 100 mm rulers and pitch gratings to check scaling, "

@@ -13,6 +13,7 @@ import secrets
 import socket
 import sys
 
+from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.errors import UsageError, UserError
 from layered3d.options import finite_float
@@ -23,7 +24,7 @@ DEFAULT_PORT = 8731
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``workbench`` subcommand."""
-    p = sub.add_parser("workbench", help="the whole workflow in a local web app (browser)",
+    p = sub.add_parser("workbench", help=command_help("workbench"),
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dir", default="layered3d-workspace", metavar="WORKSPACE",
                    help="workspace folder for results, uploads and jobs (default "

@@ -23,17 +23,19 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.linalg import LinearOperator
 
 from optimize.display import Display
 from optimize.jit_events import KERNEL_LISTENERS, KernelSetUp
 from optimize.lightfield import Geometry, ObliqueGeometry, select_views
 from optimize.projectors.kernels.fused import SART, TRANSMITTANCE, pass_constants
 from optimize.rays import AxisTables, RayLayout, ray_layout
+
+if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import LinearOperator
 
 
 @dataclass(frozen=True)
@@ -296,6 +298,8 @@ class Projector(LayoutShapes, ABC):
 
     def as_linear_operator(self) -> LinearOperator:
         """Single-channel ``P`` as a ``scipy.sparse.linalg.LinearOperator`` (vectors in, out)."""
+        from scipy.sparse.linalg import LinearOperator
+
         n_rays, n_unknowns = self.shape
         layer_shape = (*self.layer_shape, 1)
         ray_shape = (*self.ray_shape, 1)

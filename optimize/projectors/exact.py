@@ -7,8 +7,9 @@ camera's foot point, oblique views through per-view tables (separable per view).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.sparse as sp
 
 from optimize.display import Display
 from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry
@@ -26,6 +27,9 @@ from optimize.projectors.separable import TableKernels, table_tuple
 from optimize.rays import AxisTables, RayLayout, axis_tables, ray_layout
 from optimize.refraction import OBLIQUE, ExactRays, exact_matrix, exact_rays
 from optimize.stack import Stack
+
+if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
+    import scipy.sparse as sp
 
 
 def oblique_view_tables(rays: ExactRays, layout: RayLayout) -> tuple[AxisTables, AxisTables]:

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.sparse as sp
 
 from optimize.lightfield import Geometry
 from optimize.projectors.base import Projector, restricted
 from optimize.rays import Interpolation, RayLayout
 from optimize.refraction import exact_matrix
+
+if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
+    import scipy.sparse as sp
 
 
 class ExplicitProjector(Projector):
@@ -66,6 +70,9 @@ class ExplicitProjector(Projector):
 
 def build_sparse_matrix(layout: RayLayout, dtype: type | np.dtype = np.float32) -> sp.csr_matrix:
     """Build ``P`` as CSR directly in row order (no COO sort); zero weights are dropped."""
+    import scipy.sparse as sp
+
+
     u_count, v_count = layout.views
     s_count, t_count = layout.resolution
     disp = layout.display

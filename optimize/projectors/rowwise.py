@@ -11,15 +11,18 @@ without the resampled view columns of the 2-D kernels: the same operator, less m
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from optimize.projectors.base import FusedProjector, bits_dtype, warm_up
 from optimize.projectors.explicit import build_sparse_matrix
 from optimize.projectors.kernels import rowwise as kernels_1d
 from optimize.projectors.separable import table_tuple
 from optimize.rays import AxisTables, RayLayout
+
+if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
+    import scipy.sparse as sp
 
 #: Weights at most this far from 0 or 1 count as 0 or 1 in :func:`decoupled_rows` (float32
 #: rounding of an integer pixel position).

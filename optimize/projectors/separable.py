@@ -7,13 +7,17 @@ and stores no matrix.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.sparse as sp
 
 from optimize.projectors.base import FusedProjector, Scratch, warm_up
 from optimize.projectors.explicit import build_sparse_matrix
 from optimize.projectors.kernels import separable as kernels
 from optimize.rays import AxisTables, RayLayout
+
+if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
+    import scipy.sparse as sp
 
 
 def warm_up_kernels(dtype: type | np.dtype = np.float32) -> None:

@@ -10,17 +10,19 @@ slow (minutes for what SART does in a second), so larger problems are refused.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.optimize import lsq_linear
-from scipy.sparse.linalg import LinearOperator
 
 from optimize.problem import Problem
 from optimize.projectors import log_target
 from optimize.solvers.base import Callback, Solver, SolveResult, StopRules
 from optimize.solvers.docs import shared_doc
 from optimize.validation import require_int_at_least, require_positive
+
+if TYPE_CHECKING:  # scipy is imported where it is used: other solvers need none
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import LinearOperator
 
 #: Largest problem ``lsq`` accepts by default: layer pixels per channel.
 LSQ_MAX_UNKNOWNS = 20_000
@@ -36,6 +38,9 @@ def _weighted_operator(problem: Problem) -> tuple[LinearOperator | sp.csr_matrix
     trust-region solver applies ``P`` thousands of times, and each matrix-free pass costs a
     kernel launch: the README's 3×3 × 24² example took minutes instead of seconds), else a
     ``LinearOperator`` over the projector's passes."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import LinearOperator
+
     proj = problem.projector
     rs = proj.row_sums().astype(np.float64)
     w: np.ndarray = np.zeros(rs.shape)
@@ -116,6 +121,8 @@ class LSQ(Solver):
         c = len(self.statuses)
         if c >= self.problem.channels:
             return False
+        from scipy.optimize import lsq_linear
+
         b = self._w * self._target[..., c].astype(np.float64).ravel()
         res = lsq_linear(self._operator, b, bounds=(0.0, self.problem.max_absorbance),
                          method="trf", tol=self.tol, lsq_solver="lsmr", max_iter=self.max_iter)

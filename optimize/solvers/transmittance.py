@@ -42,7 +42,6 @@ from abc import abstractmethod
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
 
 from optimize.problem import Problem
 from optimize.projectors import TransmittancePass
@@ -348,6 +347,8 @@ class LbfgsbTransmittance(_WarmStarted):
         objective, memory = self._objective, self.memory
 
         def run(callback) -> object:
+            from scipy.optimize import minimize  # here: the other solvers need no scipy
+
             return minimize(objective, x0.ravel(), jac=True, method="L-BFGS-B", bounds=bounds,
                             callback=callback,
                             options={"maxiter": 10**9, "maxcor": memory, "ftol": 1e-15,

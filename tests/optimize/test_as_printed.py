@@ -143,3 +143,30 @@ def test_masks_printed_on_a_finer_printer_grid_are_squares_of_its_pixels():
     assert PrintModel(2, printed_px=(11, 17)).summary(coarse)["printed_px"] == [11, 17]
     with pytest.raises(ValueError, match="must not be coarser than the layers"):
         printed_layers(coarse, t, PrintModel(2, printed_px=(4, 17)))
+
+
+def test_views_are_the_same_whatever_the_blocks_of_view_rows():
+    # several view rows per kernel call share the layers' resampling; every ray is the same
+    # (row by row, in blocks, all at once; air and glass, perspective and oblique)
+    from optimize.as_printed import as_printed_views, row_blocks
+    from optimize.scenes import sample_scene
+
+    assert row_blocks(range(5), 10, 25) == [[0, 1], [2, 3], [4]]
+    assert row_blocks(range(3), 100, 1) == [[0], [1], [2]]  # at least one row a block
+    rng = np.random.default_rng(3)
+    for name in ("perspective-grey", "oblique-rgb", "glass", "glass-oblique"):
+        scene = sample_scene(name, (5, 3), (12, 10))
+        lf, d = scene.light_field, scene.display
+        t = rng.uniform(0.05, 1.0, (d.layers, d.rows, d.cols, lf.channels)).astype(np.float32)
+        printed = printed_layers(d, t, PrintModel(2))
+        row_bytes = 3 * 12 * 10 * lf.channels * 4
+        runs = [dict(as_printed_views(printed, lf.geometry, lf.views, lf.resolution, 2,
+                                      block_bytes=k * row_bytes)) for k in (1, 2, 5)]
+        assert sorted(runs[0]) == list(range(5))
+        for other in runs[1:]:
+            for i in range(5):
+                np.testing.assert_array_equal(runs[0][i], other[i], err_msg=f"{name} row {i}")
+        rows = dict(as_printed_views(printed, lf.geometry, lf.views, lf.resolution, 2,
+                                     view_rows=[3, 1], block_bytes=2 * row_bytes))
+        assert sorted(rows) == [1, 3]
+        np.testing.assert_array_equal(rows[3], runs[0][3])

@@ -1,0 +1,99 @@
+"""Start-up imports only what the command uses (issue 17: a small job must feel instant).
+
+Each check runs the command in a fresh interpreter and lists ``sys.modules`` after it: the
+libraries a command does not need (OpenCV, matplotlib, dask, the PDF writers, scipy's big
+subpackages) take from a tenth to half a second each to import.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: Libraries no plain ``optimize`` run needs (a printer profile, --scheduler, another solver
+#: or --baseline auto would bring some of them in). numba itself loads ``scipy.linalg``'s
+#: BLAS bindings with its first kernel.
+NOT_FOR_OPTIMIZE = ("matplotlib", "dask", "distributed", "reportlab", "pikepdf", "imageio",
+                    "scipy.sparse", "scipy.optimize", "scipy.interpolate", "scipy.ndimage",
+                    "pandas", "serial", "starlette", "uvicorn", "calibration", "hardware")
+
+
+def _modules_after(argv: list[str], cwd: Path) -> set[str]:
+    """The top-level names and subpackages in ``sys.modules`` after ``layered3d argv``."""
+    code = ("import json, sys\nfrom layered3d.cli import main\n"
+            "try:\n    rc = main(sys.argv[1:])\nexcept SystemExit as exc:\n    rc = exc.code\n"
+            "sys.stdout.flush()\n"
+            "print('\\nMODULES ' + json.dumps(sorted(sys.modules)), file=sys.stderr)\n"
+            "sys.exit(rc)\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", code, *argv], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = [x for x in proc.stderr.splitlines() if x.startswith("MODULES ")][-1]
+    return set(json.loads(line[len("MODULES "):]))
+
+
+def _loaded(modules: set[str], names: tuple[str, ...]) -> list[str]:
+    return [n for n in names if n in modules]
+
+
+def test_top_level_help_imports_no_command(tmp_path):
+    mods = _modules_after(["--help"], tmp_path)
+    assert not [m for m in mods if m.startswith("layered3d.commands.")]
+    assert _loaded(mods, ("numpy", "numba", "cv2", "matplotlib", "scipy", "dask")) == []
+
+
+def test_optimize_help_imports_no_image_plot_or_cluster_library(tmp_path):
+    mods = _modules_after(["optimize", "--help"], tmp_path)
+    assert _loaded(mods, ("cv2", "PIL", *NOT_FOR_OPTIMIZE)) == []
+    # only the command asked for: no other command's module
+    assert sorted(m for m in mods if m.startswith("layered3d.commands.")) == [
+        "layered3d.commands.optimize_cmd"]
+
+
+def test_info_imports_no_plot_pdf_cluster_or_solver_library(tmp_path):
+    mods = _modules_after(["info", "sample:perspective-grey", "--grid", "3", "3"], tmp_path)
+    assert _loaded(mods, ("matplotlib", "dask", "distributed", "reportlab", "pikepdf",
+                          "scipy.sparse", "scipy.optimize", "scipy.interpolate")) == []
+
+
+def test_a_small_optimize_run_imports_only_what_it_uses(tmp_path):
+    out = tmp_path / "r"
+    mods = _modules_after(["-q", "optimize", "sample:perspective-grey", "--grid", "3", "3",
+                           "--resolution", "16", "--iterations", "2", "--out", str(out)],
+                          tmp_path)
+    assert (out / "report.html").is_file() and (out / "psnr_time.png").is_file()
+    assert _loaded(mods, NOT_FOR_OPTIMIZE) == []
+    assert "cv2" in mods  # the PNGs: the check above sees what was really imported
+
+
+def test_a_solver_that_uses_scipy_still_finds_it(tmp_path):
+    # the lazy imports are where the code runs: lsq (scipy's lsq_linear) works from the CLI
+    out = tmp_path / "r"
+    mods = _modules_after(["-q", "optimize", "sample:perspective-grey", "--grid", "2", "2",
+                           "--resolution", "8", "--layers", "2", "--solver", "lsq",
+                           "--out", str(out)], tmp_path)
+    assert "scipy.optimize" in mods and (out / "layers.npz").is_file()
+
+
+def test_the_help_lists_every_command_as_its_module_registers_it():
+    from layered3d.cli import build_parser, command_parser
+    from layered3d.commands import COMMANDS
+
+    def helps(parser) -> dict[str, str]:
+        sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+        return {a.dest: a.help for a in sub._choices_actions}
+
+    full, bare = build_parser(), build_parser(only="")
+    assert helps(bare) == helps(full) == {name: c.help for name, c in COMMANDS.items()}
+    assert list(helps(full)) == list(COMMANDS)
+    # only= builds that command's options alone, the others are names with their help
+    one = build_parser(only="info")
+    assert any("--json" in a.option_strings for a in command_parser(one, "info")._actions)
+    assert not any("--iterations" in a.option_strings
+                   for a in command_parser(one, "optimize")._actions)
