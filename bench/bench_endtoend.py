@@ -76,7 +76,8 @@ def child(argv: list[str]) -> int:
         for module, name in targets:
             mod = importlib.import_module(module)
             setattr(mod, name, timed(stage, getattr(mod, name)))
-    rc = main(argv)
+    sys.argv = ["layered3d", *argv]
+    rc = main()  # as the ``layered3d`` script calls it
     total = time.perf_counter() - t0
     print("STAGES " + json.dumps({"total": total, "spent": spent, "first": first,
                                            "epoch0": epoch0}), file=sys.stderr)
@@ -169,7 +170,7 @@ def main() -> int:
              f"`python -c pass`: min {min(starts):.3f} s, median {statistics.median(starts):.3f} s"]
     print("\n".join(lines), flush=True)
     table = ["| scene | wall min / median (s) | " + " | ".join(STAGES) +
-             " | numpy pass (s) | wall / pass | PSNR as printed / model (dB) |",
+             " | numpy pass (ms) | wall / pass | PSNR as printed / model (dB) |",
              "|---|---|" + "---|" * len(STAGES) + "---|---|---|"]
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.scenes:
@@ -199,7 +200,7 @@ def main() -> int:
                 row = (f"| {name}{tag} ({views}×{views} × {size}², C={lf.shape[4]}) | "
                        f"{min(walls):.2f} / {statistics.median(walls):.2f} | "
                        + " | ".join(f"{med[s]:.3f}" for s in STAGES)
-                       + f" | {numpy_pass:.4f} | {statistics.median(walls) / numpy_pass:.0f}× | "
+                       + f" | {numpy_pass * 1e3:.3g} | {statistics.median(walls) / numpy_pass:.0f}× | "
                        f"{done[0]['psnr_printed']:.3f} / {done[0]['psnr_model']:.3f} |")
                 table.append(row)
                 print(row, flush=True)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import gc
 import importlib
 import logging
 import os
@@ -73,11 +74,11 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser.set_defaults(**{AFTER_COMMAND_DESTS[0]: False, AFTER_COMMAND_DESTS[1]: 0})
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name, command in COMMANDS.items():
+    for name, entry in COMMANDS.items():
         if only is None or name == only:
-            importlib.import_module(command.module).register(sub)
+            importlib.import_module(entry.module).register(sub)
         else:
-            sub.add_parser(name, help=command.help)
+            sub.add_parser(name, help=entry.help)
     for command in sub.choices.values():
         command.add_argument("--config", metavar="JOB.toml",
                              help="job file: any of these options as TOML keys named like the "
@@ -150,9 +151,36 @@ def limit_heap_growth() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the process exit code (0 success, 1 runtime error, 2 usage error,
-    130 interrupted; argparse exits 2 itself for a command line it cannot parse)."""
+    130 interrupted; argparse exits 2 itself for a command line it cannot parse).
+
+    ``argv`` ``None`` (the command line of the process: the ``layered3d`` script, ``python -m
+    layered3d``) also prepares a quick exit (:func:`quick_exit`).
+    """
+    if argv is None:
+        try:
+            return _main(sys.argv[1:])
+        finally:
+            quick_exit()
+    return _main(argv)
+
+
+def quick_exit() -> None:
+    """Let the interpreter exit without walking the objects the command made.
+
+    At exit Python collects garbage over every object still alive; after a solve numba's
+    compiler state holds so many that this took 0.5 s (issue 17, bench_endtoend's ``exit``),
+    as long as a small solve. Moving them to the collector's permanent generation
+    (:func:`gc.freeze`) skips that walk; objects are still released by reference counting,
+    ``atexit`` handlers and ``weakref.finalize`` callbacks still run, and the memory goes back
+    with the process. Only for the process's own command (``main()`` without ``argv``): a
+    caller that goes on running keeps its collector as it was.
+    """
+    gc.freeze()
+
+
+def _main(argv: Sequence[str]) -> int:
     limit_heap_growth()
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = list(argv)
     _head, rest = split_global(argv)
     command = rest[0] if rest and not rest[0].startswith("-") else ""
     parser = build_parser(only=command)

@@ -97,3 +97,21 @@ def test_the_help_lists_every_command_as_its_module_registers_it():
     assert any("--json" in a.option_strings for a in command_parser(one, "info")._actions)
     assert not any("--iterations" in a.option_strings
                    for a in command_parser(one, "optimize")._actions)
+
+
+def test_the_command_line_exits_quickly_and_still_runs_exit_handlers(tmp_path):
+    # main() as the process's command freezes the collector's objects (no walk over them
+    # at exit); a caller passing argv keeps its collector; exit handlers still run
+    code = ("import atexit, gc, sys, weakref\nfrom layered3d.cli import main\n"
+            "class Cycle:\n    pass\n"
+            "c = Cycle()\nc.me = c\nweakref.finalize(c, print, 'finalized', flush=True)\n"
+            "atexit.register(print, 'atexit ran', flush=True)\n"
+            "argv = ['info', 'sample:perspective-grey', '--grid', '2', '2', '--no-stats']\n"
+            "assert main(argv) == 0 and gc.get_freeze_count() == 0\n"
+            "sys.argv = ['layered3d', *argv]\nrc = main()\n"
+            "print('frozen', gc.get_freeze_count() > 0, flush=True)\nsys.exit(rc or 3)\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
+    assert proc.returncode == 3, proc.stderr[-2000:]  # main() returned 0, then exit(3)
+    tail = proc.stdout.splitlines()[-3:]
+    assert tail == ["frozen True", "atexit ran", "finalized"]
