@@ -18,6 +18,11 @@ from optimize.colour import to_uint8_srgb
 
 #: Error maps are colour-mapped over [0, ERROR_MAP_MAX] RMSE (same scale for every view).
 ERROR_MAP_MAX = 0.25
+#: zlib level of the PNGs that hold data (the 16-bit layer masks).
+PNG_COMPRESSION = 3
+#: zlib level of the pictures (views, error maps, previews): 1.6× faster to write than level
+#: 3 for 10 % more bytes (a 512² view: 25 against 41 ms); every pixel stays exact.
+PREVIEW_COMPRESSION = 1
 
 
 def _opencv_order(pixels: np.ndarray) -> np.ndarray:
@@ -27,14 +32,15 @@ def _opencv_order(pixels: np.ndarray) -> np.ndarray:
     return img
 
 
-def write_png(path: str | os.PathLike, pixels: np.ndarray) -> None:
+def write_png(path: str | os.PathLike, pixels: np.ndarray,
+              compression: int = PNG_COMPRESSION) -> None:
     """Write an ``(H, W)``, ``(H, W, 1)`` or ``(H, W, 3)`` RGB uint8/uint16 array as PNG,
-    atomically."""
+    atomically, at zlib level ``compression``."""
     import cv2
 
     img = _opencv_order(pixels)
     with atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), img, [cv2.IMWRITE_PNG_COMPRESSION, 3]):
+        if not cv2.imwrite(str(tmp), img, [cv2.IMWRITE_PNG_COMPRESSION, int(compression)]):
             raise OSError(f"{path}: could not write PNG")
 
 
@@ -43,15 +49,16 @@ def srgb_png_bytes(linear: np.ndarray) -> bytes:
     import cv2
 
     ok, data = cv2.imencode(".png", _opencv_order(to_uint8_srgb(linear)),
-                            [cv2.IMWRITE_PNG_COMPRESSION, 3])
+                            [cv2.IMWRITE_PNG_COMPRESSION, PREVIEW_COMPRESSION])
     if not ok:
         raise OSError("could not encode a PNG")
     return data.tobytes()
 
 
 def write_srgb_png(path: str | os.PathLike, linear: np.ndarray) -> None:
-    """Write a linear ``(H, W, C)`` image in [0, 1] as an 8-bit sRGB PNG."""
-    write_png(path, to_uint8_srgb(linear))
+    """Write a linear ``(H, W, C)`` image in [0, 1] as an 8-bit sRGB PNG (a picture:
+    :data:`PREVIEW_COMPRESSION`)."""
+    write_png(path, to_uint8_srgb(linear), PREVIEW_COMPRESSION)
 
 
 def write_layer_png(path: str | os.PathLike, transmittance: np.ndarray) -> None:
@@ -66,8 +73,8 @@ def error_colours(err: np.ndarray, vmax: float = ERROR_MAP_MAX) -> np.ndarray:
 
 
 def write_error_png(path: str | os.PathLike, err: np.ndarray, vmax: float = ERROR_MAP_MAX) -> None:
-    """Write an error map as a colour-mapped PNG."""
-    write_png(path, error_colours(err, vmax))
+    """Write an error map as a colour-mapped PNG (a picture: :data:`PREVIEW_COMPRESSION`)."""
+    write_png(path, error_colours(err, vmax), PREVIEW_COMPRESSION)
 
 
 #: Threads that encode PNGs at once (:func:`write_many`; the output stage's pool).

@@ -257,12 +257,12 @@ def _write_view(views_dir: Path, name: str, printed: np.ndarray, given: np.ndarr
     """Write one view as printed, its error map and (``shown``) the input; returns the
     parallax frames of both where the view is on the animation's path (``framed``)."""
     sim = to_uint8_srgb(printed)
-    images.write_png(views_dir / f"sim_{name}.png", sim)
+    images.write_png(views_dir / f"sim_{name}.png", sim, images.PREVIEW_COMPRESSION)
     images.write_error_png(views_dir / f"error_{name}.png", error_map(printed, given))
     source = None
     if shown:
         source = to_uint8_srgb(given)
-        images.write_png(views_dir / f"input_{name}.png", source)
+        images.write_png(views_dir / f"input_{name}.png", source, images.PREVIEW_COMPRESSION)
     if not framed:
         return None, None
     return images.parallax_frame(sim), None if source is None else images.parallax_frame(source)
