@@ -21,7 +21,8 @@ the command returned: interpreter shut-down).
 Same-run baselines, so that ratios mean something on a shared machine: ``python -c pass``
 (interpreter start-up) and one numpy pass over an array the size of each light field
 (``np.multiply(lf, 0.5, out=...)``). Repeats give min and median; the load average before
-and after is printed.
+and after is printed, and each run's peak resident memory (``VmHWM``, the largest of the
+repeats).
 
 Run: ``python bench/bench_endtoend.py [--repeats 5] [--scenes small thesis reference]
 [--compare OTHER_CHECKOUT] [--record LABEL]``; ``--compare`` runs another checkout's code too
@@ -79,8 +80,10 @@ def child(argv: list[str]) -> int:
     sys.argv = ["layered3d", *argv]
     rc = main()  # as the ``layered3d`` script calls it
     total = time.perf_counter() - t0
+    with open("/proc/self/status", encoding="ascii") as f:  # peak resident memory (kB)
+        peak = int(next(x for x in f if x.startswith("VmHWM:")).split()[1])
     print("STAGES " + json.dumps({"total": total, "spent": spent, "first": first,
-                                           "epoch0": epoch0}), file=sys.stderr)
+                                  "epoch0": epoch0, "peak_kb": peak}), file=sys.stderr)
     return rc
 
 
@@ -124,7 +127,7 @@ def run_once(npy: str, out: str, name: str, iterations: int, env: dict, tree: st
     with open(os.path.join(out, "metrics.json"), encoding="utf-8") as f:
         metrics = json.load(f)
     return {"wall": wall, "stages": stages, "psnr_printed": metrics["psnr_as_printed_db"],
-            "psnr_model": metrics["psnr_model_db"]}
+            "psnr_model": metrics["psnr_model_db"], "peak_mb": info["peak_kb"] / 1024}
 
 
 def main() -> int:
@@ -170,8 +173,8 @@ def main() -> int:
              f"`python -c pass`: min {min(starts):.3f} s, median {statistics.median(starts):.3f} s"]
     print("\n".join(lines), flush=True)
     table = ["| scene | wall min / median (s) | " + " | ".join(STAGES) +
-             " | numpy pass (ms) | wall / pass | PSNR as printed / model (dB) |",
-             "|---|---|" + "---|" * len(STAGES) + "---|---|---|"]
+             " | numpy pass (ms) | wall / pass | peak RSS (MB) | PSNR as printed / model (dB) |",
+             "|---|---|" + "---|" * len(STAGES) + "---|---|---|---|"]
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.scenes:
             scene_name, views, size = SCENES[name]
@@ -201,6 +204,7 @@ def main() -> int:
                        f"{min(walls):.2f} / {statistics.median(walls):.2f} | "
                        + " | ".join(f"{med[s]:.3f}" for s in STAGES)
                        + f" | {numpy_pass * 1e3:.3g} | {statistics.median(walls) / numpy_pass:.0f}× | "
+                       f"{max(r['peak_mb'] for r in done):.0f} | "
                        f"{done[0]['psnr_printed']:.3f} / {done[0]['psnr_model']:.3f} |")
                 table.append(row)
                 print(row, flush=True)

@@ -22,13 +22,14 @@ from layered3d.jobfile import job_toml
 from layered3d.report import write_report
 from optimize.as_printed import (
     DEFAULT_VIEW_SAMPLES,
+    VIEW_BLOCK_BYTES,
     PrintModel,
     as_printed_views,
     printed_layers,
     row_blocks,
 )
 from optimize.atomic import write_json, write_text
-from optimize.colour import to_uint8_srgb
+from optimize.colour import linear_to_srgb, srgb_to_uint8
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
@@ -252,16 +253,16 @@ class WrittenViews:
     input_frames: dict[tuple[int, int], np.ndarray]
 
 
-def _write_view(views_dir: Path, name: str, printed: np.ndarray, given: np.ndarray,
-                shown: bool, framed: bool) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Write one view as printed, its error map and (``shown``) the input; returns the
-    parallax frames of both where the view is on the animation's path (``framed``)."""
-    sim = to_uint8_srgb(printed)
+def _write_view(views_dir: Path, name: str, sim: np.ndarray, printed: np.ndarray,
+                given: np.ndarray, source: np.ndarray | None, framed: bool
+                ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Write one view as printed (``sim``, 8-bit sRGB), its error map (``printed`` against
+    ``given``, linear) and the input (``source``, 8-bit sRGB, where the report shows it);
+    returns the parallax frames of both where the view is on the animation's path
+    (``framed``)."""
     images.write_png(views_dir / f"sim_{name}.png", sim, images.PREVIEW_COMPRESSION)
     images.write_error_png(views_dir / f"error_{name}.png", error_map(printed, given))
-    source = None
-    if shown:
-        source = to_uint8_srgb(given)
+    if source is not None:
         images.write_png(views_dir / f"input_{name}.png", source, images.PREVIEW_COMPRESSION)
     if not framed:
         return None, None
@@ -270,18 +271,22 @@ def _write_view(views_dir: Path, name: str, printed: np.ndarray, given: np.ndarr
 
 def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, views_dir: Path, *,
                 display: Display, geometry, transmittance: np.ndarray,
-                print_model: PrintModel, pool: ThreadPoolExecutor | None = None) -> WrittenViews:
+                print_model: PrintModel, pool: ThreadPoolExecutor | None = None,
+                block_bytes: int = VIEW_BLOCK_BYTES) -> WrittenViews:
     """Simulate every view as printed, write it with its error map (and the input for the
     report's views), and return the per-view errors in the solver model and as printed, with
     the parallax animations' frames.
 
-    A block of view rows at a time (:func:`optimize.as_printed.row_blocks`; projectors
-    restricted to it), so the simulated light field never exists whole where it is large:
-    peak memory stays that of the solve. The PNGs are encoded on ``pool``'s threads (zlib and
-    OpenCV release the GIL) while the next block renders; at most two blocks are in flight.
-    ``alpha`` (the solver model's absorbance) and ``transmittance`` (the masks to print) may
-    hold one channel for a grey light field; the views are repeated to the light field's
-    channels.
+    A block of view rows at a time (at most ``block_bytes`` of float32 views,
+    :func:`optimize.as_printed.row_blocks`; projectors restricted to it): a kernel call
+    resamples the layers for every view column, so larger blocks share more of that work,
+    and the simulated light field need not exist whole (the float64 sum of the views as
+    printed, the views, the solver model's and the pictures of the block before take about
+    five times ``block_bytes``). The
+    PNGs are encoded on ``pool``'s threads (zlib and OpenCV release the GIL) while the next
+    block renders; at most two blocks are in flight. ``alpha`` (the solver model's
+    absorbance) and ``transmittance`` (the masks to print) may hold one channel for a grey
+    light field; the views are repeated to the light field's channels.
     """
     u_count, v_count = light_field.shape[:2]
     errors = [np.empty((u_count, v_count)) for _ in range(6)]
@@ -291,7 +296,7 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
     printed = printed_layers(display, transmittance, print_model)
     channels = light_field.shape[4]
     row_bytes = int(np.prod(light_field.shape[1:])) * 4
-    blocks = row_blocks(range(u_count), row_bytes)
+    blocks = row_blocks(range(u_count), row_bytes, block_bytes)
 
     def full(row: np.ndarray) -> np.ndarray:
         return np.repeat(row, channels, axis=-1) if row.shape[-1] != channels else row
@@ -307,18 +312,25 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
             jobs = []
             for b, (i, row) in enumerate(as_printed_views(
                     printed, geometry, light_field.shape[:2], light_field.shape[2:4],
-                    print_model.view_samples, view_rows=block)):
+                    print_model.view_samples, view_rows=block,
+                    block_bytes=len(block) * row_bytes)):
                 model_row, row, given = full(model[b]), full(row), light_field[i]
                 errors[0][i], errors[1][i] = (a[0] for a in per_view_metrics(model_row[None],
                                                                              given[None]))
                 errors[2][i], errors[3][i] = (a[0] for a in per_view_metrics(row[None],
                                                                              given[None]))
+                # sRGB once per view: for the perceptual errors and for the pictures
+                encoded, encoded_given = linear_to_srgb(row), linear_to_srgb(given)
                 errors[4][i], errors[5][i] = (a[0] for a in per_view_metrics(
-                    row[None], given[None], srgb=True))
+                    encoded[None], encoded_given[None]))
+                sims = srgb_to_uint8(encoded)
                 for j in range(v_count):
+                    source = (srgb_to_uint8(encoded_given[j]) if (i, j) in shown_views
+                              else None)
                     jobs.append(((i, j), workers.submit(
-                        _write_view, views_dir, images.view_name(i, j), row[j], given[j],
-                        (i, j) in shown_views, (i, j) in path)))
+                        _write_view, views_dir, images.view_name(i, j), sims[j], row[j],
+                        given[j], source, (i, j) in path)))
+                del encoded, encoded_given
             del model
             pending.append(jobs)
             if len(pending) > 1:  # the block before this one is written before the next renders
@@ -334,6 +346,18 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
     printed_frames = {ij: sim for ij, (sim, _source) in results if sim is not None}
     input_frames = {ij: source for ij, (_sim, source) in results if source is not None}
     return WrittenViews(ViewErrors(*errors), printed_frames, input_frames)
+
+
+def view_block_bytes(lf: LightField, plan: Plan) -> int:
+    """Bytes of float32 views the output stage renders at once (:func:`write_views`): a
+    third of the light field for an untiled solve (the stage then holds about 1.7 times the
+    light field besides it, below the solve's peak), at least
+    :data:`~optimize.as_printed.VIEW_BLOCK_BYTES` (the whole light field of the thesis'
+    scenes); that alone after a tiled solve (tiles mean the light field is large for the
+    memory budget). The views are the same whatever the blocks."""
+    if plan.grid is not None:
+        return VIEW_BLOCK_BYTES
+    return max(VIEW_BLOCK_BYTES, lf.data.nbytes // 3)
 
 
 def left_clear(proj: Projector | None, transmittance: np.ndarray, plan: Plan) -> int:
@@ -450,7 +474,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
                               images.ensure_dir(out / "views"), display=display,
                               geometry=lf.geometry,
                               transmittance=transmittance[..., :plan.channels_solved],
-                              print_model=pm, pool=pool)
+                              print_model=pm, pool=pool, block_bytes=view_block_bytes(lf, plan))
         errors = written.errors
         model_rmse, model_psnr = errors.model
         printed_rmse, printed_psnr = errors.printed

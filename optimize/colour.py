@@ -19,4 +19,9 @@ def linear_to_srgb(v: np.ndarray) -> np.ndarray:
 
 def to_uint8_srgb(v: np.ndarray) -> np.ndarray:
     """Linear [0, 1] → 8-bit sRGB (rounded)."""
-    return np.round(linear_to_srgb(v) * 255.0).astype(np.uint8)
+    return srgb_to_uint8(linear_to_srgb(v))
+
+
+def srgb_to_uint8(s: np.ndarray) -> np.ndarray:
+    """sRGB values in [0, 1] (:func:`linear_to_srgb`) → 8 bits (rounded)."""
+    return np.round(s * 255.0).astype(np.uint8)

@@ -63,4 +63,11 @@ def error_map(simulated: np.ndarray, reference: np.ndarray) -> np.ndarray:
     if simulated.shape != reference.shape:
         raise ValueError(f"shapes differ: {simulated.shape} vs {reference.shape}")
     d = simulated.astype(np.float32) - reference.astype(np.float32)
-    return np.sqrt(np.mean(d * d, axis=-1))
+    np.multiply(d, d, out=d)
+    # the mean over the channels channel by channel, in the order and the roundings of
+    # ``np.mean(d, axis=-1)`` (a reduction over a short last axis is 4× slower)
+    total = np.array(d[..., 0])
+    for c in range(1, d.shape[-1]):
+        np.add(total, d[..., c], out=total)
+    np.true_divide(total, np.intp(d.shape[-1]), out=total, casting="unsafe")
+    return np.sqrt(total, out=total)
