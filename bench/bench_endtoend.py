@@ -154,9 +154,14 @@ def main() -> int:
     ap.add_argument("--compare", metavar="CHECKOUT",
                     help="also run the code of this checkout (e.g. a worktree of the commit "
                          "before), its repeats alternating with this one's")
+    ap.add_argument("--threads", type=int,
+                    help="NUMBA_NUM_THREADS of the runs (default: numba's, one per core): one "
+                         "thread measures the work where other processes load the cores")
     args = ap.parse_args()
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     env["PYTHONPATH"] = str(root)
+    if args.threads:
+        env["NUMBA_NUM_THREADS"] = str(args.threads)
     trees = {"this": str(root)}
     if args.compare:
         trees = {"before": str(Path(args.compare).resolve()), "after": str(root)}
@@ -168,7 +173,7 @@ def main() -> int:
         return time.perf_counter() - t0
 
     starts = [pass_seconds() for _ in range(max(3, args.repeats))]
-    lines = [f"machine: {machine()}",
+    lines = [f"machine: {machine()}; numba threads: {args.threads or 'default (one per core)'}",
              f"load average before: {' '.join(f'{x:.2f}' for x in load_before)}",
              f"`python -c pass`: min {min(starts):.3f} s, median {statistics.median(starts):.3f} s"]
     print("\n".join(lines), flush=True)

@@ -140,7 +140,8 @@ def write_parallax(path: str | os.PathLike, frames: Mapping[tuple[int, int], np.
     :func:`parallax_path`, ``frames[(i, j)]`` each (:func:`parallax_frame`); ``None`` (nothing
     written) for one view.
 
-    A preview: written with fast compression (zlib level 1; every frame stays exact).
+    A preview: written with fast compression (:data:`PREVIEW_COMPRESSION`; every frame stays
+    exact).
 
     Raises
     ------
@@ -158,7 +159,7 @@ def write_parallax(path: str | os.PathLike, frames: Mapping[tuple[int, int], np.
     images = [Image.fromarray(frames[ij]) for ij in order]
     with atomic_path(path) as tmp:
         images[0].save(tmp, format="PNG", save_all=True, append_images=images[1:],
-                       duration=PARALLAX_FRAME_MS, loop=0, compress_level=1)
+                       duration=PARALLAX_FRAME_MS, loop=0, compress_level=PREVIEW_COMPRESSION)
     return Path(path)
 
 

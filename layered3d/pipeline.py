@@ -253,15 +253,14 @@ class WrittenViews:
     input_frames: dict[tuple[int, int], np.ndarray]
 
 
-def _write_view(views_dir: Path, name: str, sim: np.ndarray, printed: np.ndarray,
-                given: np.ndarray, source: np.ndarray | None, framed: bool
+def _write_view(views_dir: Path, name: str, sim: np.ndarray, error: np.ndarray,
+                source: np.ndarray | None, framed: bool
                 ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Write one view as printed (``sim``, 8-bit sRGB), its error map (``printed`` against
-    ``given``, linear) and the input (``source``, 8-bit sRGB, where the report shows it);
-    returns the parallax frames of both where the view is on the animation's path
-    (``framed``)."""
+    """Write one view as printed (``sim``, 8-bit sRGB), its error map (``error``, 8-bit
+    colours) and the input (``source``, 8-bit sRGB, where the report shows it); returns the
+    parallax frames of both where the view is on the animation's path (``framed``)."""
     images.write_png(views_dir / f"sim_{name}.png", sim, images.PREVIEW_COMPRESSION)
-    images.write_error_png(views_dir / f"error_{name}.png", error_map(printed, given))
+    images.write_png(views_dir / f"error_{name}.png", error, images.PREVIEW_COMPRESSION)
     if source is not None:
         images.write_png(views_dir / f"input_{name}.png", source, images.PREVIEW_COMPRESSION)
     if not framed:
@@ -281,10 +280,9 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
     :func:`optimize.as_printed.row_blocks`; projectors restricted to it): a kernel call
     resamples the layers for every view column, so larger blocks share more of that work,
     and the simulated light field need not exist whole (the float64 sum of the views as
-    printed, the views, the solver model's and the pictures of the block before take about
-    five times ``block_bytes``). The
-    PNGs are encoded on ``pool``'s threads (zlib and OpenCV release the GIL) while the next
-    block renders; at most two blocks are in flight. ``alpha`` (the solver model's
+    printed and the solver model's views take about four times ``block_bytes``). The PNGs
+    are encoded on ``pool``'s threads (zlib and OpenCV release the GIL) from 8-bit pictures
+    while the next block renders; at most two blocks are in flight. ``alpha`` (the solver model's
     absorbance) and ``transmittance`` (the masks to print) may hold one channel for a grey
     light field; the views are repeated to the light field's channels.
     """
@@ -319,18 +317,17 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
                                                                              given[None]))
                 errors[2][i], errors[3][i] = (a[0] for a in per_view_metrics(row[None],
                                                                              given[None]))
-                # sRGB once per view: for the perceptual errors and for the pictures
-                encoded, encoded_given = linear_to_srgb(row), linear_to_srgb(given)
-                errors[4][i], errors[5][i] = (a[0] for a in per_view_metrics(
-                    encoded[None], encoded_given[None]))
-                sims = srgb_to_uint8(encoded)
                 for j in range(v_count):
-                    source = (srgb_to_uint8(encoded_given[j]) if (i, j) in shown_views
-                              else None)
+                    # sRGB once per view, for the perceptual error and the pictures; the
+                    # pictures as 8-bit arrays, so a block waiting for its PNGs holds little
+                    encoded, encoded_given = linear_to_srgb(row[j]), linear_to_srgb(given[j])
+                    rmse, psnr_db = per_view_metrics(encoded[None, None], encoded_given[None, None])
+                    errors[4][i, j], errors[5][i, j] = rmse[0, 0], psnr_db[0, 0]
+                    source = (srgb_to_uint8(encoded_given) if (i, j) in shown_views else None)
                     jobs.append(((i, j), workers.submit(
-                        _write_view, views_dir, images.view_name(i, j), sims[j], row[j],
-                        given[j], source, (i, j) in path)))
-                del encoded, encoded_given
+                        _write_view, views_dir, images.view_name(i, j), srgb_to_uint8(encoded),
+                        images.error_colours(error_map(row[j], given[j])), source,
+                        (i, j) in path)))
             del model
             pending.append(jobs)
             if len(pending) > 1:  # the block before this one is written before the next renders
@@ -346,18 +343,6 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
     printed_frames = {ij: sim for ij, (sim, _source) in results if sim is not None}
     input_frames = {ij: source for ij, (_sim, source) in results if source is not None}
     return WrittenViews(ViewErrors(*errors), printed_frames, input_frames)
-
-
-def view_block_bytes(lf: LightField, plan: Plan) -> int:
-    """Bytes of float32 views the output stage renders at once (:func:`write_views`): a
-    third of the light field for an untiled solve (the stage then holds about 1.7 times the
-    light field besides it, below the solve's peak), at least
-    :data:`~optimize.as_printed.VIEW_BLOCK_BYTES` (the whole light field of the thesis'
-    scenes); that alone after a tiled solve (tiles mean the light field is large for the
-    memory budget). The views are the same whatever the blocks."""
-    if plan.grid is not None:
-        return VIEW_BLOCK_BYTES
-    return max(VIEW_BLOCK_BYTES, lf.data.nbytes // 3)
 
 
 def left_clear(proj: Projector | None, transmittance: np.ndarray, plan: Plan) -> int:
@@ -474,7 +459,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
                               images.ensure_dir(out / "views"), display=display,
                               geometry=lf.geometry,
                               transmittance=transmittance[..., :plan.channels_solved],
-                              print_model=pm, pool=pool, block_bytes=view_block_bytes(lf, plan))
+                              print_model=pm, pool=pool, block_bytes=VIEW_BLOCK_BYTES)
         errors = written.errors
         model_rmse, model_psnr = errors.model
         printed_rmse, printed_psnr = errors.printed

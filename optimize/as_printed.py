@@ -52,8 +52,13 @@ from optimize.validation import require_finite_array, require_int_at_least
 DEFAULT_VIEW_SAMPLES = 4
 #: Largest ``view_samples`` accepted (``K² `` rays per view pixel).
 MAX_VIEW_SAMPLES = 16
-#: Most bytes of float32 views rendered at once (:func:`row_blocks`): a few view rows at the
-#: thesis reference size (9×9 × 512² RGB, 28 MiB a row), the whole light field of small ones.
+#: Most bytes of float32 views rendered at once (:func:`row_blocks`): two view rows at the
+#: thesis reference size (9×9 × 512² RGB, 28 MiB a row), the whole light field of the
+#: thesis' smaller scenes. The same work in fewer kernel calls, each of which starts the
+#: kernels' parallel regions once per view column: the output stage of 9×9 × 256² took
+#: 10–12 s in one block against 23–35 s row by row on a loaded 2-core machine (one thread's
+#: CPU time: 4.4 against 4.9 s); it then holds about four times this, plus a few view rows,
+#: besides the light field.
 VIEW_BLOCK_BYTES = 64 * 2**20
 
 
@@ -293,7 +298,7 @@ def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[in
             acc += proj.emitted(printed.absorbance)
         acc /= len(subs)
         for b, i in enumerate(block):
-            yield i, np.clip(acc[b], 0.0, 1.0).astype(np.float32)
+            yield i, np.clip(acc[b], 0.0, 1.0, out=acc[b]).astype(np.float32)
 
 
 def simulate_as_printed(display: Display, transmittance: np.ndarray, geometry: Geometry,

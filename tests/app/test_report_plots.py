@@ -124,7 +124,7 @@ def test_the_output_stage_writes_the_same_views_in_any_blocks(tmp_path, monkeypa
     whole = run(tmp_path / "whole")
     import layered3d.pipeline as pipeline
 
-    monkeypatch.setattr(pipeline, "view_block_bytes", lambda _lf, _plan: 1)  # one row a block
+    monkeypatch.setattr(pipeline, "VIEW_BLOCK_BYTES", 1)  # one view row a block
     rows = run(tmp_path / "rows")
     for key in ("psnr_as_printed_db", "psnr_model_db", "per_view_psnr_as_printed_db",
                 "per_view_rmse_model", "psnr_as_printed_srgb_db"):
