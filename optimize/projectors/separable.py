@@ -7,10 +7,9 @@ and stores no matrix.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-import scipy.sparse as sp
 
 from optimize.display import Display
 from optimize.lightfield import ObliqueGeometry
@@ -19,6 +18,9 @@ from optimize.projectors.explicit import build_sparse_matrix
 from optimize.projectors.kernels import separable as kernels
 from optimize.projectors.kernels.fused import absent
 from optimize.rays import AxisTables, RayLayout, ray_layout
+
+if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
+    import scipy.sparse as sp
 
 
 def table_tuple(tables: AxisTables, dtype: np.dtype) -> tuple:
