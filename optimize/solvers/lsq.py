@@ -67,9 +67,11 @@ def _weighted_operator(problem: Problem) -> tuple[LinearOperator | sp.csr_matrix
     return LinearOperator(base.shape, matvec=matvec, rmatvec=rmatvec, dtype=np.float64), w
 
 
-class CountedOperator(LinearOperator):
+class CountedOperator:
     """``operator`` (a sparse matrix or a ``LinearOperator``, float64) that calls ``before``
-    ahead of every application and counts them and ``lsq_linear``'s trust-region steps.
+    ahead of every application and counts them and ``lsq_linear``'s trust-region steps; what
+    ``lsq_linear`` is given is :attr:`linear_operator` (scipy is imported here only when an
+    ``lsq`` solve is set up: other solvers need none of it).
 
     A trust-region step of ``trf`` ends with ``r = A x − b`` followed by the gradient
     ``Aᵀ r``; the adjoint applied to exactly the last forward product minus :attr:`b` is
@@ -88,7 +90,12 @@ class CountedOperator(LinearOperator):
 
     def __init__(self, operator: LinearOperator | sp.csr_matrix, before: Callable[[], None]
                  ) -> None:
-        super().__init__(dtype=np.dtype(np.float64), shape=operator.shape)
+        from scipy.sparse.linalg import LinearOperator as _LinearOperator
+
+        self.shape = operator.shape
+        #: The counted operator as scipy's ``LinearOperator`` (float64).
+        self.linear_operator = _LinearOperator(operator.shape, matvec=self._matvec,
+                                               rmatvec=self._rmatvec, dtype=np.float64)
         self._forward = operator.dot
         self._adjoint = operator.T.dot
         self._before = before
@@ -200,7 +207,7 @@ class LSQ(Solver):
         self._operator.start(b)
         self.cancelled_channel = None
         try:
-            res = lsq_linear(self._operator, b, bounds=(0.0, self.problem.max_absorbance),
+            res = lsq_linear(self._operator.linear_operator, b, bounds=(0.0, self.problem.max_absorbance),
                              method="trf", tol=self.tol, lsq_solver="lsmr",
                              max_iter=self.max_iter)
         except StepCancelled:  # the layers keep the channels solved so far; this one stays clear
