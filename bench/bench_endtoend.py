@@ -11,23 +11,24 @@ discarded run first):
 * ``reference``: bench_core's reference size, 9×9 × 512² RGB, bilinear, 12 mm
   (issue 17: ≤ 10 s).
 
-Each run's child process times its own stages (start-up before Python runs this file is the
-wall time less the child's own): ``import`` (the CLI and the command's modules, argument
-parsing), ``load`` (reading the input), ``plan``, ``setup`` (the projector), ``solve``,
-``views`` (simulated views as printed, error maps), ``report`` (plots, previews, animations,
-``report.html``), ``other`` (layers, JSON files, the staged folder's swap), ``exit`` (after
-the command returned: interpreter shut-down).
+Each run's child process times its own stages: ``start-up`` (the interpreter, until Python
+runs this file), ``import`` (the CLI and the command's modules, argument parsing), ``load``
+(reading the input), ``plan``, ``setup`` (the projector), ``solve``, ``views`` (simulated
+views as printed, error maps), ``report`` (plots, previews, animations, ``report.html``),
+``other`` (layers, JSON files, the staged folder's swap), ``exit`` (after the command
+returned: interpreter shut-down).
 
 Same-run baselines, so that ratios mean something on a shared machine: ``python -c pass``
-(interpreter start-up) and one numpy pass over an array the size of each light field
-(``np.multiply(lf, 0.5, out=...)``). Repeats give min and median; the load average before
-and after is printed, and each run's peak resident memory (``VmHWM``, the largest of the
-repeats).
+(interpreter start-up; ``layered3d --help`` and ``layered3d optimize --help`` beside it)
+and one numpy pass over an array the size of each light field (``np.multiply(lf, 0.5,
+out=...)``). Repeats give min and median; the load average before and after is printed,
+and each run's peak resident memory (``VmHWM``, the largest of the repeats).
 
 Run: ``python bench/bench_endtoend.py [--repeats 5] [--scenes small thesis reference]
-[--compare OTHER_CHECKOUT] [--record LABEL]``; ``--compare`` runs another checkout's code too
-(before/after in one run, repeats alternating), ``--record LABEL`` appends a section to
-``bench/RESULTS.md``.
+[--compare OTHER_CHECKOUT] [--threads N] [--record LABEL]``; ``--compare`` runs another
+checkout's code too (before/after in one run, repeats alternating; e.g. ``git worktree add
+--detach ../before COMMIT``), ``--threads`` sets ``NUMBA_NUM_THREADS`` of the runs,
+``--record LABEL`` appends a section to ``bench/RESULTS.md``.
 """
 
 from __future__ import annotations
@@ -176,6 +177,17 @@ def main() -> int:
     lines = [f"machine: {machine()}; numba threads: {args.threads or 'default (one per core)'}",
              f"load average before: {' '.join(f'{x:.2f}' for x in load_before)}",
              f"`python -c pass`: min {min(starts):.3f} s, median {statistics.median(starts):.3f} s"]
+    for label, tree in trees.items():  # start-up of commands that solve nothing
+        for argv in (["--help"], ["optimize", "--help"]):
+            secs = []
+            for _ in range(max(3, args.repeats)):
+                t0 = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "layered3d", *argv], check=True,
+                               env={**env, "PYTHONPATH": tree}, stdout=subprocess.DEVNULL)
+                secs.append(time.perf_counter() - t0)
+            tag = "" if len(trees) == 1 else f" ({label})"
+            lines.append(f"`layered3d {' '.join(argv)}`{tag}: min {min(secs):.3f} s, "
+                         f"median {statistics.median(secs):.3f} s")
     print("\n".join(lines), flush=True)
     table = ["| scene | wall min / median (s) | " + " | ".join(STAGES) +
              " | numpy pass (ms) | wall / pass | peak RSS (MB) | PSNR as printed / model (dB) |",
