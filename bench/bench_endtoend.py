@@ -150,7 +150,8 @@ def main() -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--iterations", type=int, default=50)
-    ap.add_argument("--scenes", nargs="+", choices=tuple(SCENES), default=list(SCENES))
+    ap.add_argument("--scenes", nargs="*", choices=tuple(SCENES), default=list(SCENES),
+                    help="scenes to run (none: only the start-up lines)")
     ap.add_argument("--record", metavar="LABEL", help="append a section to bench/RESULTS.md")
     ap.add_argument("--compare", metavar="CHECKOUT",
                     help="also run the code of this checkout (e.g. a worktree of the commit "
@@ -182,7 +183,8 @@ def main() -> int:
             secs = []
             for _ in range(max(3, args.repeats)):
                 t0 = time.perf_counter()
-                subprocess.run([sys.executable, "-m", "layered3d", *argv], check=True,
+                # in the checkout: ``-m`` puts the working folder first on the path
+                subprocess.run([sys.executable, "-m", "layered3d", *argv], check=True, cwd=tree,
                                env={**env, "PYTHONPATH": tree}, stdout=subprocess.DEVNULL)
                 secs.append(time.perf_counter() - t0)
             tag = "" if len(trees) == 1 else f" ({label})"

@@ -31,6 +31,11 @@ def require_int_at_least(name: str, value: object, low: int) -> int:
 
 def require_finite_array(name: str, array: np.ndarray) -> None:
     """Raise ``ValueError`` naming ``name`` if ``array`` holds NaN or Inf (with a count)."""
+    a = np.asarray(array)
+    if a.dtype.kind in "biu" or a.size == 0:
+        return
+    if a.dtype.kind == "f" and np.isfinite(a.min()) and np.isfinite(a.max()):
+        return  # min and max pass NaN on and show an Inf: two passes, no mask the size of a
     bad = ~np.isfinite(array)
     if bad.any():
         n_nan = int(np.isnan(array).sum())

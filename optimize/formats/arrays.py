@@ -103,12 +103,16 @@ class NpyFileSource(ArraySource):
         item = self.dtype.itemsize
         out = np.empty((len(u_idx), len(v_idx), h, w, c), np.float32)
         full_rows = c0 == 0 and c1 == t
-        buf = np.empty((h, w, c) if full_rows else (w, c), dtype=self.dtype)
+        direct = full_rows and self.dtype == np.dtype(np.float32)  # read into ``out`` itself
+        buf = None if direct else np.empty((h, w, c) if full_rows else (w, c), dtype=self.dtype)
         with self.path.open("rb", buffering=0) as fh:
             fd = fh.fileno()
             for a, i in enumerate(u_idx):
                 for b, j in enumerate(v_idx):
                     view_start = self.offset + (int(i) * self.views[1] + int(j)) * s * t * c * item
+                    if buf is None:
+                        _read_exact(fd, out[a, b], view_start + r0 * t * c * item, self.path)
+                        continue
                     if full_rows:
                         _read_exact(fd, buf, view_start + r0 * t * c * item, self.path)
                         out[a, b] = buf
