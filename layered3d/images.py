@@ -11,7 +11,7 @@ import numpy as np
 
 from layered3d import colormaps
 from optimize.atomic import atomic_path
-from optimize.colour import to_uint8_srgb
+from optimize.colour import to_uint8_srgb, to_uint16_linear
 
 # OpenCV (PNG encoding) is imported where it is used: ``--help`` and the commands that write
 # no image start without it.
@@ -63,7 +63,7 @@ def write_srgb_png(path: str | os.PathLike, linear: np.ndarray) -> None:
 
 def write_layer_png(path: str | os.PathLike, transmittance: np.ndarray) -> None:
     """Write a layer's transmittance ``(H, W, C)`` as a 16-bit PNG of *linear* values."""
-    write_png(path, np.round(np.clip(transmittance, 0, 1) * 65535.0).astype(np.uint16))
+    write_png(path, to_uint16_linear(transmittance))
 
 
 def error_colours(err: np.ndarray, vmax: float = ERROR_MAP_MAX) -> np.ndarray:

@@ -29,6 +29,7 @@ from optimize.scenes import SCENE_NAMES, SampleScene, sample_scene
 from optimize.solvers.registry import SOLVER_NAMES
 from optimize.solvers.subsets import ORDERINGS
 from optimize.stack import Stack, load_stack
+from optimize.streamed import AnyLightField, StreamedLightField
 
 SAMPLE_PREFIX = "sample:"
 
@@ -271,7 +272,7 @@ def add_solver_options(p: argparse.ArgumentParser, choose_solver: bool = True) -
 class LoadedInput:
     """What :func:`open_input` found: the light field, its display and where things came from."""
 
-    light_field: LightField
+    light_field: AnyLightField
     display: Display
     scene: str
     geometry_source: str
@@ -466,8 +467,13 @@ def stack_from_spec(spec: StackSpec, layers: int, thickness: float, *,
 
 
 def open_input(spec: InputSpec, display_spec: DisplaySpec,
-               printer: PrinterProfile | None = None) -> LoadedInput:
+               printer: PrinterProfile | None = None, *,
+               stream_over: int | None = None) -> LoadedInput:
     """Load the input (with selection), resolve its geometry and build the display.
+
+    ``stream_over``: a light field stored in files whose float32 size exceeds this many bytes
+    is not loaded but streamed (:class:`optimize.streamed.StreamedLightField`: read a window
+    or a view at a time, never whole); ``None``: always loaded.
 
     With a ``printer`` profile the layer resolution defaults to the light field's sampling of
     the layer plane (:func:`optimize.plan.matched_resolution`, at most the printer's pixels:
@@ -498,7 +504,14 @@ def open_input(spec: InputSpec, display_spec: DisplaySpec,
             geo_source += f", scaled ×{k:.4g} to the layer width"
             notes.append(f"geometry scaled ×{k:.4g} so its image plane matches --layer-size "
                          "(ray angles kept; give --image-size to place the image plane yourself)")
-    lf = LightField(lazy.read_window(), geometry, name=lazy.name)  # geometry is the selection's
+    lf: AnyLightField
+    if stream_over is not None and lazy.nbytes > stream_over and scene is None:
+        lf = StreamedLightField(lazy, geometry)  # geometry is the selection's
+        notes.append(f"the light field takes {lazy.nbytes / 2**20:,.0f} MB as float32, over "
+                     f"{stream_over / 2**20:,.0f} MB: read from {lazy.name} a window at a time "
+                     "(tiles) and a view at a time (outputs), never whole")
+    else:
+        lf = LightField(lazy.read_window(), geometry, name=lazy.name)  # the selection's geometry
     s, t = lf.resolution
     base = scene.display if scene else None
     size = layer_size or geometry.image_size_mm or (
@@ -567,4 +580,6 @@ def load_input(spec: InputSpec, display_spec: DisplaySpec,
                printer: PrinterProfile | None = None) -> tuple[LightField, Display, str]:
     """Load the input and build the display; returns ``(lf, display, scene name)``."""
     loaded = open_input(spec, display_spec, printer)
+    if not isinstance(loaded.light_field, LightField):  # open_input streams only when asked
+        raise TypeError("load_input: the light field was not loaded")
     return loaded.light_field, loaded.display, loaded.scene

@@ -32,6 +32,7 @@ from optimize.atomic import write_json, write_text
 from optimize.colour import linear_to_srgb, srgb_to_uint8
 from optimize.display import Display
 from optimize.lightfield import LightField
+from optimize.memory import resident_memory, return_freed_memory
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
 from optimize.plan import PRINT_MODEL_CHOICES, Plan, make_plan
 from optimize.problem import Problem, prepare_problem
@@ -46,10 +47,10 @@ from optimize.resultdir import (
 )
 from optimize.solvers.base import Cancel, HistoryEntry, ProgressCallback, SolveResult, Step, StopRules
 from optimize.solvers.registry import SOLVER_NAMES, check_options, get_solver, run_solver
+from optimize.streamed import AnyLightField, StreamedLightField, iter_views, rebind, window_reader
 from optimize.supersample import pixel_average_projector
 from optimize.tiling import solve_tiled
 from optimize.validation import require_int_at_least
-from optimize.windows import ArrayWindow
 
 SOLVERS = SOLVER_NAMES
 
@@ -112,7 +113,7 @@ class SolveSettings:
         return functools.partial(run_solver, self.solver, options=self.options)
 
 
-def build_projector(lf: LightField, display: Display, settings: SolveSettings,
+def build_projector(lf: AnyLightField, display: Display, settings: SolveSettings,
                     printer: PrinterProfile | None = None,
                     refraction: str | None = None) -> Projector:
     """The projector of ``lf`` on ``display``; with a ``printer`` profile ``P K``, the ink
@@ -159,13 +160,15 @@ def report_views(views: tuple[int, int]) -> list[tuple[int, int]]:
     return seen
 
 
-def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
+def plan_for(lf: AnyLightField, display: Display, settings: SolveSettings, *,
              memory_budget: int | None = None, workers: int = 1, tile_px: int | None = None,
              overlap: float = 0.5, printer: PrinterProfile | None = None,
              baseline_scale: float = 1.0, baseline_reason: str = "baseline as given",
              view_samples: int = DEFAULT_VIEW_SAMPLES) -> Plan:
     """The plan of solving ``lf`` on ``display`` (see :func:`optimize.plan.make_plan`); with a
-    ``printer`` the unreached layer pixels are those of its model ``P K``."""
+    ``printer`` the unreached layer pixels are those of its model ``P K``. A light field
+    streamed from disk (:class:`optimize.streamed.StreamedLightField`) is planned with what the
+    process holds now as its resident part."""
     spread = None
     if printer is not None:
         blur = InkBlur.from_profile(printer, (display.height_mm, display.width_mm),
@@ -174,33 +177,44 @@ def plan_for(lf: LightField, display: Display, settings: SolveSettings, *,
         def spread(sums: np.ndarray) -> np.ndarray:
             return blur.adjoint(sums[..., None].astype(np.float32))[..., 0]
 
-    return make_plan(lf.geometry, display, lf.views, lf.resolution, lf.channels, ArrayWindow(lf.data),
+    streamed = isinstance(lf, StreamedLightField)
+    return make_plan(lf.geometry, display, lf.views, lf.resolution, lf.channels, window_reader(lf),
                      interpolation=settings.interpolation, iterations=settings.iterations,
-                     memory_budget=memory_budget, resident_bytes=lf.nbytes, workers=workers,
+                     memory_budget=memory_budget,
+                     resident_bytes=resident_memory() if streamed else lf.nbytes, workers=workers,
                      overlap=overlap, tile_px=tile_px,
                      allow_tiling=printer is None and settings.ray_samples == 1,
                      baseline_scale=baseline_scale, baseline_reason=baseline_reason,
                      refraction_model=settings.refraction, projector=settings.projector,
                      ray_samples=settings.ray_samples, print_model=settings.print_model,
                      view_samples=view_samples, time_budget=settings.time_budget,
-                     column_spread=spread)
+                     column_spread=spread, streamed=streamed)
 
 
-def _solve_planned(lf_data: np.ndarray, settings: SolveSettings, plan: Plan,
+def _solve_planned(lf: AnyLightField, settings: SolveSettings, plan: Plan,
                    proj, rules: StopRules, on_step, on_tile, executor, workers: int,
                    cancel: Cancel | None = None, on_progress: ProgressCallback | None = None
                    ) -> tuple[np.ndarray, list[HistoryEntry], str, dict, list[dict]]:
-    """Solve as planned; returns absorbance with the solved channels, history, stop rule, solver, tiles."""
-    data = lf_data[..., :1] if plan.channels_solved == 1 and lf_data.shape[4] > 1 else lf_data
+    """Solve as planned; returns absorbance with the solved channels, history, stop rule, solver, tiles.
+
+    A streamed light field is read whole only for an untiled solve (the plan found that it
+    fits); tiles read their windows, in the worker itself where tiles run on ``executor``."""
+    solved = plan.channels_solved
     solver = settings.solver_function()
     if plan.grid is None:
+        if isinstance(lf, LightField):
+            data = lf.data[..., :solved] if solved < lf.channels else lf.data
+        else:
+            data = window_reader(lf, solved)(slice(0, lf.resolution[0]), slice(0, lf.resolution[1]))
         problem = prepare_problem(proj, data)
+        del data
         result = solver(problem, rules=rules, relaxation=settings.relaxation, initial=None,
                         callback=on_step, cancel=cancel, progress=on_progress)
         return result.absorbance, result.history, result.stopped_by, result.solver, []
-    tiled = solve_tiled(proj.layout, ArrayWindow(data), data.shape[4], plan.grid, solver, rules=rules,
-                        relaxation=settings.relaxation, projector=settings.projector,
-                        executor=executor, max_pending=2 * workers, on_tile=on_tile)
+    tiled = solve_tiled(proj.layout, window_reader(lf, solved), solved, plan.grid, solver,
+                        rules=rules, relaxation=settings.relaxation, projector=settings.projector,
+                        executor=executor, max_pending=2 * workers, on_tile=on_tile,
+                        send_reader=executor is not None and isinstance(lf, StreamedLightField))
     iters = max((t["iterations"] for t in tiled.tiles), default=0)
     return tiled.absorbance, [HistoryEntry(iters, tiled.seconds, 0.0, 0.0)], "iterations", \
         {"name": settings.solver, "relaxation": settings.relaxation, "tiled": True}, tiled.tiles
@@ -345,6 +359,27 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
     return WrittenViews(ViewErrors(*errors), printed_frames, input_frames)
 
 
+def clear_mse(lf: AnyLightField) -> float:
+    """Mean squared error of showing nothing (clear layers, every ray 1) against ``lf``,
+    one view row at a time (streamed: one view at a time)."""
+    if isinstance(lf, LightField):
+        return float(np.mean([np.mean((1.0 - lf.data[i].astype(np.float64)) ** 2)
+                              for i in range(lf.views[0])]))
+    return float(np.mean([np.mean((1.0 - view.astype(np.float64)) ** 2)
+                          for view in iter_views(lf)]))
+
+
+def transmittance_of(alpha: np.ndarray, max_absorbance: float) -> np.ndarray:
+    """The masks of the absorbance ``alpha`` ``(N, H, W, C)``: ``exp(−alpha)`` clipped to
+    ``[exp(−max_absorbance), 1]``, float32, computed in float64 one layer at a time (no
+    whole-stack float64 temporaries)."""
+    out = np.empty(alpha.shape, np.float32)
+    lo = math.exp(-max_absorbance)
+    for n in range(alpha.shape[0]):
+        out[n] = np.clip(np.exp(-alpha[n].astype(np.float64)), lo, 1.0)
+    return out
+
+
 def left_clear(proj: Projector | None, transmittance: np.ndarray, plan: Plan) -> int:
     """Layer pixels that no ray of the solve's model reaches (directly or, with a printer,
     through the ink spread: the zeros of ``(P K)ᵀ 1``) and that the masks leave clear in every
@@ -380,7 +415,7 @@ def model_description(settings: SolveSettings, model: str, printer: PrinterProfi
     return f"{settings.interpolation} weights, {rays}, {refraction}{ink}"
 
 
-def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_dir: str | Path,
+def run_optimize(lf: AnyLightField, display: Display, settings: SolveSettings, out_dir: str | Path,
                  *, scene: str, input_desc: str, input_options: dict | None = None,
                  on_step: Callable[[Step], object] | None = None,
                  on_stage: Callable[[str], None] | None = None,
@@ -412,9 +447,17 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     ``cancel`` (a :class:`threading.Event` or a process's event), once set, stops an untiled
     solve after the iteration in progress (``lsq``: within it; ``stopped_by ==
     "cancelled"``); the layers reached are written as usual.
+
+    A light field streamed from disk (:class:`optimize.streamed.StreamedLightField`) is never
+    read whole: tiles read their windows, the views are written a few at a time
+    (:mod:`layered3d.streamed_views`), and freed arrays go back to the system
+    (:func:`optimize.memory.return_freed_memory`), so the process stays within the plan's
+    memory budget.
     """
     stage = on_stage or (lambda _text: None)
     t_start = time.perf_counter()
+    if isinstance(lf, StreamedLightField):  # the budget holds the whole process: freed arrays
+        return_freed_memory()  # must leave it, not stay in malloc's heap
     out = images.ensure_dir(out_dir)
     plan = plan or plan_for(lf, display, settings, printer=printer,
                             view_samples=(print_model.view_samples if print_model else
@@ -422,10 +465,9 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     settings = settled(settings, plan)
     write_json(out / "plan.json", plan.to_dict())
     if (len(plan.keep_view_rows), len(plan.keep_view_cols)) != lf.views:
-        lf = LightField(lf.data[np.ix_(plan.keep_view_rows, plan.keep_view_cols)], plan.geometry,
-                        name=lf.name)
+        lf = rebind(lf, plan.geometry, (plan.keep_view_rows, plan.keep_view_cols))
     elif plan.geometry != lf.geometry:
-        lf = LightField(lf.data, plan.geometry, name=lf.name)
+        lf = rebind(lf, plan.geometry)
     stage("setting up the projector")
     # tiles build their own projectors, and the output stage only needs forward projections of
     # view rows: the explicit matrix is built whole only for an untiled explicit solve
@@ -436,12 +478,11 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
     stage("solving" if plan.grid is None else f"solving {len(plan.grid.tiles())} tiles")
     rules = settings.rules()
     alpha, history, stopped_by, solver_info, tiles = _solve_planned(
-        lf.data, settings, plan, proj, rules, on_step, on_tile, executor, workers, cancel,
+        lf, settings, plan, proj, rules, on_step, on_tile, executor, workers, cancel,
         on_progress)
     if alpha.shape[3] != lf.channels:
         alpha = np.repeat(alpha, lf.channels, axis=3)
-    amax = display.max_absorbance
-    transmittance = np.clip(np.exp(-alpha.astype(np.float64)), math.exp(-amax), 1.0).astype(np.float32)
+    transmittance = transmittance_of(alpha, display.max_absorbance)
     stage("simulating and writing outputs")
     # one pool encodes every PNG and the layers' archive (zlib releases the GIL) while the
     # views render
@@ -459,18 +500,35 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         else:
             out_proj = proj
         pm = print_model or printer_print_model(printer, display, DEFAULT_VIEW_SAMPLES)
-        written = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
-                              images.ensure_dir(out / "views"), display=display,
-                              geometry=lf.geometry,
-                              transmittance=transmittance[..., :plan.channels_solved],
-                              print_model=pm, pool=pool, block_bytes=VIEW_BLOCK_BYTES)
+        clear_streamed = None
+        if isinstance(lf, StreamedLightField):  # the input stays on disk, views a few at a time
+            from layered3d.streamed_views import write_views_streamed
+
+            # once the masks are written only the absorbance and the printed layers are held
+            # while the views render; the masks are computed again after (identical values)
+            for f in files:
+                f.result()
+            files = []
+            del transmittance
+            written, clear_streamed = write_views_streamed(
+                out_proj, alpha[..., :plan.channels_solved], lf, images.ensure_dir(out / "views"),
+                display=display, geometry=lf.geometry,
+                transmittance=transmittance_of(alpha[..., :plan.channels_solved],
+                                               display.max_absorbance),
+                print_model=pm, pool=pool, block=plan.output_views or 1)
+            transmittance = transmittance_of(alpha, display.max_absorbance)
+        else:
+            written = write_views(out_proj, alpha[..., :plan.channels_solved], lf.data,
+                                  images.ensure_dir(out / "views"), display=display,
+                                  geometry=lf.geometry,
+                                  transmittance=transmittance[..., :plan.channels_solved],
+                                  print_model=pm, pool=pool, block_bytes=VIEW_BLOCK_BYTES)
         errors = written.errors
         model_rmse, model_psnr = errors.model
         printed_rmse, printed_psnr = errors.printed
         srgb_rmse, srgb_psnr = errors.printed_srgb
         if tiles:  # the tiled solve has no global iterations: record start and end
-            clear = float(np.mean([np.mean((1.0 - lf.data[i].astype(np.float64)) ** 2)
-                                   for i in range(lf.views[0])]))
+            clear = clear_streamed if clear_streamed is not None else clear_mse(lf)
             h = history[-1]
             history = [HistoryEntry(0, 0.0, math.sqrt(clear), psnr_from_mse(clear)),
                        HistoryEntry(h.iteration, h.seconds, model_rmse, model_psnr)]
@@ -478,6 +536,7 @@ def run_optimize(lf: LightField, display: Display, settings: SolveSettings, out_
         unreached = left_clear(proj if plan.grid is None else None, transmittance, plan)
         write_text(out / "history.csv", SolveResult(transmittance, alpha, history, stopped_by,
                                                     solver_info).history_csv())
+        del alpha  # not needed by the report: one layer stack less held while it is written
         total_seconds = time.perf_counter() - t_start
         final = history[-1]
         metrics = {

@@ -515,8 +515,8 @@ class TilingSpec(_Options):
     workers
         Tiles solved at once in worker processes (``--workers``).
     scheduler
-        Dask.distributed scheduler (tcp://HOST:PORT) whose workers solve the tiles
-        (``--scheduler``).
+        Dask.distributed scheduler (tcp://HOST:PORT) whose workers solve the tiles, or
+        ``local[:N]``: a local dask cluster of N worker processes (``--scheduler``).
     """
 
     memory_budget_mb: float | None = field(default=None, metadata=_o("--memory-budget"))
@@ -530,6 +530,11 @@ class TilingSpec(_Options):
         _int_at_least("--tile", self.tile_px, 1)
         _number("--overlap", self.overlap, none_ok=False, at_least=0.0, below=1.0)
         _int_at_least("--workers", self.workers, 1, none_ok=False)
+        if self.scheduler is not None and self.scheduler.startswith("local:"):
+            count = self.scheduler[len("local:"):]
+            if not count.isdigit() or int(count) < 1:
+                raise UsageError(f"--scheduler {self.scheduler}: local:N needs a worker count "
+                                 "N >= 1 (or local: --workers processes, at least 2)")
 
     @classmethod
     def from_namespace(cls, ns: argparse.Namespace) -> TilingSpec:

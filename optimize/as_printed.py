@@ -223,7 +223,11 @@ def printed_layers(display: Display, transmittance: np.ndarray,
         if t.shape[:3] != expected or t.min() <= 0:
             raise ValueError("the printed transmittance (realised) must keep the layers' shape "
                              f"and stay > 0, got shape {t.shape}, minimum {t.min()}")
-    a = -np.log(np.clip(t, 1e-30, 1.0).astype(np.float32))
+    a = np.empty(t.shape, np.float32)
+    for n in range(t.shape[0]):  # layer by layer: no whole-stack temporaries
+        np.clip(t[n], 1e-30, 1.0, out=a[n])
+        np.log(a[n], out=a[n])
+        np.negative(a[n], out=a[n])
     rows, cols = model.printed_grid(display)
     a = upsample_nearest(a, (rows, cols))  # the printer's pixels (a no-op on the layers' grid)
     m = model.oversample
@@ -299,6 +303,38 @@ def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[in
         acc /= len(subs)
         for b, i in enumerate(block):
             yield i, np.clip(acc[b], 0.0, 1.0, out=acc[b]).astype(np.float32)
+
+
+def as_printed_blocks(printed: PrintedLayers, geometry: Geometry, views: tuple[int, int],
+                      resolution: tuple[int, int], view_samples: int = DEFAULT_VIEW_SAMPLES,
+                      block: int = 1) -> Iterator[tuple[int, list[int], np.ndarray]]:
+    """Render the printed layers ``block`` views of a view row at a time, for views too large
+    for :func:`as_printed_views`' view rows: yields ``(i, columns, (len(columns), S, T, C)
+    float32)``, row-major.
+
+    Each view is rendered on its own rays, so the views are those of :func:`as_printed_views`;
+    the generator holds nothing of a block once it is yielded (about 16 bytes per view value
+    while it renders one).
+    """
+    u_count, v_count = views
+    step = max(1, min(int(block), v_count))
+    chans = printed.absorbance.shape[3]
+    subs = sample_geometries(geometry, printed.display, resolution, view_samples)
+    for i in range(u_count):
+        for j0 in range(0, v_count, step):
+            cols = list(range(j0, min(v_count, j0 + step)))
+            acc = np.zeros((len(cols), *resolution, chans), dtype=np.float64)
+            for geo in subs:  # one block of one sub-pixel point per kernel call
+                proj = make_projector(select_views(geo, [i], cols, views), printed.display,
+                                      (1, len(cols)), resolution,
+                                      printed.interpolation,  # type: ignore[arg-type]
+                                      refraction="exact")
+                acc += proj.emitted(printed.absorbance)[0]
+            acc /= len(subs)
+            np.clip(acc, 0.0, 1.0, out=acc)
+            block_views = acc.astype(np.float32)
+            del acc, proj  # not held while the caller works on the block
+            yield i, cols, block_views
 
 
 def simulate_as_printed(display: Display, transmittance: np.ndarray, geometry: Geometry,

@@ -13,15 +13,23 @@ class MemoryBudgetError(ValueError):
     """An allocation would exceed the memory available (the message names what and how much)."""
 
 
-def available_memory() -> int:
-    """Bytes of memory available to new allocations (``MemAvailable``, else free pages)."""
+def _proc_kib(path: str, key: str) -> int | None:
+    """The ``key:`` line of a ``/proc`` file in bytes (its value is in KiB), or ``None``."""
     try:
-        with open("/proc/meminfo", encoding="ascii") as f:
+        with open(path, encoding="ascii") as f:
             for line in f:
-                if line.startswith("MemAvailable:"):
+                if line.startswith(key + ":"):
                     return int(line.split()[1]) * 1024
     except OSError:
         pass
+    return None
+
+
+def available_memory() -> int:
+    """Bytes of memory available to new allocations (``MemAvailable``, else free pages)."""
+    found = _proc_kib("/proc/meminfo", "MemAvailable")
+    if found is not None:
+        return found
     return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
 
 
@@ -62,3 +70,31 @@ def require_array(shape: tuple[int, ...], dtype: type | np.dtype, what: str, hin
                   count: int = 1) -> None:
     """:func:`require_memory` for ``count`` arrays of ``shape`` and ``dtype``."""
     require_memory(count * array_bytes(shape, dtype), what, hint)
+
+
+def resident_memory() -> int:
+    """Bytes this process holds resident now (``VmRSS``; 0 where the system does not say)."""
+    return _proc_kib("/proc/self/status", "VmRSS") or 0
+
+
+#: ``mallopt`` parameter of glibc's mmap threshold (``M_MMAP_THRESHOLD`` in ``malloc.h``).
+_M_MMAP_THRESHOLD = -3
+
+
+def return_freed_memory(threshold: int = 2**20) -> bool:
+    """Make glibc's ``malloc`` give blocks of ``threshold`` bytes or more back to the system
+    as soon as they are freed (a fixed mmap threshold), for the rest of the process.
+
+    By default glibc raises its threshold (up to 32 MiB) after the first large blocks are
+    freed and then keeps freed arrays of that size in its heap: a long run's resident memory
+    creeps up by its largest temporaries (measured: +80 MB over a streamed run of
+    9×9 × 480² views, ``tests/app/test_bigdata.py``). Returns ``False`` where ``mallopt`` is
+    not available (not glibc); costs a page fault per page of each new large array.
+    """
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    return bool(libc.mallopt(_M_MMAP_THRESHOLD, int(threshold)))

@@ -48,6 +48,14 @@ log = logging.getLogger(__name__)
 PRINT_MODEL_CHOICES = ("auto", "on", "off")
 #: Light field bytes per 1-D band when a 1-D problem must be split for memory.
 BAND_BYTES = 4 * 2**20
+#: Light field bytes per band read to test greyness (:func:`is_grey`).
+GREY_BAND_BYTES = 16 * 2**20
+#: What a process streaming its light field takes after the plan beside what it holds when
+#: planning: the kernels it loads, the report (its plots, and the parallax animations of up to
+#: 32 frames of 512² px: ~4× the frames while encoding) and the pages the allocator keeps;
+#: 150–190 MB measured (bench/bench_bigdata.py, tests/app/test_bigdata.py), counted as resident
+#: in a streamed plan.
+STREAMED_RUNTIME_BYTES = 192 * 2**20
 #: Image rows and columns sampled (edges included) for the paraxial refraction error.
 PARAXIAL_SAMPLE = 33
 
@@ -62,6 +70,33 @@ def solve_bytes(views: tuple[int, int], resolution: tuple[int, int], channels: i
     rays = views[0] * views[1] * resolution[0] * resolution[1]
     layer = int(np.prod(layer_shape)) * channels * 4
     return 2 * rays * channels * 4 + rays * 4 + (7 + chunks) * layer
+
+
+#: Bytes the streamed output stage (:mod:`layered3d.streamed_views`) holds per value of each
+#: view it renders at a time: the as-printed sum (float64) and the rendered view, the solver
+#: model's view, the input view and the 8-bit images (comparisons run band by band), and
+#: the PNG encoders: 31 bytes measured (bench/bench_bigdata.py, 9 views of 512² at a time).
+OUTPUT_BYTES_PER_VALUE = 32
+
+
+def output_stage_bytes(views_at_once: int, resolution: tuple[int, int], channels: int,
+                       layer_shape: tuple[int, int, int]) -> int:
+    """Peak bytes of the streamed output stage beside the process: the layers' absorbance,
+    masks and printed absorbance (float32, all ``channels``) while the printed layers are
+    made, then the absorbance and the printed layers beside ``views_at_once`` views being
+    rendered (:data:`OUTPUT_BYTES_PER_VALUE` per value)."""
+    layers = int(np.prod(layer_shape)) * channels * 4
+    view = resolution[0] * resolution[1] * channels
+    return max(3 * layers, 2 * layers + views_at_once * view * OUTPUT_BYTES_PER_VALUE)
+
+
+def output_views(free: int, views: tuple[int, int], resolution: tuple[int, int], channels: int,
+                 layer_shape: tuple[int, int, int]) -> int:
+    """The most views of a view row (1 … ``V``) the streamed output stage may render at a
+    time within ``free`` bytes (at least 1, whatever ``free`` is)."""
+    spare = free - 2 * int(np.prod(layer_shape)) * channels * 4
+    view = resolution[0] * resolution[1] * channels * OUTPUT_BYTES_PER_VALUE
+    return int(max(1, min(views[1], spare // max(1, view))))
 
 
 #: Thinnest gap between layers that a stack of printed transparencies can hold (mm): a
@@ -190,6 +225,9 @@ class Plan:
         :mod:`optimize.projectors.rowwise`, in row bands only when memory forces it), else ``None``.
     grid
         Tiles, or ``None`` for an untiled solve.
+    output_views
+        Views of a view row the output stage renders and compares at a time, for a light field
+        streamed from disk (:func:`output_views`); ``None``: a whole view row (in memory).
     refraction
         With a refracting stack: the model used (``"exact"`` or ``"paraxial"``), what was asked
         for, why, the optical layer depths and the paraxial error against the exact trace
@@ -217,6 +255,7 @@ class Plan:
     refraction: dict | None = None
     image_plane: dict | None = None
     solver_model: dict = field(default_factory=dict)
+    output_views: int | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready form (``plan.json``)."""
@@ -234,6 +273,7 @@ class Plan:
             **({"image_plane": self.image_plane} if self.image_plane is not None else {}),
             **({"solver_model": self.solver_model} if self.solver_model else {}),
             **({"refraction": self.refraction} if self.refraction is not None else {}),
+            **({"output_views": self.output_views} if self.output_views is not None else {}),
         }
 
     @property
@@ -249,11 +289,16 @@ class Plan:
 
 
 def is_grey(reader: WindowReader, resolution: tuple[int, int], channels: int,
-            tolerance: float = 1e-6, band_rows: int = 64) -> bool:
-    """``True`` if every channel equals the first (within ``tolerance``), read band by band."""
+            tolerance: float = 1e-6, band_rows: int | None = None,
+            views: tuple[int, int] = (1, 1)) -> bool:
+    """``True`` if every channel equals the first (within ``tolerance``), read band by band:
+    ``band_rows`` image rows of every view (default: as many as :data:`GREY_BAND_BYTES` of the
+    ``views`` hold, at least 1)."""
     if channels == 1:
         return False
     s_count, t_count = resolution
+    if band_rows is None:
+        band_rows = max(1, GREY_BAND_BYTES // (views[0] * views[1] * t_count * channels * 4))
     for r0 in range(0, s_count, band_rows):
         w = reader(slice(r0, min(s_count, r0 + band_rows)), slice(0, t_count))
         if np.max(np.abs(w - w[..., :1])) > tolerance:
@@ -348,7 +393,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
               refraction_model: str | None = None, projector: str = "matrix-free",
               ray_samples: int = 1, print_model: str = "off",
               view_samples: int = DEFAULT_VIEW_SAMPLES, time_budget: float | None = None,
-              column_spread: Callable[[np.ndarray], np.ndarray] | None = None) -> Plan:
+              column_spread: Callable[[np.ndarray], np.ndarray] | None = None,
+              streamed: bool = False) -> Plan:
     """Decide how to solve; see the module docstring.
 
     Parameters
@@ -395,6 +441,13 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     time_budget
         The solve's time budget (s), if any: ``auto`` keeps the one-ray model where the print
         model could not run :data:`optimize.model_choice.PRINT_MODEL_MIN_ITERATIONS` iterations.
+    streamed
+        The light field is read from disk window by window (:mod:`optimize.streamed`), never
+        whole: ``resident_bytes`` is then what the process holds already (interpreter,
+        libraries) and :data:`STREAMED_RUNTIME_BYTES` are added for what it loads later;
+        the tiles leave room for the blended layers the parent accumulates, and
+        the output stage renders :attr:`Plan.output_views` views at a time to stay within the
+        budget too.
     """
     if refraction_model not in (None, "auto", *REFRACTION_MODELS):
         raise ValueError(f"refraction must be auto, {' or '.join(REFRACTION_MODELS)}, "
@@ -406,6 +459,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     budget = int(memory_budget if memory_budget is not None else available_memory() // 2)
     if budget <= 0:
         raise ValueError(f"memory budget must be > 0 bytes, got {budget}")
+    if streamed:
+        resident_bytes += STREAMED_RUNTIME_BYTES
     # the planner itself holds whole-layer arrays (column sums in float64, a few passes of
     # the model choice in float32), tiled or not: checked before any is allocated
     require_memory(4 * 8 * display.unknowns * channels,
@@ -431,7 +486,7 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         interpolation, ray_samples, allow_tiling = "nearest", view_samples, False
         layout = ray_layout(geometry, display, kept_views, resolution, "nearest")
 
-    solved_c, decision = decide_channels(reader, resolution, channels)
+    solved_c, decision = decide_channels(reader, resolution, channels, views)
     decisions.append(decision)
     exact = refraction is not None and refraction["model"] == "exact"
     parallax = decide_parallax(layout, kept_views, projector, exact)
@@ -445,10 +500,28 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
     tiling = decide_tiling(layout, display, kept_views, resolution, solved_c, one_d=one_d,
                            row_kernels=row_kernels, allow_tiling=allow_tiling, budget=budget,
                            resident_bytes=resident_bytes, workers=workers, overlap=overlap,
-                           tile_px=tile_px)
+                           tile_px=tile_px, held_bytes=(display.unknowns * solved_c * 4 +
+                                                        display.rows * display.cols * 4
+                                                        if streamed else 0))
     decisions.append(tiling.decision)
     warnings += tiling.warnings
     grid, peak, crossings = tiling.grid, tiling.peak, tiling.crossings
+    out_views = None
+    if streamed:
+        layer_shape = (display.layers, display.rows, display.cols)
+        out_views = output_views(budget - resident_bytes, kept_views, resolution, channels,
+                                 layer_shape)
+        out_bytes = output_stage_bytes(out_views, resolution, channels, layer_shape)
+        peak = max(peak, resident_bytes + out_bytes)
+        decisions.append(Decision(
+            "output stage", f"{out_views} view(s) at a time, read from the file",
+            f"the light field is read from disk: simulated views, error maps and PSNR come "
+            f"{out_views} view(s) at a time (~{out_bytes / 2**20:.0f} MB with the layers, beside "
+            f"the ~{resident_bytes / 2**20:.0f} MB of the process itself)"))
+        if resident_bytes + out_bytes > budget:
+            warnings.append(f"the output stage needs ~{out_bytes / 2**20:.0f} MB for the layers "
+                            f"and one view, over the {(budget - resident_bytes) / 2**20:.0f} MB "
+                            "free of the memory budget")
     rays = kept_views[0] * kept_views[1] * resolution[0] * resolution[1]
     if refraction is not None and refraction["model"] == "exact" and grid is not None:
         refraction["model"] = "paraxial"
@@ -473,7 +546,8 @@ def make_plan(geometry: Geometry, display: Display, views: tuple[int, int],
         log.info("plan: %s: %s (%s)", d.name, d.choice, d.reason)
     return Plan(views, resolution, channels, keep_rows, keep_cols, geometry, solved_c, one_d, grid,
                 rays, display.unknowns * solved_c, unreached, int(peak), float(seconds), budget,
-                float(baseline_scale), decisions, warnings, refraction, image_plane, solver_model)
+                float(baseline_scale), decisions, warnings, refraction, image_plane, solver_model,
+                out_views)
 
 
 @dataclass(frozen=True)
@@ -517,9 +591,9 @@ def decide_views(geometry: Geometry, display: Display, views: tuple[int, int],
 
 
 def decide_channels(reader: WindowReader, resolution: tuple[int, int],
-                    channels: int) -> tuple[int, Decision]:
+                    channels: int, views: tuple[int, int] = (1, 1)) -> tuple[int, Decision]:
     """Channels to solve: one where every channel of the scene is equal (grey)."""
-    if is_grey(reader, resolution, channels):
+    if is_grey(reader, resolution, channels, views=views):
         return 1, Decision("channels", "1 of 3 solved",
                            "grey scene: all channels are equal, so one solve serves all three")
     return channels, Decision("channels", f"{channels} solved",
@@ -604,8 +678,10 @@ class TilingChoice:
 def decide_tiling(layout: RayLayout, display: Display, kept_views: tuple[int, int],
                   resolution: tuple[int, int], solved_c: int, *, one_d: str | None,
                   row_kernels: bool, allow_tiling: bool, budget: int, resident_bytes: int,
-                  workers: int, overlap: float, tile_px: int | None) -> TilingChoice:
-    """Solve whole, in 1-D row bands or in overlapping tiles, by the memory budget."""
+                  workers: int, overlap: float, tile_px: int | None,
+                  held_bytes: int = 0) -> TilingChoice:
+    """Solve whole, in 1-D row bands or in overlapping tiles, by the memory budget;
+    ``held_bytes`` (a streamed light field: the blended layers) stay held beside the tiles."""
     layer_shape = (display.layers, display.rows, display.cols)
     untiled = solve_bytes(kept_views, resolution, solved_c, layer_shape)
     free = budget - resident_bytes
@@ -637,19 +713,22 @@ def decide_tiling(layout: RayLayout, display: Display, kept_views: tuple[int, in
             o = round(overlap * size)
             cand = TileGrid((display.rows, display.cols), (size, size), (o, o))
             need = workers * _tile_bytes(layout, cand, solved_c)
-            if tile_px is not None or need <= free or size <= 16:
+            if tile_px is not None or need <= free - held_bytes or size <= 16:
                 break
             size = max(16, int(size * 0.8))
-        if need > free and tile_px is None:
+        if need > free - held_bytes and tile_px is None:
             raise ValueError(f"memory budget {budget / 2**20:.0f} MB is too small: even 16-pixel tiles "
-                             f"need {need / 2**20:.0f} MB")
+                             f"need {need / 2**20:.0f} MB beside the "
+                             f"{(resident_bytes + held_bytes) / 2**20:.0f} MB held already")
         why = (f"forced by --tile {tile_px}" if tile_px is not None else
                f"the untiled solve needs ~{untiled / 2**20:.0f} MB, over the "
                f"{free / 2**20:.0f} MB free of the budget")
+        if held_bytes:
+            why += f", less ~{held_bytes / 2**20:.0f} MB for the blended layers"
         crossings = sum(
             (tp.layout.n_rays if tp is not None else 0) for tp in
             (tile_problem(layout, t) for t in cand.tiles())) * display.layers
-        return TilingChoice(cand, resident_bytes + need, crossings, Decision(
+        return TilingChoice(cand, resident_bytes + held_bytes + need, crossings, Decision(
             "tiling", f"{cand.counts[0]}×{cand.counts[1]} tiles of {cand.tile[0]}×{cand.tile[1]} "
             f"px, overlap {cand.overlap[0]} px",
             why + f"; each of {workers} worker(s) holds ~{need / workers / 2**20:.0f} MB"), [])

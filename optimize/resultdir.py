@@ -16,7 +16,6 @@ is read forward-compatibly); known keys are checked (:data:`RECORD_SCHEMA`).
 
 from __future__ import annotations
 
-import io
 import os
 import zipfile
 from dataclasses import dataclass, field
@@ -24,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optimize.atomic import write_bytes, write_json
+from optimize.atomic import atomic_path, write_json
 from optimize.display import Display
 from optimize.lightfield import Geometry, geometry_from_dict
 from optimize.sidecar import Int, List, Schema, Str, Table, read_document, validate
@@ -199,10 +198,10 @@ class StoredResult:
 
 
 def write_layers(path: str | os.PathLike, transmittance: np.ndarray) -> None:
-    """Write ``layers.npz`` (compressed, key ``transmittance``) atomically."""
-    buf = io.BytesIO()
-    np.savez_compressed(buf, transmittance=np.asarray(transmittance, dtype=np.float32))
-    write_bytes(path, buf.getvalue())
+    """Write ``layers.npz`` (compressed, key ``transmittance``) atomically, compressed
+    straight into the file (no copy of the layers in memory)."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, transmittance=np.asarray(transmittance, dtype=np.float32))
 
 
 def write_result_json(path: str | os.PathLike, record: ResultRecord) -> None:

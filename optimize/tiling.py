@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import socket
 import time
 from collections import deque
 from collections.abc import Callable
@@ -230,7 +232,8 @@ class TileTask:
 
 @dataclass(frozen=True)
 class TileOutcome:
-    """A solved tile: its absorbance ``(N, h, w, C)`` and what the solve reported."""
+    """A solved tile: its absorbance ``(N, h, w, C)``, what the solve reported and where it ran
+    (``worker``: host and process id)."""
 
     tile: Tile
     absorbance: np.ndarray
@@ -238,6 +241,7 @@ class TileOutcome:
     iterations: int
     seconds: float
     rays: int
+    worker: str = ""
 
 
 def solve_tile(task: TileTask) -> TileOutcome:
@@ -255,7 +259,8 @@ def solve_tile(task: TileTask) -> TileOutcome:
     result = task.solver(problem, rules=task.rules, relaxation=task.relaxation, initial=None,
                          callback=None)
     return TileOutcome(tp.tile, result.absorbance.astype(np.float32), result.final.psnr_db,
-                       result.final.iteration, time.perf_counter() - t0, proj.layout.n_rays)
+                       result.final.iteration, time.perf_counter() - t0, proj.layout.n_rays,
+                       f"{socket.gethostname()}:{os.getpid()}")
 
 
 @dataclass
@@ -333,7 +338,8 @@ def solve_tiled(layout: RayLayout, reader: WindowReader, channels: int, grid: Ti
         weight[r0:r1, c0:c1] += mask
         outcomes.append({"index": list(out.tile.index), "rows": list(out.tile.rows),
                          "cols": list(out.tile.cols), "rays": out.rays, "psnr_db": out.psnr_db,
-                         "iterations": out.iterations, "seconds": out.seconds})
+                         "iterations": out.iterations, "seconds": out.seconds,
+                         "worker": out.worker})
         log.debug("tile %s (rows %d:%d, cols %d:%d): %.2f dB after %d iterations in %.2f s",
                   out.tile.index, r0, r1, c0, c1, out.psnr_db, out.iterations, out.seconds)
         if on_tile is not None:

@@ -21,7 +21,13 @@ from layered3d.options import (
 )
 from layered3d.outputs import check_output, output_folder
 from layered3d.pipeline import SolveSettings, plan_for, run_optimize, settled, unreached_note
-from layered3d.planning import add_plan_options, build_plan, plan_text, tile_executor
+from layered3d.planning import (
+    add_plan_options,
+    build_plan,
+    plan_text,
+    stream_threshold,
+    tile_executor,
+)
 from layered3d.progress import solver_progress
 from layered3d.spec import JobSpec
 from optimize.as_printed import DEFAULT_VIEW_SAMPLES
@@ -168,8 +174,8 @@ def run_job(spec: JobSpec, *, observer: Callable[[Step], object] | None = None,
     check_output(out_dir, inputs)
     settings = spec.solve.settings()
     printer = load_printer(spec.printer)
-    loaded = open_input(spec.input, spec.display, printer)
     tiling = spec.solve.tiling
+    loaded = open_input(spec.input, spec.display, printer, stream_over=stream_threshold(tiling))
     plan, lf, _depth, _suggestion = build_plan(
         loaded.light_field, loaded.display, settings, tiling, printer,
         baseline_auto=spec.input.geometry.baseline_auto, view_samples=spec.printer.view_samples)

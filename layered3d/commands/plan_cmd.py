@@ -22,7 +22,7 @@ from layered3d.options import (
     load_printer,
     open_input,
 )
-from layered3d.planning import add_plan_options, build_plan, plan_text, write_plan
+from layered3d.planning import add_plan_options, build_plan, plan_text, stream_threshold, write_plan
 from layered3d.plots import plot_dof, plot_spectral_support
 from layered3d.spec import JobSpec
 from optimize.dof import default_frequency, emitted_epi_spectrum
@@ -47,7 +47,8 @@ def plan_outputs(spec: JobSpec, out: str | None = None) -> dict:
     "folder", "written"}``: what ``layered3d plan`` prints, and the workbench shows."""
     settings = spec.solve.settings()
     printer = load_printer(spec.printer)
-    loaded = open_input(spec.input, spec.display, printer)
+    loaded = open_input(spec.input, spec.display, printer,
+                        stream_over=stream_threshold(spec.solve.tiling))
     lf, display = loaded.light_field, loaded.display
     plan, _lf, depth, suggestion = build_plan(
         lf, display, settings, spec.solve.tiling, printer,

@@ -178,6 +178,11 @@ class LazyLightField:
         new = Window(w.y0 + y0 * f, w.y0 + y1 * f, w.x0 + x0 * f, w.x0 + x1 * f, f * k)
         return replace(self, u_idx=u_idx, v_idx=v_idx, window=new)
 
+    def take_views(self, rows: ArrayLike, cols: ArrayLike) -> LazyLightField:
+        """The view rows ``rows`` and columns ``cols`` (indices into the current selection)."""
+        return replace(self, u_idx=self._u[np.asarray(rows, dtype=int)],
+                       v_idx=self._v[np.asarray(cols, dtype=int)])
+
     def geometry(self, full: Geometry | None = None) -> Geometry | None:
         """Geometry of the selection, from ``full`` (of the stored grid) or the format's hint."""
         if full is None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,17 +125,18 @@ def exposure_outliers(view_means: np.ndarray,
     return [(int(i), int(j), float(ratio[i, j])) for i, j in bad]
 
 
-def dark_capture_warning(data: np.ndarray, dark_below: float) -> str | None:
-    """A warning with the suggested ``--exposure`` when the light field ``(U, V, S, T, C)`` is a
-    dark capture (:func:`suggest_exposure`), else ``None``; one view at a time."""
+def dark_capture_warning(data: np.ndarray | Iterable[np.ndarray], dark_below: float) -> str | None:
+    """A warning with the suggested ``--exposure`` when the light field (an array
+    ``(U, V, S, T, C)``, or its views ``(S, T, C)`` one by one) is a dark capture
+    (:func:`suggest_exposure`), else ``None``; one view at a time."""
     dark = pixels = 0
     histogram = np.zeros(_BINS, dtype=np.int64)
-    for row in data:
-        for view in row:
-            brightest = brightest_channel(view)
-            dark += int(np.count_nonzero(brightest < dark_below))
-            pixels += brightest.size
-            histogram += np.bincount(_bins(brightest).ravel(), minlength=_BINS)
+    views = (view for row in data for view in row) if isinstance(data, np.ndarray) else data
+    for view in views:
+        brightest = brightest_channel(view)
+        dark += int(np.count_nonzero(brightest < dark_below))
+        pixels += brightest.size
+        histogram += np.bincount(_bins(brightest).ravel(), minlength=_BINS)
     ev = suggest_exposure(dark / pixels, _quantile(histogram, BRIGHT_QUANTILE), dark_below)
     if ev is None:
         return None
