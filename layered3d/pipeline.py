@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import functools
 import math
 import time
-from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections.abc import Callable, Iterator
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -282,6 +283,55 @@ def _write_view(views_dir: Path, name: str, sim: np.ndarray, error: np.ndarray,
     return images.parallax_frame(sim), None if source is None else images.parallax_frame(source)
 
 
+class ViewWrites:
+    """The PNG writes of blocks of views (:func:`_write_view` on a pool's threads) with at
+    most two blocks in flight, and the parallax frames they return (:func:`view_writes`)."""
+
+    def __init__(self, pool: Executor) -> None:
+        self.pool = pool
+        self.block: list[tuple[tuple[int, int], Future]] = []
+        self.pending: list[list[tuple[tuple[int, int], Future]]] = []
+        self.written: list[tuple[tuple[int, int], Future]] = []
+
+    def write(self, ij: tuple[int, int], views_dir: Path, sim: np.ndarray, error: np.ndarray,
+              source: np.ndarray | None, framed: bool) -> None:
+        """Queue view ``ij``'s pictures (8-bit: see :func:`_write_view`) in the current block."""
+        self.block.append((ij, self.pool.submit(_write_view, views_dir, images.view_name(*ij),
+                                                sim, error, source, framed)))
+
+    def end_block(self) -> None:
+        """Close the current block; the block before it is written before this returns (so
+        the next block renders while this one's PNGs encode)."""
+        self.pending.append(self.block)
+        self.block = []
+        if len(self.pending) > 1:
+            older = self.pending.pop(0)
+            for _ij, f in older:
+                f.result()
+            self.written += older
+
+    def finish(self, errors: list[np.ndarray]) -> WrittenViews:
+        """Wait for every write; the per-view ``errors`` (six ``(U, V)`` arrays, in
+        :class:`ViewErrors`' order) and the frames."""
+        self.written += [job for jobs in [*self.pending, self.block] for job in jobs]
+        results = [(ij, f.result()) for ij, f in self.written]
+        printed_frames = {ij: sim for ij, (sim, _source) in results if sim is not None}
+        input_frames = {ij: source for ij, (_sim, source) in results if source is not None}
+        return WrittenViews(ViewErrors(*errors), printed_frames, input_frames)
+
+
+@contextlib.contextmanager
+def view_writes(pool: Executor | None) -> Iterator[ViewWrites]:
+    """:class:`ViewWrites` on ``pool`` (``None``: a pool of its own, shut down after)."""
+    own_pool = pool is None
+    workers = pool or ThreadPoolExecutor(max_workers=images.WRITE_THREADS)
+    try:
+        yield ViewWrites(workers)
+    finally:
+        if own_pool:
+            workers.shutdown(wait=True, cancel_futures=True)
+
+
 def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, views_dir: Path, *,
                 display: Display, geometry, transmittance: np.ndarray,
                 print_model: PrintModel, pool: ThreadPoolExecutor | None = None,
@@ -313,15 +363,10 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
     def full(row: np.ndarray) -> np.ndarray:
         return np.repeat(row, channels, axis=-1) if row.shape[-1] != channels else row
 
-    own_pool = pool is None
-    workers = pool or ThreadPoolExecutor(max_workers=images.WRITE_THREADS)
-    pending: list[list[tuple[tuple[int, int], Future]]] = []
-    written: list[tuple[tuple[int, int], Future]] = []
-    try:
+    with view_writes(pool) as writes:
         for block in blocks:
             model = (proj if len(block) == u_count else
                      proj.restrict_views(np.array(block), None)).emitted(alpha)
-            jobs = []
             for b, (i, row) in enumerate(as_printed_views(
                     printed, geometry, light_field.shape[:2], light_field.shape[2:4],
                     print_model.view_samples, view_rows=block,
@@ -338,25 +383,12 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
                     rmse, psnr_db = per_view_metrics(encoded[None, None], encoded_given[None, None])
                     errors[4][i, j], errors[5][i, j] = rmse[0, 0], psnr_db[0, 0]
                     source = (srgb_to_uint8(encoded_given) if (i, j) in shown_views else None)
-                    jobs.append(((i, j), workers.submit(
-                        _write_view, views_dir, images.view_name(i, j), srgb_to_uint8(encoded),
-                        images.error_colours(error_map(row[j], given[j])), source,
-                        (i, j) in path)))
+                    writes.write((i, j), views_dir, srgb_to_uint8(encoded),
+                                 images.error_colours(error_map(row[j], given[j])), source,
+                                 (i, j) in path)
             del model
-            pending.append(jobs)
-            if len(pending) > 1:  # the block before this one is written before the next renders
-                older = pending.pop(0)
-                for _ij, f in older:
-                    f.result()
-                written += older
-        written += [job for jobs in pending for job in jobs]
-        results = [(ij, f.result()) for ij, f in written]
-    finally:
-        if own_pool:
-            workers.shutdown(wait=True, cancel_futures=True)
-    printed_frames = {ij: sim for ij, (sim, _source) in results if sim is not None}
-    input_frames = {ij: source for ij, (_sim, source) in results if source is not None}
-    return WrittenViews(ViewErrors(*errors), printed_frames, input_frames)
+            writes.end_block()
+        return writes.finish(errors)
 
 
 def clear_mse(lf: AnyLightField) -> float:

@@ -15,13 +15,13 @@ renderings, the same elementwise image conversions; sums of squares added band b
 from __future__ import annotations
 
 import math
-from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from concurrent.futures import Executor
 from pathlib import Path
 
 import numpy as np
 
 from layered3d import images
-from layered3d.pipeline import ViewErrors, WrittenViews, _write_view, report_views
+from layered3d.pipeline import WrittenViews, report_views, view_writes
 from optimize.as_printed import PrintModel, as_printed_blocks, printed_layers
 from optimize.colour import linear_to_srgb, srgb_to_uint8
 from optimize.display import Display
@@ -82,17 +82,12 @@ def write_views_streamed(proj: Projector, alpha: np.ndarray, light_field: Stream
     def full(a: np.ndarray) -> np.ndarray:
         return np.repeat(a, channels, axis=-1) if a.shape[-1] != channels else a
 
-    own_pool = pool is None
-    workers = pool or ThreadPoolExecutor(max_workers=images.WRITE_THREADS)
-    pending: list[list[tuple[tuple[int, int], Future]]] = []
-    written: list[tuple[tuple[int, int], Future]] = []
-    try:
+    with view_writes(pool) as writes:
         for i, cols, rendered in as_printed_blocks(printed, geometry, (u_count, v_count),
                                                    (s_count, t_count), print_model.view_samples,
                                                    block=block):
             model = proj.restrict_views(np.array([i]), np.array(cols)).emitted(alpha)[0]
             inputs = light_field.views_block(i, cols)
-            jobs = []
             for k, j in enumerate(cols):
                 out = _ViewImages((s_count, t_count), channels, (i, j) in shown_views)
                 sums = np.zeros(4)
@@ -112,22 +107,7 @@ def write_views_streamed(proj: Projector, alpha: np.ndarray, light_field: Stream
                     errors[2 * n][i, j] = math.sqrt(value)
                     errors[2 * n + 1][i, j] = psnr_from_mse(float(value))
                 clear += float(mse[3])
-                jobs.append(((i, j), workers.submit(_write_view, views_dir, images.view_name(i, j),
-                                                    out.sim, out.error, out.input,
-                                                    (i, j) in path)))
+                writes.write((i, j), views_dir, out.sim, out.error, out.input, (i, j) in path)
             del model, inputs, rendered
-            pending.append(jobs)
-            if len(pending) > 1:  # the block before this one is written before the next renders
-                older = pending.pop(0)
-                for _ij, f in older:
-                    f.result()
-                written += older
-        written += [job for jobs in pending for job in jobs]
-        results = [(ij, f.result()) for ij, f in written]
-    finally:
-        if own_pool:
-            workers.shutdown(wait=True, cancel_futures=True)
-    printed_frames = {ij: sim for ij, (sim, _source) in results if sim is not None}
-    input_frames = {ij: source for ij, (_sim, source) in results if source is not None}
-    return (WrittenViews(ViewErrors(*errors), printed_frames, input_frames),
-            clear / (u_count * v_count))
+            writes.end_block()
+        return writes.finish(errors), clear / (u_count * v_count)
