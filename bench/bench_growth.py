@@ -4,8 +4,9 @@ against rays × layers.
 Each size runs in a fresh process: an RGB perspective light field rendered from random smooth
 masks (:func:`optimize.scenes.smooth_layers`, 60 mm layers, 12 mm, cameras 300 mm away over a
 50 mm baseline), layers as large as the views, solved untiled with the default matrix-free
-projector and bilinear weights. One warm-up solve compiles the kernels; then the peak-RSS mark
-is reset (``/proc/self/clear_refs``) and a fresh SART solve of ``k`` iterations is timed (the
+projector and bilinear weights. A warm-up solve of a tiny problem of the same kind compiles
+the kernels (so the timed solve reuses none of its arrays); then the peak-RSS mark is reset
+(``/proc/self/clear_refs``) and a SART solve of ``k`` iterations is timed (the
 solver clock per iteration, set-up excluded). The peak memory reported is what the problem
 and the solve add above the process with the light field in it, and the plan's estimate of the
 same (:func:`optimize.plan.solve_bytes`, less the light field). Same-run baseline per size:
@@ -65,7 +66,12 @@ passes = []
 for _ in range(3):
     t = time.perf_counter(); np.log(lf, out=tmp); passes.append(time.perf_counter() - t)
 del tmp
-sart(prepare_problem(proj, lf), rules=StopRules(1))  # compile / load the kernels
+# compile / load the kernels on a tiny problem of the same kind (the same signatures), so
+# the timed solve's arrays are all new and its peak shows
+tiny = Display(layers=layers, rows=16, cols=16, height_mm=60.0, width_mm=60.0,
+               thickness_mm=12.0, min_transmission=0.01)
+small = make_projector(geometry, tiny, (2, 2), (16, 16))
+sart(prepare_problem(small, np.full((2, 2, 16, 16, 3), 0.5, np.float32)), rules=StopRules(2))
 with open("/proc/self/clear_refs", "w") as f:
     f.write("5")
 base = resident_memory()
