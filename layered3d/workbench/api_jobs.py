@@ -125,9 +125,10 @@ def routes(bench) -> list[BaseRoute]:
             yield f"event: job\ndata: {json.dumps(job.summary())}\n\n"
             while True:
                 batch = job.events[n:]
-                for event in batch:
-                    yield f"id: {n}\ndata: {json.dumps(event)}\n\n"
-                    n += 1
+                if batch:  # one write per poll, however many events a fast solve sent
+                    yield "".join(f"id: {n + k}\ndata: {json.dumps(event)}\n\n"
+                                  for k, event in enumerate(batch))
+                    n += len(batch)
                 if job.state in ("done", "failed", "cancelled") and n >= len(job.events):
                     yield f"event: end\ndata: {json.dumps(job.summary())}\n\n"
                     return

@@ -23,7 +23,7 @@ import shutil
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from layered3d.workbench.workspace import Workspace
@@ -92,20 +92,20 @@ class Job:
 
     def summary(self) -> dict:
         """The record without its events (the job list)."""
-        d = asdict(self)
-        d.pop("events")
-        d.pop("payload")
+        # not asdict(): it would deep-copy every event (the list is polled every 2 s)
+        d = {f.name: getattr(self, f.name) for f in fields(self)
+             if f.name not in ("events", "payload")}
+        d["plan"] = dict(self.plan)
         d["output"] = list(self.output) if self.output else None
         d["event_count"] = len(self.events)
-        steps = [e for e in self.events if e.get("t") == "step"]
-        d["last_step"] = steps[-1] if steps else None
+        # from the end: a long solve has hundreds of thousands of events, the list is polled
+        events = list(self.events)
+        d["last_step"] = next((e for e in reversed(events) if e.get("t") == "step"), None)
         # a heartbeat within the iteration under way (none once that iteration has ended)
-        latest = next((e for e in reversed(self.events) if e.get("t") in ("step", "progress")),
-                      None)
+        latest = next((e for e in reversed(events) if e.get("t") in ("step", "progress")), None)
         under_way = self.state == "running" and latest is not None and latest["t"] == "progress"
         d["last_progress"] = latest if under_way else None
-        stages = [e["text"] for e in self.events if e.get("t") == "stage"]
-        d["stage"] = stages[-1] if stages else None
+        d["stage"] = next((e["text"] for e in reversed(events) if e.get("t") == "stage"), None)
         return d
 
 

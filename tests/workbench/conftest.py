@@ -99,7 +99,7 @@ def browser():
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=exe,
                               args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                                    "--ignore-gpu-blocklist"])
+                                    "--ignore-gpu-blocklist", "--disable-dev-shm-usage"])
         try:
             yield b
         finally:

@@ -94,13 +94,11 @@ def test_a_solve_streams_its_chart_and_writes_a_result(page, workbench):
     page.fill("[data-opt=iterations]", "60")
     page.fill("#result-name", "live")
     page.click("#run-job")
-    page.wait_for_function("window.layered3dWorkbench.chartPoints() >= 3", timeout=240_000)
-    seen = page.evaluate("window.layered3dWorkbench.chartPoints()")
     page.wait_for_function("/done|failed|cancelled/.test(document.querySelector('#job-progress').textContent)",
                            timeout=240_000)
     final = page.evaluate("window.layered3dWorkbench.chartPoints()")
     assert "done" in page.inner_text("#job-progress")
-    assert final == 61 and final > seen  # the chart grew while the job ran: every iterate
+    assert final == 61  # every iterate (the cancel test sees the chart grow while a job runs)
     folder = workbench.workspace / "results" / "live"
     for name in ("layers.npz", "history.csv", "metrics.json", "result.json", "report.html",
                  "layer_00.png", "manifest.json"):
@@ -126,7 +124,13 @@ def test_cancel_stops_within_an_iteration_and_keeps_the_layers(page, workbench):
     page.fill("#result-name", "cancelled")
     page.click("#run-job")
     page.wait_for_function("window.layered3dWorkbench.chartPoints() >= 5", timeout=240_000)
+    seen = page.evaluate("window.layered3dWorkbench.chartPoints()")
     job_id = page.evaluate("window.layered3dWorkbench.watched()")
+    # the chart grows while the job runs, and past 2,000 iterates it thins itself (every
+    # second one, then every fourth …) instead of growing without end
+    page.wait_for_function(f"window.layered3dWorkbench.chartPoints() > {seen}", timeout=120_000)
+    page.wait_for_function("window.layered3dWorkbench.chartStride() >= 2", timeout=240_000)
+    assert page.evaluate("window.layered3dWorkbench.chartPoints()") <= 2001
     # a second job queues behind the first; cancelled while queued, it never runs
     page.fill("#result-name", "never")
     page.click("#run-job")

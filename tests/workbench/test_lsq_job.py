@@ -13,7 +13,7 @@ import pytest
 pytestmark = pytest.mark.slow
 
 #: The README's lsq example (3×3 views of a grey scene, 3 layers); at 24² px it solves in
-#: about 17 s, at 16² px in about 5 s.
+#: about 17 s, at 12² px in about 2.5 s (2-core AMD EPYC).
 LSQ = {"input": "sample:oblique-grey", "grid": ["3", "3"], "solver": "lsq"}
 
 
@@ -36,14 +36,14 @@ def _wait_for(workbench, job_id: str, kind: str, timeout: float = 300) -> None:
 
 
 def test_heartbeats_reach_the_events_between_the_steps(workbench):
-    job_id = _submit(workbench, "lsq-done", "16")
+    job_id = _submit(workbench, "lsq-done", "12")
     job = workbench.bench.jobs.wait(job_id, 300)
     assert job.state == "done", job.error
     solve = [e for e in job.events if e["t"] in ("step", "progress")]
     steps = [e for e in solve if e["t"] == "step"]
     assert [(e["i"], e["n"]) for e in steps] == [(0, 1), (1, 1)]  # one per completed step
     beats = solve[1:-1]
-    assert solve[0] is steps[0] and solve[-1] is steps[1] and len(beats) >= 3
+    assert solve[0] is steps[0] and solve[-1] is steps[1] and len(beats) >= 2
     assert all(b["t"] == "progress" and b["i"] == 1 and b["n"] == 1 for b in beats)
     apps = [b["counts"]["operator applications"] for b in beats]
     assert apps == sorted(apps) and len(set(apps)) == len(apps)

@@ -34,16 +34,31 @@ CASES = {  # result name: the optimize command line after the input
     "glass": ["sample:glass", "--grid", "3", "3", "--resolution", "32"],
     "oblique": ["sample:glass-oblique", "--grid", "3", "3", "--resolution", "32"],
     "inkjet": ["sample:perspective-grey", "--grid", "3", "3", "--resolution", "32",
-               "--printer", "generic-inkjet"],
+               "--printer", "{inkjet}"],
 }
+
+
+def coarse_inkjet(folder: Path) -> Path:
+    """The built-in generic inkjet at 150 dpi: the same ink spread (1 printer px) and tone curve
+    on a print raster 16× smaller than 600 dpi's, so the preview and simulate take seconds."""
+    import fab
+
+    text = (Path(fab.__file__).parent / "profiles" / "generic_inkjet.toml").read_text()
+    assert "dpi = 600.0" in text
+    path = folder / "inkjet_150dpi.toml"
+    path.write_text(text.replace("dpi = 600.0", "dpi = 150.0")
+                    .replace('name = "generic-inkjet"', 'name = "generic-inkjet-150dpi"'))
+    return path
 
 
 @pytest.fixture(scope="module")
 def results(workbench) -> dict[str, Path]:
     """The cases' results, solved into the workspace as ``layered3d optimize`` writes them."""
     out = {}
+    profile = coarse_inkjet(workbench.workspace)
     for name, argv in CASES.items():
         folder = workbench.workspace / "results" / name
+        argv = [a.format(inkjet=profile) for a in argv]
         assert main(["optimize", *argv, "--iterations", "3", "--out", str(folder)]) == 0
         out[name] = folder
     return out

@@ -3,7 +3,42 @@ import { api, clearErrors, collectOptions, el, emit, fmt, on, showError, showTab
 
 const $ = (id) => document.getElementById(id);
 let chart = null, stream = null, watched = null;
-const points = { s: [], psnr: [] };
+// The chart keeps every iterate up to MAX_POINTS; a longer solve keeps every stride-th one
+// (the stride doubles each time the chart fills) plus the latest, so a 100,000-iteration job
+// draws a chart of the same size as a 2,000-iteration one.
+const MAX_POINTS = 2000;
+const points = { i: [], s: [], psnr: [] };
+let stride = 1, latest = null, drawPending = false, progressText = null;
+
+function addPoint(e) {
+  if (e.i % stride === 0 || !points.i.length) {
+    points.i.push(e.i); points.s.push(e.s); points.psnr.push(e.psnr); latest = null;
+    if (points.i.length > MAX_POINTS) {
+      stride *= 2;
+      const keep = points.i.map((i, k) => i % stride === 0 || k === 0);
+      for (const key of ["i", "s", "psnr"]) points[key] = points[key].filter((_, k) => keep[k]);
+    }
+  } else {
+    latest = e;
+  }
+}
+
+// at most five redraws a second: a fast solve sends hundreds of iterates a second, and drawing
+// each would take the CPU the solve needs (a 2-core machine ran the solve 10× slower)
+const REDRAW_MS = 200;
+let lastDraw = 0;
+
+function scheduleRedraw() {
+  if (drawPending) return;
+  drawPending = true;
+  const wait = Math.max(0, lastDraw + REDRAW_MS - performance.now());
+  setTimeout(() => requestAnimationFrame(() => {
+    drawPending = false;
+    lastDraw = performance.now();
+    redraw();
+    if (progressText !== null) { $("job-progress").textContent = progressText; progressText = null; }
+  }), wait);
+}
 
 function makeChart() {
   const host = $("psnr-chart");
@@ -19,7 +54,9 @@ function makeChart() {
 
 function redraw() {
   if (!chart) makeChart();
-  chart.setData([points.s.slice(), points.psnr.slice()]);
+  const s = latest ? [...points.s, latest.s] : points.s.slice();
+  const psnr = latest ? [...points.psnr, latest.psnr] : points.psnr.slice();
+  chart.setData([s, psnr]);
 }
 
 function eta(job, step) {
@@ -37,7 +74,7 @@ function eta(job, step) {
 export function watch(job) {
   if (stream) stream.close();
   watched = job.id;
-  points.s.length = 0; points.psnr.length = 0;
+  points.i = []; points.s = []; points.psnr = []; stride = 1; latest = null; progressText = null;
   redraw();
   $("job-events").textContent = "";
   $("job-progress").textContent = job.state === "queued" ? "queued: starts when the jobs before it end" : job.state;
@@ -48,11 +85,12 @@ export function watch(job) {
   stream.onmessage = (msg) => {
     const e = JSON.parse(msg.data);
     if (e.t === "step") {
-      points.s.push(e.s); points.psnr.push(e.psnr);
-      redraw();
-      $("job-progress").textContent = `iteration ${e.i}${total(e)}, ${fmt(e.psnr, 2)} dB after ${fmt(e.s, 2)} s${eta(job, e)}`;
+      addPoint(e);
+      progressText = `iteration ${e.i}${total(e)}, ${fmt(e.psnr, 2)} dB after ${fmt(e.s, 2)} s${eta(job, e)}`;
+      scheduleRedraw();
     } else if (e.t === "progress") {  // a heartbeat within a long iteration: not a chart point
-      $("job-progress").textContent = `iteration ${e.i}${total(e)} under way: ${e.text}`;
+      progressText = `iteration ${e.i}${total(e)} under way: ${e.text}`;
+      scheduleRedraw();
     } else if (e.t === "stage") {
       $("job-events").textContent += `${e.text} …\n`;
     } else if (e.t === "plan") {
@@ -66,6 +104,8 @@ export function watch(job) {
   stream.addEventListener("end", (msg) => {
     const final = JSON.parse(msg.data);
     stream.close(); stream = null;
+    redraw();
+    if (progressText !== null) { $("job-progress").textContent = progressText; progressText = null; }
     $("job-progress").textContent += ` — ${final.state}`;
     refreshJobs();
     if (final.state === "failed" && final.error) showError({ message: final.error, field: final.error_field });
@@ -125,6 +165,10 @@ on("meta", (meta) => {
 on("tab", (name) => { if (name === "optimise") { refreshJobs(); if (chart) chart.setSize({ width: $("psnr-chart").clientWidth, height: 320 }); } });
 $("run-job").addEventListener("click", run);
 // for tests and the console: how many points the live chart holds, and of which job
-window.layered3dWorkbench = { chartPoints: () => points.s.length, watched: () => watched };
+window.layered3dWorkbench = {
+  chartPoints: () => points.s.length + (latest ? 1 : 0),
+  chartStride: () => stride,
+  watched: () => watched,
+};
 setInterval(() => { if (document.querySelector("#tab-optimise.active")) refreshJobs(); }, 2000);
 refreshJobs();
