@@ -8,6 +8,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from optimize.poses import LayerPose, normalised
 from optimize.sidecar import Float, Int, List, Schema, Str, Table, validate
 from optimize.stack import STACK_SCHEMA, Stack
 from optimize.validation import require_finite, require_int_at_least, require_positive
@@ -30,6 +31,11 @@ DISPLAY_SCHEMA = Schema(
         "image_plane_mm": Float(default=0.0),
         "image_plane_convention": Str(choices=(IMAGE_PLANE_CONVENTION,)),
         "stack": Table(schema=STACK_SCHEMA, nullable=True),
+        "poses": List(item=Table(schema=Schema({
+            "dx_mm": Float(required=True), "dy_mm": Float(required=True),
+            "rotation_deg": Float(required=True), "scale_pct": Float(min=-50, min_open=True,
+                                                                    required=True)},
+            what="layer pose"))),
     },
     what="display table")
 
@@ -76,6 +82,12 @@ class Display:
         ``z``, centred on 0) unless ``depths_mm`` gives the same ones. The per-axis ray tables
         then use the paraxial optical depths (:attr:`optical_layer_z`); the exact trace
         (:mod:`optimize.refraction`) serves the exact model of the projectors.
+    poses
+        Optional in-plane pose of every layer as assembled (:class:`optimize.poses.LayerPose`:
+        offset, rotation about the mask centre, scale; the conventions of
+        ``check-alignment``). Every projector, the simulation and the as-printed model read
+        the layers at their poses. ``None`` (default), or poses that are all the identity
+        (stored as ``None``), is the stack as designed.
     """
 
     layers: int
@@ -88,6 +100,7 @@ class Display:
     depths_mm: tuple[float, ...] | None = None
     image_plane_mm: float | None = None
     stack: Stack | None = None
+    poses: tuple[LayerPose, ...] | None = None
 
     def __post_init__(self) -> None:
         require_int_at_least("layers", self.layers, 1)
@@ -125,6 +138,7 @@ class Display:
                 if not np.allclose(gaps, want, rtol=0.0, atol=1e-9):
                     raise ValueError(f"depths_mm {z} do not match the stack's gaps {tuple(want)}")
         object.__setattr__(self, "depths_mm", z)
+        object.__setattr__(self, "poses", normalised(self.poses, self.layers))
         if self.image_plane_mm is None:
             object.__setattr__(self, "image_plane_mm", self.apparent_mid_plane_mm)
         else:
@@ -157,6 +171,11 @@ class Display:
             raise RuntimeError("Display.image_plane_mm is unset: the display was not constructed "
                                "normally")
         return self.image_plane_mm
+
+    @property
+    def rotated(self) -> bool:
+        """``True`` if some layer's pose rotates it (its layer is not separable per axis)."""
+        return self.poses is not None and any(p.rotated for p in self.poses)
 
     @property
     def refracting(self) -> bool:
@@ -250,6 +269,7 @@ class Display:
             "image_plane_mm": self.image_plane_mm,
             "image_plane_convention": IMAGE_PLANE_CONVENTION,
             **({"stack": self.stack.to_dict()} if self.stack is not None else {}),
+            **({"poses": [p.to_dict() for p in self.poses]} if self.poses is not None else {}),
         }
 
     @classmethod
@@ -271,12 +291,14 @@ class Display:
         height, width = c["layer_size_mm"]
         convention = c.get("image_plane_convention")
         stack = Stack.from_dict(c["stack"], source, f"{pre}stack") if c.get("stack") else None
+        poses = (None if c.get("poses") is None
+                 else tuple(LayerPose.from_dict(p) for p in c["poses"]))
         try:
             display = cls(layers=c["layers"], rows=rows, cols=cols, height_mm=height,
                           width_mm=width, thickness_mm=c["thickness_mm"],
                           min_transmission=c["min_transmission"],
                           depths_mm=tuple(c["layer_z_mm"]), image_plane_mm=c["image_plane_mm"],
-                          stack=stack)
+                          stack=stack, poses=poses)
         except ValueError as exc:
             raise ValueError(f"{source}: invalid {path or 'display'} ({exc})") from None
         if convention is None and display.refracting:

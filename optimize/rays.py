@@ -13,13 +13,14 @@ Pixel centres map to pixel centres: image pixel ``k`` of ``S`` has its centre at
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
 
 from optimize.display import Display
 from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry, image_plane_size
+from optimize.poses import axis_poses
 
 Interpolation = Literal["nearest", "bilinear", "box"]
 
@@ -247,6 +248,35 @@ def crossings(geometry: Geometry, display: Display, views: tuple[int, int],
     raise ValueError(f"unsupported geometry {geometry!r}")
 
 
+def posed_crossings(display: Display, y: np.ndarray, x: np.ndarray, fy: np.ndarray | None,
+                    fx: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None,
+                                                     np.ndarray | None]:
+    """Per-axis crossings ``y (U, N, S)``, ``x (V, N, T)`` and box footprints as the sheets at
+    their poses read them: ``(y − dy) / (1 + s)`` per layer (:func:`optimize.poses.axis_poses`).
+
+    Rotations are left out: a rotated layer is not separable, and its projectors use the 2-D
+    kernels (:func:`optimize.projectors.make_projector`); the tables of a rotated display
+    serve its shapes only (:func:`require_separable`)."""
+    poses = display.poses
+    if poses is None:
+        return y, x, fy, fx
+    unrotated = [replace(p, rotation_deg=0.0) for p in poses]
+    dy, dx, k = axis_poses(unrotated)
+    y = (y - dy[None, :, None]) * k[None, :, None]
+    x = (x - dx[None, :, None]) * k[None, :, None]
+    if fy is not None and fx is not None:
+        fy, fx = fy * k[None, :, None], fx * k[None, :, None]
+    return y, x, fy, fx
+
+
+def require_separable(layout: RayLayout, what: str) -> None:
+    """Refuse ``what`` (a projector or model built on the per-axis tables) for a display with
+    a rotated layer: its tables leave the rotation out (:func:`posed_crossings`)."""
+    if layout.display.rotated:
+        raise ValueError(f"{what} needs layers separable per axis, but a layer's pose rotates "
+                         "it: use make_projector (2-D kernels for rotated layers)")
+
+
 def ray_layout(geometry: Geometry, display: Display, views: tuple[int, int],
                resolution: tuple[int, int], interpolation: Interpolation = "bilinear") -> RayLayout:
     """Build the :class:`RayLayout` of a light field of ``views × resolution`` on ``display``."""
@@ -254,6 +284,8 @@ def ray_layout(geometry: Geometry, display: Display, views: tuple[int, int],
     fy = fx = None
     if interpolation == "box":
         fy, fx = footprints(geometry, display, resolution)
+    if display.poses is not None:
+        y, x, fy, fx = posed_crossings(display, y, x, fy, fx)
     rows = axis_tables(y, display.height_mm, display.rows, interpolation, fy)
     cols = axis_tables(x, display.width_mm, display.cols, interpolation, fx)
     (u_count, v_count), (s_count, t_count) = views, resolution  # tuples even if given lists

@@ -40,13 +40,14 @@ mm and the back one at ``30.05604`` mm; the straight air line would have crossed
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from optimize.display import Display
 from optimize.lightfield import Geometry, ObliqueGeometry, PerspectiveGeometry
+from optimize.poses import pixel_affines, sheet_positions
 from optimize.rays import Interpolation, axis_tables, crossings, image_coordinates
 
 if TYPE_CHECKING:  # scipy is imported where it is used (explicit matrices only)
@@ -231,13 +232,16 @@ def exact_matrix(geometry: Geometry, display: Display, views: tuple[int, int],
     Same row and column order as :class:`optimize.projectors.ExplicitProjector` (row
     ``((i·V + j)·S + k)·T + l``, column ``(n·H + y)·W + x``) and the same edge rules as
     :func:`optimize.rays.axis_tables` (a ray outside the layer on either axis misses it).
-    ``interpolation`` is ``"bilinear"`` (default) or ``"nearest"``. Memory grows with
-    rays × layers × 4: small problems.
+    ``interpolation`` is ``"bilinear"`` (default) or ``"nearest"``. Layers with poses
+    (:attr:`Display.poses`) are read at their poses. Memory grows with rays × layers × 4:
+    small problems.
     """
     import scipy.sparse as sp
 
 
     y, x = exact_crossings(geometry, display, views, resolution)
+    if display.poses is not None:  # the printed positions the sheets at their poses show there
+        y, x = sheet_positions(display.poses, y, x)
     ty = axis_tables(y, display.height_mm, display.rows, interpolation)
     tx = axis_tables(x, display.width_mm, display.cols, interpolation)
     n_layers = display.layers
@@ -372,6 +376,10 @@ class ExactRays:
         ``(H/2, rows/H, rows, W/2, cols/W, cols)`` of the layers.
     nearest
         Nearest-neighbour instead of bilinear weights.
+    pose, posed
+        Per layer the map from the display's pixel coordinates to the sheet's at its pose
+        ``(N, 6)`` (:func:`optimize.poses.pixel_affines`), and whether to apply it (``False``:
+        a display without poses, the kernels as before).
     """
 
     mode: int
@@ -387,11 +395,13 @@ class ExactRays:
     inv_d2: float
     axes: np.ndarray
     nearest: bool
+    pose: np.ndarray = field(default_factory=lambda: np.zeros((1, 6)))
+    posed: bool = False
 
     def args(self) -> tuple:
         """The geometry arguments of the kernels, in their order."""
         return (self.mode, self.ys, self.xs, self.oy, self.ox, self.cy, self.cx, self.lz,
-                self.ls, self.n2, self.inv_d2, self.axes, self.nearest)
+                self.ls, self.n2, self.inv_d2, self.axes, self.nearest, self.pose, self.posed)
 
 
 def _media(display: Display, z: np.ndarray, z_u: float) -> tuple[np.ndarray, np.ndarray]:
@@ -439,6 +449,8 @@ def exact_rays(geometry: Geometry, display: Display, views: tuple[int, int],
                       dtype=np.float64)
     none3 = np.zeros((1, 1, 1))
     none1 = np.zeros(1)
+    pose = np.ascontiguousarray(pixel_affines(display))
+    posed = display.poses is not None
     if isinstance(geometry, PerspectiveGeometry):
         z_u = display.resolved_image_plane_mm + geometry.camera_distance_mm
         if display.front_surface_mm >= z_u:
@@ -448,10 +460,31 @@ def exact_rays(geometry: Geometry, display: Display, views: tuple[int, int],
         lz, ls, n2 = perspective_media(display, geometry.camera_distance_mm)
         dist = float(geometry.camera_distance_mm)
         return ExactRays(PERSPECTIVE, ys, xs, none3, none3, cy, cx, lz, ls, n2, 1.0 / dist**2,
-                         axes, interpolation == "nearest")
+                         axes, interpolation == "nearest", pose, posed)
     if isinstance(geometry, ObliqueGeometry):
         ty, tx = geometry.tangents(u_count, v_count)
         oy, ox = oblique_offsets(ty, tx, display)
         return ExactRays(OBLIQUE, ys, xs, oy, ox, none1, none1, np.zeros((1, 1)), none1,
-                         np.ones(1), 0.0, axes, interpolation == "nearest")
+                         np.ones(1), 0.0, axes, interpolation == "nearest", pose, posed)
     raise ValueError(f"unsupported geometry {geometry!r}")
+
+
+def straight_display(display: Display) -> Display:
+    """The air display whose straight rays are ``display``'s paraxial model: its layers at
+    their optical depths (each slab an air gap of ``d / n``), no stack; poses kept. The 2-D
+    kernels and :func:`exact_matrix` on it give the paraxial ``P`` of a rotated layer (the
+    per-axis tables cannot hold a rotation)."""
+    if display.stack is None:
+        return display
+    z = display.optical_layer_z
+    thickness = float(z[-1] - z[0]) if display.layers > 1 else display.thickness_mm
+    return replace(display, stack=None, depths_mm=tuple(float(v) for v in z),
+                   thickness_mm=thickness, image_plane_mm=display.resolved_image_plane_mm)
+
+
+def ray_display(display: Display, model: str) -> Display:
+    """The display whose exact trace is the ray model ``model`` of ``display``: itself for
+    ``"exact"``, :func:`straight_display` for ``"paraxial"`` and ``"air"``."""
+    if model not in ("exact", "paraxial", "air"):
+        raise ValueError(f"ray model must be exact, paraxial or air, got {model!r}")
+    return display if model == "exact" else straight_display(display)

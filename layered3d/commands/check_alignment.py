@@ -197,6 +197,8 @@ def run(args: argparse.Namespace) -> int:
         data["result"] = str(args.result)
         data["fiducials"] = str(side)
         data["stack_source"] = stack_source
+        data["display"] = {"layers": stored.display.layers,  # checked by optimize.poses
+                           "layer_size_mm": [stored.display.height_mm, stored.display.width_mm]}
         comparisons = []
         for k, (name, img) in enumerate(photos):
             stem = _stem(k, name)

@@ -28,8 +28,8 @@ from optimize.projectors.kernels import exact as exact_kernels
 from optimize.projectors.kernels.fused import absent
 from optimize.projectors.kernels.separable import default_chunks
 from optimize.projectors.separable import TableKernels, table_tuple
-from optimize.rays import AxisTables, RayLayout, axis_tables, ray_layout
-from optimize.refraction import OBLIQUE, ExactRays, exact_matrix, exact_rays
+from optimize.rays import AxisTables, RayLayout, axis_tables, posed_crossings, ray_layout
+from optimize.refraction import OBLIQUE, ExactRays, exact_matrix, exact_rays, ray_display
 from optimize.stack import Stack
 
 if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
@@ -44,6 +44,7 @@ def oblique_view_tables(rays: ExactRays, layout: RayLayout) -> tuple[AxisTables,
     n_views = rays.oy.shape[0] * rays.oy.shape[1]
     y = rays.ys[None, None, :] + rays.oy.reshape(n_views, -1)[:, :, None]
     x = rays.xs[None, None, :] + rays.ox.reshape(n_views, -1)[:, :, None]
+    y, x, _fy, _fx = posed_crossings(display, y, x, None, None)  # unrotated poses only
     return (axis_tables(y, display.height_mm, display.rows, layout.interpolation),
             axis_tables(x, display.width_mm, display.cols, layout.interpolation))
 
@@ -148,19 +149,29 @@ class ExactProjector(FusedProjector):
         ``float32`` (default) or ``float64``.
     chunks
         Image-row chunks of the back projection (default: one per thread, at most 8).
+    model
+        The ray model ``rays`` trace: ``"exact"`` (default), or ``"paraxial"`` / ``"air"``
+        for the straight rays of :func:`optimize.refraction.ray_display`: the 2-D path of a
+        display with a rotated layer, whose per-axis tables cannot hold the rotation.
+
+    Layers at a pose (:attr:`optimize.display.Display.poses`) are read at their poses; a
+    rotated layer makes oblique views non-separable too, and they then run the 2-D kernels.
     """
 
     def __init__(self, layout: RayLayout, rays: ExactRays, geometry: Geometry,
-                 dtype: type | np.dtype = np.float32, chunks: int | None = None):
+                 dtype: type | np.dtype = np.float32, chunks: int | None = None,
+                 model: str = "exact"):
         super().__init__(layout, dtype)
-        self.model = "exact"
+        ray_display(layout.display, model)  # checks the model's name
+        self.model = model
         self.rays = rays
         self.geometry = geometry
         self.chunks = min(chunks or default_chunks(), layout.resolution[0])
         self._ray = rays.args()
         self._perspective = PerspectiveKernels(self._ray, layout, self.chunks, self._scratch)
         self._kernels: Kernels = self._perspective
-        if rays.mode == OBLIQUE:  # separable per view: the separable kernels on per-view tables
+        if rays.mode == OBLIQUE and not layout.display.rotated:
+            # separable per view: the separable kernels on per-view tables
             rows, cols = oblique_view_tables(rays, layout)
             self._kernels = TableKernels(table_tuple(rows, self.dtype), table_tuple(cols, self.dtype),
                                          True, self.chunks, self._scratch)
@@ -168,8 +179,8 @@ class ExactProjector(FusedProjector):
     def sparse_matrix(self) -> sp.csr_matrix:
         """The same exact (Snell) crossings as a CSR matrix (:func:`optimize.refraction.exact_matrix`)."""
         layout = self.layout
-        return exact_matrix(self.geometry, layout.display, layout.views, layout.resolution,
-                            self.dtype, layout.interpolation)
+        return exact_matrix(self.geometry, ray_display(layout.display, self.model), layout.views,
+                            layout.resolution, self.dtype, layout.interpolation)
 
     def _tiny(self) -> ExactProjector:
         return tiny_exact_projector(self.rays.mode == OBLIQUE, self.dtype)
@@ -201,6 +212,6 @@ class ExactProjector(FusedProjector):
     def restrict_views(self, view_rows: np.ndarray | None,
                        view_cols: np.ndarray | None) -> Projector:
         geometry, views, layout = restricted(self.geometry, self.layout, view_rows, view_cols)
-        return ExactProjector(layout, exact_rays(geometry, layout.display, views,
-                                                 layout.resolution, layout.interpolation),
-                              geometry, self.dtype, self.chunks)
+        return ExactProjector(layout, exact_rays(geometry, ray_display(layout.display, self.model),
+                                                 views, layout.resolution, layout.interpolation),
+                              geometry, self.dtype, self.chunks, self.model)

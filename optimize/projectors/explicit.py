@@ -8,8 +8,8 @@ import numpy as np
 
 from optimize.lightfield import Geometry
 from optimize.projectors.base import Projector, restricted
-from optimize.rays import Interpolation, RayLayout
-from optimize.refraction import exact_matrix
+from optimize.rays import Interpolation, RayLayout, require_separable
+from optimize.refraction import exact_matrix, ray_display
 
 if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
     import scipy.sparse as sp
@@ -18,19 +18,23 @@ if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
 class ExplicitProjector(Projector):
     """``P`` as an explicit ``scipy.sparse`` CSR matrix (rays × layer pixels, per channel).
 
-    Row index ``((i·V + j)·S + k)·T + l``; column index ``(n·H + y)·W + x``.
+    Row index ``((i·V + j)·S + k)·T + l``; column index ``(n·H + y)·W + x``. With ``exact``
+    ``(geometry, interpolation)`` the matrix is built from every ray's crossings (per ray, not
+    per axis) in the ray ``model``: ``"exact"`` (Snell) or, for a display with a rotated layer,
+    ``"paraxial"`` / ``"air"`` (straight rays, :func:`optimize.refraction.ray_display`).
     """
 
     def __init__(self, layout: RayLayout, dtype: type | np.dtype = np.float32,
-                 exact: tuple[Geometry, Interpolation] | None = None):
+                 exact: tuple[Geometry, Interpolation] | None = None, model: str = "exact"):
         super().__init__(layout, dtype)
         self._exact = exact
         if exact is None:
             self.matrix = build_sparse_matrix(layout, self.dtype)
-        else:  # the exact (Snell) crossings; the layout's tables give the shapes only
-            self.model = "exact"
-            self.matrix = exact_matrix(exact[0], layout.display, layout.views, layout.resolution,
-                                       self.dtype, exact[1])
+        else:  # per-ray crossings (exact, or the straight rays of a rotated layer's paraxial
+            # or air model); the layout's tables give the shapes only
+            self.model = model
+            self.matrix = exact_matrix(exact[0], ray_display(layout.display, model), layout.views,
+                                       layout.resolution, self.dtype, exact[1])
             # sums of the matrix itself (the layout's tables are not its rays)
             self._row_sums = self._matrix_sums(1, self.ray_shape)
             self._column_sums = self._matrix_sums(0, self.layer_shape)
@@ -53,7 +57,7 @@ class ExplicitProjector(Projector):
         if self._exact is None:
             return super().restrict_views(view_rows, view_cols)
         geometry, _views, layout = restricted(self._exact[0], self.layout, view_rows, view_cols)
-        return ExplicitProjector(layout, self.dtype, (geometry, self._exact[1]))
+        return ExplicitProjector(layout, self.dtype, (geometry, self._exact[1]), self.model)
 
     def forward(self, alpha: np.ndarray) -> np.ndarray:
         a = self._check_layers(alpha)
@@ -72,7 +76,7 @@ def build_sparse_matrix(layout: RayLayout, dtype: type | np.dtype = np.float32) 
     """Build ``P`` as CSR directly in row order (no COO sort); zero weights are dropped."""
     import scipy.sparse as sp
 
-
+    require_separable(layout, "the per-axis CSR matrix")
     u_count, v_count = layout.views
     s_count, t_count = layout.resolution
     disp = layout.display

@@ -14,7 +14,7 @@ from optimize.projectors.explicit import ExplicitProjector
 from optimize.projectors.rowwise import RowwiseProjector, decoupled_rows
 from optimize.projectors.separable import MatrixFreeProjector
 from optimize.rays import Interpolation, RayLayout, ray_layout
-from optimize.refraction import exact_rays
+from optimize.refraction import exact_rays, ray_display
 
 #: Projector kinds of :func:`projector_for_layout`.
 PROJECTOR_KINDS = ("matrix-free", "matrix-free-2d", "explicit")
@@ -58,20 +58,32 @@ def make_projector(geometry: Geometry, display: Display, views: tuple[int, int],
     :class:`ExactProjector` for both matrix-free kinds; it has nearest and bilinear weights
     only (``"box"`` needs the per-axis tables: air or paraxial). Several rays per view pixel:
     :func:`optimize.supersample.pixel_average_projector`.
+
+    Layers at a pose (:attr:`Display.poses`) are read at their poses: offsets and scales
+    shift and scale the per-axis tables (the separable kernels, as fast as without poses); a
+    rotated layer is not separable, and its projector traces every ray (the 2-D kernels of
+    :class:`ExactProjector`, or the per-ray explicit matrix) in the same ray model.
     """
     model = resolve_refraction(display, refraction)
     if model == "exact" and interpolation == "box":
         raise ValueError("box weights exist for the per-axis ray tables only (air or paraxial "
                          "refraction); the exact kernels have nearest and bilinear weights: use "
                          "refraction='paraxial' or another interpolation")
+    if display.rotated and interpolation == "box":
+        raise ValueError("box weights exist for the per-axis ray tables only, and a layer's "
+                         "pose rotates it (the 2-D kernels have nearest and bilinear weights): "
+                         "use another interpolation")
     layout = ray_layout(geometry, display, views, resolution, interpolation)
-    if model != "exact":
+    if model != "exact" and not display.rotated:
         return projector_for_layout(layout, kind, dtype)
+    # per-ray crossings: the exact trace, or the straight rays of a rotated layer (the
+    # per-axis tables cannot hold a rotation)
     if kind in ("matrix-free", "matrix-free-2d"):
-        return ExactProjector(layout, exact_rays(geometry, display, views, resolution,
-                                                 interpolation), geometry, dtype)
+        return ExactProjector(layout, exact_rays(geometry, ray_display(display, model), views,
+                                                 resolution, interpolation), geometry, dtype,
+                              model=model)
     if kind == "explicit":
-        return ExplicitProjector(layout, dtype, (geometry, interpolation))
+        return ExplicitProjector(layout, dtype, (geometry, interpolation), model)
     raise ValueError(f"projector kind must be one of {', '.join(PROJECTOR_KINDS)}, got {kind!r}")
 
 

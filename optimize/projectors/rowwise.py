@@ -40,7 +40,7 @@ def decoupled_rows(layout: RayLayout) -> np.ndarray | None:
     no two image rows read the same layer row (so image rows are independent problems).
     """
     tables = layout.rows
-    if tables.w0.shape[0] != 1:
+    if tables.w0.shape[0] != 1 or layout.display.rotated:  # a rotated layer couples its rows
         return None
     w0, w1 = tables.w0[0].astype(np.float64), tables.w1[0].astype(np.float64)  # (N, S)
     major = np.where(w1 > w0, tables.i1[0], tables.i0[0])

@@ -17,7 +17,7 @@ from optimize.projectors.base import FusedProjector, Scratch
 from optimize.projectors.explicit import build_sparse_matrix
 from optimize.projectors.kernels import separable as kernels
 from optimize.projectors.kernels.fused import absent
-from optimize.rays import AxisTables, RayLayout, ray_layout
+from optimize.rays import AxisTables, RayLayout, ray_layout, require_separable
 
 if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
     import scipy.sparse as sp
@@ -103,6 +103,7 @@ class MatrixFreeProjector(FusedProjector):
         return build_sparse_matrix(self.layout, self.dtype)
 
     def __init__(self, layout: RayLayout, dtype: type | np.dtype = np.float32, chunks: int | None = None):
+        require_separable(layout, "the per-axis matrix-free projector")
         super().__init__(layout, dtype)
         self.chunks = min(chunks or kernels.default_chunks(), layout.rows.i0.shape[2])
         self._kernels = TableKernels(table_tuple(layout.rows, self.dtype),

@@ -33,7 +33,11 @@ the result, so no two threads write the same memory. The per-ray work of the fus
 the one every matrix-free kernel shares, :func:`~.fused.fused_row`.
 
 The exact ray description is passed as one tuple, ``ray = (mode, ys, xs, oy, ox, cy, cx, lz,
-ls, n2, inv_d2, axes, nearest)`` (:meth:`optimize.refraction.ExactRays.args`).
+ls, n2, inv_d2, axes, nearest, pose, posed)`` (:meth:`optimize.refraction.ExactRays.args`).
+Layers at a pose (offset, rotation, scale of the sheet as assembled) have their crossings'
+pixel coordinates mapped to the sheet's by a per-layer affine map (:func:`_pose_coordinates`)
+before the weights: the 2-D path of rotated layers, for every ray model (the paraxial and air
+models run as straight rays, :func:`optimize.refraction.ray_display`).
 """
 
 from __future__ import annotations
@@ -212,18 +216,34 @@ def _layer_coordinates(mode, i, j, k, n, ys, xs, oy, ox, cy, cx, lz, ls, axes, f
 
 
 @njit(cache=True, nogil=True)
+def _pose_coordinates(pose, n, py, px):
+    """The pixel coordinates ``(py, px)`` on layer ``n`` as its sheet at its pose reads them:
+    ``py' = a_yy py + a_yx px + b_y`` (and so for ``px``) with ``pose[n] = (a_yy, a_yx, b_y,
+    a_xy, a_xx, b_x)`` (:func:`optimize.poses.pixel_affines`), in place."""
+    a_yy, a_yx, b_y = pose[n, 0], pose[n, 1], pose[n, 2]
+    a_xy, a_xx, b_x = pose[n, 3], pose[n, 4], pose[n, 5]
+    for l in range(py.size):
+        y = py[l]
+        x = px[l]
+        py[l] = a_yy * y + a_yx * x + b_y
+        px[l] = a_xy * y + a_xx * x + b_x
+
+
+@njit(cache=True, nogil=True)
 def _positions(ray, i, j, k, chans, off, w00, w01, w10, w11, fbuf):
     """Offsets and weights (:func:`_weights`) of ray row ``(i, j, k)`` of ``ray`` on every
     layer, ``(N, T)``, for layers of ``chans`` channels, at the crossings of
     :func:`_layer_coordinates`. A ray that misses a layer (either axis) gets zero weights
     there. ``fbuf`` is ``(M + 3, T)`` float64 scratch."""
-    mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest = ray
+    mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, nearest, pose, posed = ray
     n_layers = off.shape[0]
     rows, cols = axes[2], axes[5]
     media = ls.size
     _ray_factors(mode, i, j, k, ys, xs, cy, cx, ls, n2, inv_d2, fbuf)
     for n in range(n_layers):
         _layer_coordinates(mode, i, j, k, n, ys, xs, oy, ox, cy, cx, lz, ls, axes, fbuf)
+        if posed:
+            _pose_coordinates(pose, n, fbuf[media + 1], fbuf[media + 2])
         _weights(n, fbuf[media + 1], fbuf[media + 2], rows, cols, chans, nearest, off, w00, w01,
                  w10, w11)
 
@@ -242,7 +262,7 @@ def crossings_kernel(ray, out_y, out_x):
     """The continuous layer-pixel coordinates the kernels compute for every ray and layer,
     ``out_y[i, j, k, l, n]`` and ``out_x`` (``(U, V, S, T, N)`` float64; pixel ``p``'s centre
     is ``p``): the crossings behind every weight, for checks against the exact trace."""
-    mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, _nearest = ray
+    mode, ys, xs, oy, ox, cy, cx, lz, ls, n2, inv_d2, axes, _nearest, pose, posed = ray
     u_count, v_count, s_count, t_count, n_layers = out_y.shape
     media = ls.size
     for ijk in prange(u_count * v_count * s_count):
@@ -251,6 +271,8 @@ def crossings_kernel(ray, out_y, out_x):
         _ray_factors(mode, i, j, k, ys, xs, cy, cx, ls, n2, inv_d2, fbuf)
         for n in range(n_layers):
             _layer_coordinates(mode, i, j, k, n, ys, xs, oy, ox, cy, cx, lz, ls, axes, fbuf)
+            if posed:
+                _pose_coordinates(pose, n, fbuf[media + 1], fbuf[media + 2])
             for l in range(t_count):
                 out_y[i, j, k, l, n] = fbuf[media + 1, l]
                 out_x[i, j, k, l, n] = fbuf[media + 2, l]
