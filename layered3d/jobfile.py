@@ -33,7 +33,7 @@ JOB_VERSION = 1
 
 #: Keys whose values name files or folders (resolved against the job file's folder);
 #: ``printer`` and ``input`` may instead name built-in profiles and scenes.
-PATH_KEYS = frozenset({"input", "out", "stack", "printer", "camera", "board", "photos",
+PATH_KEYS = frozenset({"input", "out", "poses", "from", "stack", "printer", "camera", "board", "photos",
                        "profile", "sidecar", "result"})
 
 #: Destinations of ``-q``/``-v`` given after the command (``layered3d.cli``): output options,

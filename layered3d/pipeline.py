@@ -11,6 +11,7 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,6 +20,7 @@ from fab.printed_projector import PrintedProjector
 from fab.profile import PrinterProfile
 from fab.psf import InkBlur
 from layered3d import images
+from layered3d.errors import UserError
 from layered3d.jobfile import job_toml
 from layered3d.report import write_report
 from optimize.as_printed import (
@@ -52,6 +54,9 @@ from optimize.streamed import AnyLightField, StreamedLightField, iter_views, reb
 from optimize.supersample import pixel_average_projector
 from optimize.tiling import solve_tiled
 from optimize.validation import require_int_at_least
+
+if TYPE_CHECKING:  # (layered3d.closedloop imports the spec, which imports this module)
+    from layered3d.closedloop import FixedLayers
 
 SOLVERS = SOLVER_NAMES
 
@@ -194,7 +199,8 @@ def plan_for(lf: AnyLightField, display: Display, settings: SolveSettings, *,
 
 def _solve_planned(lf: AnyLightField, settings: SolveSettings, plan: Plan,
                    proj, rules: StopRules, on_step, on_tile, executor, workers: int,
-                   cancel: Cancel | None = None, on_progress: ProgressCallback | None = None
+                   cancel: Cancel | None = None, on_progress: ProgressCallback | None = None,
+                   fixed: FixedLayers | None = None
                    ) -> tuple[np.ndarray, list[HistoryEntry], str, dict, list[dict]]:
     """Solve as planned; returns absorbance with the solved channels, history, stop rule, solver, tiles.
 
@@ -207,8 +213,16 @@ def _solve_planned(lf: AnyLightField, settings: SolveSettings, plan: Plan,
             data = lf.data[..., :solved] if solved < lf.channels else lf.data
         else:
             data = window_reader(lf, solved)(slice(0, lf.resolution[0]), slice(0, lf.resolution[1]))
-        problem = prepare_problem(proj, data)
+        held = None if fixed is None else (fixed.layers, fixed.absorbance(data.shape[4]))
+        try:
+            problem = prepare_problem(proj, data, held)
+        except ValueError as exc:
+            raise UserError(f"--fixed: {exc}") from None
         del data
+        if fixed is not None and settings.solver == "lsq":
+            raise UserError("--fixed: the lsq solver cannot keep layers fixed (scipy's "
+                            "lsq_linear solves every column): use sart, fista, os-sart or "
+                            "transmittance")
         result = solver(problem, rules=rules, relaxation=settings.relaxation, initial=None,
                         callback=on_step, cancel=cancel, progress=on_progress)
         return result.absorbance, result.history, result.stopped_by, result.solver, []
@@ -456,8 +470,14 @@ def run_optimize(lf: AnyLightField, display: Display, settings: SolveSettings, o
                  on_tile: Callable[[int, int, object], object] | None = None,
                  print_model: PrintModel | None = None, job: dict | None = None,
                  cancel: Cancel | None = None,
-                 on_progress: ProgressCallback | None = None) -> dict:
+                 on_progress: ProgressCallback | None = None,
+                 fixed: FixedLayers | None = None, closed_loop: dict | None = None) -> dict:
     """Solve for the layers of ``lf`` on ``display`` and write every output to ``out_dir``.
+
+    ``fixed`` layers (:class:`layered3d.closedloop.FixedLayers`) are kept as printed and the
+    others solved around them (every solver but ``lsq``; untiled); ``closed_loop`` is recorded
+    in ``metrics.json``. A display with poses (:attr:`optimize.display.Display.poses`) is
+    solved, simulated and reported at its poses.
 
     Returns the metrics written to ``metrics.json``. ``on_step`` receives every solver step
     (progress bars, early stop), ``on_progress`` the heartbeats of an untiled solve within
@@ -509,12 +529,21 @@ def run_optimize(lf: AnyLightField, display: Display, settings: SolveSettings, o
     setup_seconds = time.perf_counter() - t_start
     stage("solving" if plan.grid is None else f"solving {len(plan.grid.tiles())} tiles")
     rules = settings.rules()
+    if plan.grid is not None and (fixed is not None or display.rotated):
+        why = "fixed layers (--fixed)" if fixed is not None else "a rotated layer (--poses)"
+        raise UserError(f"this solve is planned in {len(plan.grid.tiles())} tiles, and tiled "
+                        f"solves do not support {why} yet: raise --memory-budget (or reduce the "
+                        "problem) so that it runs untiled")
     alpha, history, stopped_by, solver_info, tiles = _solve_planned(
         lf, settings, plan, proj, rules, on_step, on_tile, executor, workers, cancel,
-        on_progress)
+        on_progress, fixed)
     if alpha.shape[3] != lf.channels:
         alpha = np.repeat(alpha, lf.channels, axis=3)
     transmittance = transmittance_of(alpha, display.max_absorbance)
+    if fixed is not None:  # exactly the masks printed (no round trip through the log)
+        kept = list(fixed.layers)
+        transmittance[kept] = np.broadcast_to(fixed.transmittance[kept],
+                                              transmittance[kept].shape)
     stage("simulating and writing outputs")
     # one pool encodes every PNG and the layers' archive (zlib releases the GIL) while the
     # views render
@@ -606,6 +635,8 @@ def run_optimize(lf: AnyLightField, display: Display, settings: SolveSettings, o
             "per_view_psnr_model_db": np.round(errors.model_psnr, 3).tolist(),
             "per_view_rmse_model": np.round(errors.model_rmse, 6).tolist(),
         }
+        if closed_loop:  # the stack as built: poses and the layers kept as printed
+            metrics["closed_loop"] = closed_loop
         write_json(out / "metrics.json", metrics)
         record = ResultRecord(
             display=display, geometry=lf.geometry.to_dict(), views=lf.views,

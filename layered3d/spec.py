@@ -696,6 +696,48 @@ class SolveSpec(_Options):
 
 
 @dataclass(frozen=True)
+class AssemblySpec(_Options):
+    """The stack as it was actually built (issue 18): the sheets' measured poses, and the
+    layers already printed, kept while the others are solved anew.
+
+    Attributes
+    ----------
+    poses
+        Pose file: ``alignment.json`` of ``check-alignment`` or a hand-written file of sheets
+        and their misalignment (``--poses``).
+    fixed
+        Layers kept as printed, e.g. ``1,2`` (1 = nearest the backlight; needs ``--from``)
+        (``--fixed``).
+    from_result
+        Result folder the fixed layers' masks come from (``--from``).
+    """
+
+    poses: str | None = field(default=None, metadata=_o("--poses"))
+    fixed: str | None = field(default=None, metadata=_o("--fixed"))
+    from_result: str | None = field(default=None, metadata=_o("--from"))
+
+    def __post_init__(self) -> None:
+        for option, value in (("--poses", self.poses), ("--fixed", self.fixed),
+                              ("--from", self.from_result)):
+            if value is not None and (not isinstance(value, str) or not value):
+                raise UsageError(f"{option} must be a non-empty string, got {value!r}")
+        if (self.fixed is None) != (self.from_result is None):
+            raise UsageError("--fixed and --from go together: --fixed 1,2 --from RESULT keeps "
+                             "layers 1 and 2 as RESULT printed them")
+
+    @property
+    def given(self) -> bool:
+        """``True`` if the solve is for the stack as built (any option given)."""
+        return any(v is not None for v in (self.poses, self.fixed, self.from_result))
+
+    @classmethod
+    def from_namespace(cls, ns: argparse.Namespace) -> AssemblySpec:
+        """The assembly options of a parsed command line."""
+        return cls(poses=_read(ns, "poses"), fixed=_read(ns, "fixed"),
+                   from_result=_read(ns, "from_result"))
+
+
+@dataclass(frozen=True)
 class OutputSpec(_Options):
     """Where the result goes and what is recorded with it.
 
@@ -738,6 +780,9 @@ class JobSpec(_Options):
         The solver, its stopping rules and model, and tiling.
     output
         The result folder and the job recorded with it.
+    assembly
+        The stack as built: measured poses, layers kept as printed (``--poses``, ``--fixed``,
+        ``--from``).
     command
         The command the options belong to: optimize, plan or compare-solvers (their defaults
         differ: compare-solvers has no ``--solver``, and no ``--iterations`` default).
@@ -749,12 +794,13 @@ class JobSpec(_Options):
     solve: SolveSpec = field(default_factory=SolveSpec)
     output: OutputSpec = field(default_factory=OutputSpec)
     command: str = "optimize"
+    assembly: AssemblySpec = field(default_factory=AssemblySpec)
 
     def __post_init__(self) -> None:
         _choice("command", self.command, JOB_COMMANDS, none_ok=False)
         for name, kind in (("input", InputSpec), ("display", DisplaySpec),
                            ("printer", PrinterSpec), ("solve", SolveSpec),
-                           ("output", OutputSpec)):
+                           ("output", OutputSpec), ("assembly", AssemblySpec)):
             if not isinstance(getattr(self, name), kind):
                 raise UsageError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
 
@@ -764,7 +810,8 @@ class JobSpec(_Options):
         return cls(input=InputSpec.from_namespace(ns), display=DisplaySpec.from_namespace(ns),
                    printer=PrinterSpec.from_namespace(ns), solve=SolveSpec.from_namespace(ns),
                    output=OutputSpec.from_namespace(ns),
-                   command=command or _read(ns, "command") or "optimize")
+                   command=command or _read(ns, "command") or "optimize",
+                   assembly=AssemblySpec.from_namespace(ns))
 
     @classmethod
     def from_options(cls, options: Mapping[str, object], command: str = "optimize",

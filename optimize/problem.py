@@ -40,6 +40,11 @@ class Problem:
     unreached_pixels: int
     missed_rays: int
     _target: np.ndarray | None = field(default=None, repr=False)
+    #: Layers kept as they are (0-based; :func:`prepare_problem`'s ``fixed``): their inverse
+    #: column sums are 0, so no step of a solver moves them, and :meth:`clamp` puts back
+    #: :attr:`fixed_alpha` on them: the one place every solver's update passes through.
+    fixed_layers: tuple[int, ...] = ()
+    fixed_alpha: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def target(self) -> np.ndarray:
@@ -95,8 +100,20 @@ class Problem:
         return math.sqrt(m), psnr_from_mse(m)
 
     def clamp(self, alpha: np.ndarray) -> np.ndarray:
-        """Project ``alpha`` onto the bounds ``[0, −log t_min]`` in place; returns it."""
-        return np.clip(alpha, 0.0, self.max_absorbance, out=alpha)
+        """Project ``alpha`` onto the bounds ``[0, −log t_min]`` in place, the fixed layers
+        (:attr:`fixed_layers`) back to their values; returns it."""
+        np.clip(alpha, 0.0, self.max_absorbance, out=alpha)
+        if self.fixed_alpha is not None:
+            for n in self.fixed_layers:
+                alpha[n] = self.fixed_alpha[n]
+        return alpha
+
+    def hold_fixed(self, inverse_column_sums: np.ndarray) -> np.ndarray:
+        """``inverse_column_sums`` (``(N, H, W, ...)``, e.g. a view subset's) with the fixed
+        layers' set to 0, in place: a preconditioned step never moves them."""
+        for n in self.fixed_layers:
+            inverse_column_sums[n] = 0
+        return inverse_column_sums
 
     def result(self, alpha: np.ndarray, recorder: Recorder, solver: dict, **info) -> SolveResult:
         """The :class:`SolveResult` of a solve that ended at ``alpha``: transmittance, history and
@@ -114,11 +131,16 @@ class Problem:
         return np.clip(t, math.exp(-self.max_absorbance), 1.0).astype(np.float32)
 
 
-def prepare_problem(projector: Projector, light_field: np.ndarray) -> Problem:
+def prepare_problem(projector: Projector, light_field: np.ndarray,
+                    fixed: tuple[tuple[int, ...], np.ndarray] | None = None) -> Problem:
     """Set up :class:`Problem` for ``light_field`` ``(U, V, S, T, C)`` on ``projector``'s display.
 
+    ``fixed`` is ``(layers, alpha)``: those layers (0-based) are kept at the absorbance
+    ``alpha[n]`` (``alpha`` of the layers' shape, ``(N, H, W, C)``; the others' entries are not
+    read) and only the others are solved (:attr:`Problem.fixed_layers`).
+
     Raises ``ValueError`` if the light field does not match the projector's rays or holds
-    NaN/Inf.
+    NaN/Inf, or ``fixed`` does not fit (every layer fixed, values outside the bounds).
     """
     lf = np.asarray(light_field)
     if lf.ndim != 5 or lf.shape[:4] != projector.ray_shape:
@@ -134,6 +156,12 @@ def prepare_problem(projector: Projector, light_field: np.ndarray) -> Problem:
     reached = cs > 0
     inv = np.zeros(cs.shape, dtype=dtype)
     np.divide(1.0, cs, out=inv, where=reached)
+    layers: tuple[int, ...] = ()
+    held = None
+    if fixed is not None:
+        layers, held = _fixed(fixed, (*projector.layer_shape, lf.shape[4]), amax, dtype)
+        for n in layers:
+            inv[n] = 0
     return Problem(
         projector=projector,
         linear=linear,
@@ -141,4 +169,27 @@ def prepare_problem(projector: Projector, light_field: np.ndarray) -> Problem:
         inverse_column_sums=inv[..., None],
         unreached_pixels=int(np.count_nonzero(~reached)),
         missed_rays=projector.missed_rays(),
+        fixed_layers=layers,
+        fixed_alpha=held,
     )
+
+
+def _fixed(fixed: tuple[tuple[int, ...], np.ndarray], shape: tuple[int, ...], amax: float,
+           dtype: np.dtype) -> tuple[tuple[int, ...], np.ndarray]:
+    """Checked fixed layers and their absorbance (see :func:`prepare_problem`)."""
+    layers = tuple(sorted({int(n) for n in fixed[0]}))
+    alpha = np.ascontiguousarray(fixed[1], dtype=dtype)
+    if alpha.shape != shape:
+        raise ValueError(f"fixed layers' absorbance must have shape {shape}, got {alpha.shape}")
+    if not layers:
+        return layers, alpha
+    if layers[0] < 0 or layers[-1] >= shape[0]:
+        raise ValueError(f"fixed layers {[n + 1 for n in layers]} outside 1–{shape[0]}")
+    if len(layers) == shape[0]:
+        raise ValueError("every layer is fixed: nothing is left to solve")
+    held = alpha[list(layers)]
+    require_finite_array("fixed layers' absorbance", held)
+    if held.min() < 0 or held.max() > amax * (1 + 1e-6):
+        raise ValueError(f"fixed layers' absorbance must lie in [0, {amax:g}] (the display's "
+                         f"minimum transmission), found [{held.min():g}, {held.max():g}]")
+    return layers, alpha

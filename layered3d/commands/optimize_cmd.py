@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TypeVar
 
 from fab.print_model import print_model as printer_print_model
+from layered3d.closedloop import FixedLayers, assembled
 from layered3d.commands import command_help
 from layered3d.console import progress, say
 from layered3d.errors import UsageError
@@ -47,6 +48,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_display_options(p)
     add_solver_options(p)
     add_plan_options(p)
+    g = p.add_argument_group(
+        "the stack as built", "re-solve around the layers already printed and mounted "
+        "(see README: sequential build)")
+    g.add_argument("--poses", metavar="FILE.json",
+                   help="every sheet's measured pose: alignment.json of `layered3d "
+                        "check-alignment`, or a hand-written file of sheets and misalignment")
+    g.add_argument("--fixed", metavar="LAYERS",
+                   help="layers kept as printed, e.g. 1,2 or 1-3 (1 = nearest the backlight); "
+                        "needs --from")
+    g.add_argument("--from", dest="from_result", metavar="RESULT",
+                   help="result folder the --fixed layers were printed from")
     p.add_argument("--out", required=True, metavar="DIR", help="result directory")
     p.set_defaults(func=run)
 
@@ -60,8 +72,13 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str | Path, scen
                      observer: Callable[[Step], object] | None = None,
                      cancel: Cancel | None = None,
                      on_stage: Callable[[str], object] | None = None,
-                     on_progress: Callable[[Progress], object] | None = None) -> dict:
+                     on_progress: Callable[[Progress], object] | None = None,
+                     fixed: FixedLayers | None = None,
+                     closed_loop: dict | None = None) -> dict:
     """Print the plan, run the pipeline with progress, print the outcome; returns metrics.
+
+    ``fixed`` layers are kept as printed (:mod:`layered3d.closedloop`); ``closed_loop`` is
+    its record for ``metrics.json``.
 
     ``out`` is where the files are written (a staging folder, see
     :func:`layered3d.outputs.output_folder`); ``shown_out`` the folder named in the messages
@@ -113,7 +130,8 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str | Path, scen
                                input_options=input_options, on_step=on_step,
                                on_stage=stage, cancel=cancel, on_progress=on_beat,
                                printer=printer, plan=plan, executor=executor, workers=workers,
-                               on_tile=on_tile, print_model=print_model, job=job)
+                               on_tile=on_tile, print_model=print_model, job=job,
+                               fixed=fixed, closed_loop=closed_loop)
     finally:
         close()
     say(f"done: {metrics['psnr_as_printed_db']:.2f} dB PSNR as printed (RMSE "
@@ -170,25 +188,29 @@ def run_job(spec: JobSpec, *, observer: Callable[[Step], object] | None = None,
     out_dir = spec.output.out
     if out_dir is None:
         raise UsageError("optimize needs --out DIR (the result folder)")
-    inputs = [spec.input.source, spec.display.stack.file]
+    inputs = [spec.input.source, spec.display.stack.file, spec.assembly.poses,
+              spec.assembly.from_result]
     check_output(out_dir, inputs)
     settings = spec.solve.settings()
     printer = load_printer(spec.printer)
     tiling = spec.solve.tiling
     loaded = open_input(spec.input, spec.display, printer, stream_over=stream_threshold(tiling))
+    built = assembled(spec.assembly, loaded.display)
     plan, lf, _depth, _suggestion = build_plan(
-        loaded.light_field, loaded.display, settings, tiling, printer,
+        loaded.light_field, built.display, settings, tiling, printer,
         baseline_auto=spec.input.geometry.baseline_auto, view_samples=spec.printer.view_samples)
     if on_plan is not None:
         on_plan(plan)
     job = spec.output.job
     with tile_executor(tiling.workers, tiling.scheduler) as (executor, in_flight), \
             output_folder(out_dir, inputs) as out:
-        return solve_and_report(lf, loaded.display, settings, out, loaded.scene,
+        return solve_and_report(lf, built.display, settings, out, loaded.scene,
                                 spec.input.source, printer, plan=plan,
                                 executor=executor if plan.grid is not None else None,
                                 workers=in_flight, input_options=loaded.options,
-                                geometry_source=loaded.geometry_source, notes=loaded.notes,
+                                geometry_source=loaded.geometry_source,
+                                notes=(*loaded.notes, *built.notes), fixed=built.fixed,
+                                closed_loop=built.record or None,
                                 view_samples=spec.printer.view_samples,
                                 job=job.to_dict() if job is not None else None,
                                 shown_out=out_dir, observer=observer, cancel=cancel,

@@ -11,6 +11,8 @@ at every slab face, ``--view-samples``² rays averaged per view pixel). ``--mode
 solver's own model instead (its interpolation, one ray per pixel, ``--refraction``).
 ``--spacer-mm``/``--spacer-index``/``--stack`` show the masks through another physical stack
 than the one they were solved for (the light field's image plane stays where it is).
+``--poses alignment.json`` shows the stack as assembled (every layer at its measured pose) next
+to the design: ``simulate.json`` holds the PSNR of both and the loss of every view.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from optimize.atomic import write_json
 from optimize.display import Display
 from optimize.lightfield import Geometry, LightField, ObliqueGeometry, PerspectiveGeometry
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
+from optimize.poses import load_poses
 from optimize.rays import Interpolation
 from optimize.resultdir import StoredResult, read_result
 from optimize.scenes import sample_scene
@@ -74,8 +77,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--spacer-index", metavar="N|MATERIAL",
                    help="refractive index of the spacers: air, glass, pmma or a number >= 1")
     g.add_argument("--stack", metavar="FILE.toml", help="stack file (see README)")
+    p.add_argument("--poses", metavar="FILE.json",
+                   help="the stack as assembled: alignment.json of `layered3d check-alignment` "
+                        "(or a hand-written file of sheets and their misalignment); the views "
+                        "are rendered with every layer at its measured pose and compared with "
+                        "the design's (PSNR of both, loss per view)")
     p.add_argument("--out", required=True, metavar="DIR2", help="output directory")
     p.set_defaults(func=run)
+
+
+def assembled_display(display: Display, poses_file: str | None) -> tuple[Display, list[str]]:
+    """``display`` with its layers at the poses of ``poses_file`` (``None``: as it is) and the
+    loader's notes; a bad file is a :class:`UserError` naming it and the cause."""
+    if poses_file is None:
+        return display, []
+    try:
+        found = load_poses(poses_file, display)
+    except FileNotFoundError:
+        raise UserError(f"--poses {poses_file}: no such file") from None
+    except ValueError as exc:
+        raise UserError(f"--poses: {exc}") from None
+    return replace(display, poses=found.poses), list(found.notes)
 
 
 def _parse_pairs(values: list[str], what: str, kind: type) -> list[tuple]:
@@ -174,7 +196,10 @@ def run(args: argparse.Namespace) -> int:
     """Run ``simulate``."""
     stored = read_result(args.result)
     meta = stored.meta
-    display = _display_for(StackSpec.from_namespace(args), stored.display)
+    design = _display_for(StackSpec.from_namespace(args), stored.display)
+    display, pose_notes = assembled_display(design, getattr(args, "poses", None))
+    for line in pose_notes:
+        say(f"note: {line}")
     solver_refraction = args.refraction if args.model else None
     u_count, v_count = stored.views
     # the record's string; the ray tables reject any value but these
@@ -201,8 +226,12 @@ def run(args: argparse.Namespace) -> int:
     if args.model and stored.record.printer:  # the solver's model of a --printer solve: P K
         layers, _ = _blurred(stored, display)
     summary["printed"] = note
-    if display is not stored.display:
-        say(f"note: masks shown through another stack: {display.image_plane_description()}")
+    if design is not stored.display:
+        say(f"note: masks shown through another stack: {design.image_plane_description()}")
+    posed = display is not design
+    if posed:
+        summary["poses"] = {"file": str(args.poses),
+                            "layers": [p.to_dict() for p in display.poses or ()]}
     if note and not args.model:
         say(f"note: {note}")
     jobs: list[tuple] = []
@@ -216,6 +245,13 @@ def run(args: argparse.Namespace) -> int:
             shown = np.repeat(shown, reference.data.shape[4], axis=4)
         if reference is not None:
             rmse, psnr = per_view_metrics(shown, reference.data)
+        if posed and reference is not None:  # the design's views, for the loss of the assembly
+            planned = _render(solver_refraction, design, layers, stored.geometry,
+                              (u_count, v_count), res, interp, model)
+            if planned.shape[4] != reference.data.shape[4]:
+                planned = np.repeat(planned, reference.data.shape[4], axis=4)
+            d_rmse, d_psnr = per_view_metrics(planned, reference.data)
+            summary["design_" + key] = float(psnr_from_mse(float(np.mean(d_rmse**2))))
         for i, j in grid:
             name = images.view_name(i, j)
             jobs.append((images.write_srgb_png, f"sim_{name}.png", shown[i, j]))
@@ -223,12 +259,17 @@ def run(args: argparse.Namespace) -> int:
             if reference is not None:
                 entry[key] = round(float(psnr[i, j]), 3)
                 entry["rmse"] = round(float(rmse[i, j]), 6)
+                if posed:
+                    entry["design_" + key] = round(float(d_psnr[i, j]), 3)
+                    entry["loss_db"] = round(float(d_psnr[i, j] - psnr[i, j]), 3)
                 jobs.append((images.write_error_png, f"error_{name}.png",
                              error_map(shown[i, j], reference.data[i, j])))
             summary["views"][f"{i},{j}"] = entry
         summary["compared_with_input"] = reference is not None
         if reference is not None:
             summary[key] = float(psnr_from_mse(float(np.mean(rmse**2))))
+            if posed:
+                summary["loss_db"] = summary["design_" + key] - summary[key]
     for n, (y, x) in enumerate(novel):
         try:
             geometry = _novel_geometry(stored.geometry, y, x)
@@ -248,6 +289,11 @@ def run(args: argparse.Namespace) -> int:
         ps = [v[key] for v in summary["views"].values()]
         msg += (f"; PSNR against the input {summary[key]:.2f} dB "
                 f"(views {min(ps):.2f}–{max(ps):.2f})")
+        if posed:
+            losses = [v["loss_db"] for v in summary["views"].values()]
+            msg += (f" as assembled at the poses of {args.poses}, against "
+                    f"{summary['design_' + key]:.2f} dB as designed: {summary['loss_db']:.2f} dB "
+                    f"lost (views {min(losses):.2f}–{max(losses):.2f})")
     say(msg)
     return 0
 

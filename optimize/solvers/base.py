@@ -246,8 +246,8 @@ def initial_absorbance(problem: Problem, initial: np.ndarray | None) -> np.ndarr
     """
     shape = problem.layer_array_shape
     dtype = problem.projector.dtype
-    if initial is None:
-        return np.zeros(shape, dtype=dtype)
+    if initial is None:  # (the fixed layers, if any, at their values)
+        return problem.clamp(np.zeros(shape, dtype=dtype))
     a = np.asarray(initial)
     if a.shape != shape:
         raise ValueError(f"initial absorbance must have shape {shape}, got {a.shape}")

@@ -144,6 +144,10 @@ class LSQ(Solver):
             raise ValueError("lsq takes no relaxation (lsq_linear has no step size)")
         if initial is not None:
             raise ValueError("lsq takes no initial absorbance (lsq_linear chooses its start)")
+        if problem.fixed_layers:
+            raise ValueError("lsq cannot keep layers fixed (scipy's lsq_linear solves every "
+                             "column and takes no equal bounds): use sart, fista, os-sart or "
+                             "transmittance with fixed layers")
         super().__init__(problem)
         require_int_at_least("max_unknowns", max_unknowns, 1)
         self.tol = require_positive("tol", tol)

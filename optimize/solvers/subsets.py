@@ -101,5 +101,5 @@ def split_problem(problem: Problem, subsets: int, ordering: str,
         cs = sub.column_sums()
         inv = np.zeros(cs.shape, dtype=sub.dtype)
         np.divide(1.0, cs, out=inv, where=cs > 0)
-        out.append(SubProblem(sub, target, linear, inv[..., None], block))
+        out.append(SubProblem(sub, target, linear, problem.hold_fixed(inv[..., None]), block))
     return out, axis
