@@ -133,12 +133,14 @@ class _WarmStarted(Solver):
             if self.iteration < self.warm_start:
                 return self._warm.step()
             self.warming = False
-            self._begin(np.where(self.reached, self._warm.iterate, 0).astype(self._warm.iterate.dtype))
+            self._begin(self.problem.clamp(  # (clamp: fixed layers, whose steps are 0, kept)
+                np.where(self.reached, self._warm.iterate, 0).astype(self._warm.iterate.dtype)))
         return self._update_main()
 
     def final_absorbance(self) -> np.ndarray:
         if self.warming:  # layer pixels no ray reaches are fixed at 0
-            return np.where(self.reached, self._warm.iterate, 0).astype(self._warm.iterate.dtype)
+            return self.problem.clamp(
+                np.where(self.reached, self._warm.iterate, 0).astype(self._warm.iterate.dtype))
         return self.iterate.copy()
 
     def _warm_state(self) -> dict:

@@ -1,0 +1,75 @@
+"""The closed loop through the real commands (issue 18): simulate --poses, optimize --fixed
+--from --poses, the job file, and the errors a person at the bench can make."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from layered3d.cli import main
+from optimize.resultdir import read_result
+
+SMALL = ["--layers", "3", "--iterations", "8", "--resolution", "32", "32"]
+POSE = {"dx_mm": 0.4, "dy_mm": -0.25, "rotation_deg": 0.3, "scale_pct": 0.0}
+
+
+@pytest.fixture(scope="module")
+def design(tmp_path_factory):
+    root = tmp_path_factory.mktemp("loop")
+    out = root / "design"
+    assert main(["optimize", "sample:perspective-grey", *SMALL, "--out", str(out), "-q"]) == 0
+    poses = root / "poses.json"
+    poses.write_text(json.dumps({"sheets": [{"sheet": 1, "misalignment": POSE}]}))
+    return root, out, poses
+
+
+def test_simulate_as_assembled_beside_the_design(design, capsys):
+    root, out, poses = design
+    sim = root / "sim"
+    assert main(["simulate", str(out), "--poses", str(poses), "--out", str(sim)]) == 0
+    s = json.loads((sim / "simulate.json").read_text())
+    assert s["poses"]["layers"][1]["dx_mm"] == 0.4
+    assert s["design_psnr_as_printed_db"] > s["psnr_as_printed_db"]
+    assert s["loss_db"] == pytest.approx(s["design_psnr_as_printed_db"] - s["psnr_as_printed_db"])
+    view = s["views"]["0,0"]
+    assert view["loss_db"] == pytest.approx(view["design_psnr_as_printed_db"]
+                                            - view["psnr_as_printed_db"], abs=2e-3)
+    assert "lost" in capsys.readouterr().out
+
+
+def test_resolve_keeps_the_fixed_layers_and_records_the_stack(design, tmp_path):
+    _root, out, poses = design
+    res = tmp_path / "res"
+    job = tmp_path / "job.toml"
+    job.write_text(f'input = "sample:perspective-grey"\nlayers = 3\niterations = 8\n'
+                   f'resolution = [32, 32]\nfixed = "1,2"\nfrom = "{out}"\nposes = "{poses}"\n'
+                   f'out = "{res}"\n')
+    assert main(["optimize", "--config", str(job), "-q"]) == 0
+    before, after = read_result(out), read_result(res)
+    assert np.array_equal(before.transmittance[:2], after.transmittance[:2])
+    assert not np.array_equal(before.transmittance[2], after.transmittance[2])
+    assert after.display.poses is not None and after.display.poses[1].dx_mm == 0.4
+    metrics = json.loads((res / "metrics.json").read_text())
+    assert metrics["closed_loop"]["fixed"] == [1, 2]
+    recorded = json.loads((res / "result.json").read_text())["job"]["options"]
+    assert recorded["fixed"] == "1,2" and recorded["poses"] == str(poses)
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--fixed", "1,2,3"], "every layer is fixed"),
+    (["--fixed", "1"], "--fixed and --from go together"),
+    (["--fixed", "4", "--from", "DESIGN"], "outside 1–3"),
+    (["--fixed", "1", "--from", "DESIGN", "--solver", "lsq"], "lsq"),
+    (["--fixed", "1", "--from", "DESIGN", "--layers", "4"], "does not match"),
+    (["--poses", "MISSING.json"], "no such file"),
+])
+def test_bad_closed_loop_options_name_the_cause(design, tmp_path, capsys, extra, message):
+    _root, out, _poses = design
+    extra = [str(out) if e == "DESIGN" else e for e in extra]
+    if "--fixed" in extra and "1,2,3" in extra:
+        extra += ["--from", str(out)]
+    argv = ["optimize", "sample:perspective-grey", *SMALL, *extra, "--out", str(tmp_path / "o")]
+    assert main(argv) != 0
+    assert message in capsys.readouterr().err
