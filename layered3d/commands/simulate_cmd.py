@@ -197,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
     stored = read_result(args.result)
     meta = stored.meta
     design = _display_for(StackSpec.from_namespace(args), stored.display)
-    display, pose_notes = assembled_display(design, getattr(args, "poses", None))
+    display, pose_notes = assembled_display(design, args.poses)
     for line in pose_notes:
         say(f"note: {line}")
     solver_refraction = args.refraction if args.model else None
