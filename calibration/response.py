@@ -159,7 +159,7 @@ def saturated_pixels(image: np.ndarray) -> np.ndarray:
     a = np.asarray(image)
     top = 255 if a.dtype == np.uint8 else 65535 if a.dtype == np.uint16 else 1.0
     sat = a >= top
-    return sat.any(axis=2) if sat.ndim == 3 else sat
+    return np.asarray(sat.any(axis=2) if sat.ndim == 3 else sat, bool)
 
 
 def _gain_basis(h: int, w: int, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:

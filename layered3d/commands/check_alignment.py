@@ -15,7 +15,9 @@ from calibration.camera import camera_from_exif, load_camera
 from calibration.compare import compare_with_simulation
 from calibration.errors import CalibrationError
 from calibration.photo import decode, read_photo, write_photo
+from calibration.response import StackPhoto, fit_response, saturated_pixels
 from calibration.stack_layout import StackLayout, find_sidecar, load_layout
+from layered3d import profile_update
 from layered3d.commands import command_help
 from layered3d.console import progress, say, warn
 from layered3d.errors import UsageError, UserError
@@ -66,6 +68,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="scale tolerance (percent)")
     p.add_argument("--no-compare", action="store_true",
                    help="skip the photo-against-simulation comparison")
+    p.add_argument("--update-profile", metavar="OUT.toml",
+                   help="from the registered photos, measure the printed transmittance the "
+                   "sheets reached against what was requested (one response for all sheets) "
+                   "and write the printer profile with it folded into its tone curves, so "
+                   "the next print starts from the measured response")
+    p.add_argument("--printer", metavar="PROFILE",
+                   help="with --update-profile: the profile the masks were printed with "
+                   "(default: the one the fiducial sidecar records)")
     g = p.add_argument_group(
         "stack", "the slabs the sheets sit between (rays are traced through them with Snell's "
         "law). Default: the stack recorded in the sidecar, else the result's display, else air")
@@ -187,7 +197,19 @@ def run(args: argparse.Namespace) -> int:
         say(f"note: no --camera given; {camera.note} (f = {camera.focal_px:.0f} px). "
               "Calibrate with `layered3d camera-calibrate` for exact results.")
     check_output(args.out, [args.result, *args.photos])
+    update = None
+    if args.update_profile:
+        if args.no_compare:
+            raise UsageError("--update-profile needs the comparison with the simulation; "
+                             "drop --no-compare")
+        update = (profile_update.check_target(args.update_profile),
+                  profile_update.old_profile(args.printer, side))
+    elif args.printer:
+        raise UsageError("--printer is only used with --update-profile")
     photos = [(p, read_photo(p)) for p in args.photos]
+    shots: list[StackPhoto] = []
+    refused = None
+    update_lines: list[str] = []
     tol = Tolerance(args.tolerance_mm, args.tolerance_deg, args.tolerance_scale_pct)
     report = check_alignment(photos, camera, layout, encoding=args.encoding, reference=ref[0],
                              tolerance=tol,
@@ -220,7 +242,19 @@ def run(args: argparse.Namespace) -> int:
             side_by_side = np.concatenate([_rgb(reg8), _rgb(sim8), diff8], axis=1)
             write_photo(out / f"compare_{stem}.png", side_by_side)
             comparisons.append({"photo": name, **cmp_.summary()})
+            if update is not None:
+                shots.append(StackPhoto(name, decode(img, args.encoding),
+                                        saturated_pixels(img), pose, cmp_))
         data["comparison"] = comparisons
+        if update is not None:
+            try:
+                fit = fit_response(shots, camera, layout, stored.transmittance,
+                                   report.fit.misalignment)
+                data["printer_response"], update_lines = profile_update.write_update(
+                    fit, update[1], update[0], args.result)
+            except CalibrationError as exc:
+                refused = f"--update-profile: no profile written: {exc}"
+                data["printer_response"] = {"error": refused}
         write_json(out / "alignment.json", data, indent=1)
     used = len(report.fit.photos)
     for w in report.warnings:
@@ -254,4 +288,8 @@ def run(args: argparse.Namespace) -> int:
         warn("the layers marked unreliable above get no correction (see the first "
               "warning)")
     say(f"wrote {Path(args.out) / 'alignment.json'}")
+    for line in update_lines:
+        print(line)
+    if refused is not None:
+        raise UserError(refused)
     return 0
