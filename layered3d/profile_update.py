@@ -93,7 +93,7 @@ def write_update(fit: ResponseFit, old: PrinterProfile, out: Path, result: str
         lo = resp.requested_range[0]
         lines.append(f"printer response, {resp.channel}: {resp.pixels} px of {len(fit.photos)} "
               f"photo(s), requests {lo:.3f}–1 seen, printed ≈ requested^{resp.slope:.3f}")
-        lines.append("  requested  printed (measured)       printed value (of 255) old → new")
+        lines.append("  requested  printed (± bootstrap σ)   printed value (of 255) old → new")
         probe = np.array(levels, np.float64)
         got = resp.printed_for(probe)
         cols = len(chans)

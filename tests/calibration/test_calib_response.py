@@ -191,3 +191,37 @@ def test_update_profile_option_errors(stack, tmp_path, capsys):
     rc = main([*base, "--out", str(tmp_path / "d"), "--printer", "generic-inkjet"])
     assert rc == 2 and "only used with --update-profile" in capsys.readouterr().err
     assert not (tmp_path / "p.toml").exists()
+
+
+def test_colour_stack_gives_each_channel_its_response(tmp_path):
+    rng = np.random.default_rng(8)
+    masks = smooth_masks(3, 60, 80, rng, channels=3)
+    files = write_printed_stack(tmp_path, masks, (30.0, 40.0), 6.0, px_per_mm=PPM)
+    old = load_profile("generic-inkjet")  # gray only: the PDF printed every channel with it
+    g = old.tone_curves["gray"]
+    gammas = {"red": 1.15, "green": 1.3, "blue": 1.45}
+    curves = {"gray": g, **{c: ToneCurve(g.value, tuple(np.asarray(g.transmittance) ** k))
+                            for c, k in gammas.items()}}
+    true = old.with_changes(tone_curves=curves, min_transmission=0.05)
+    printed = rasterise_mask_pdf(files.pdf, files.sidecar, PPM, true)
+    cam = synthetic_camera()
+    pose = orbit_poses(files.layout, 260.0, [(0.0, 0.0)])[0]
+    img = stack_photo(files.layout, printed, cam, pose, TRUTH, rng)
+    lin = decode(img)
+    cmp_ = compare_with_simulation(lin, cam, pose, files.layout, masks, TRUTH)
+    fit = fit_response([StackPhoto("rgb", lin, saturated_pixels(img), pose, cmp_)], cam,
+                       files.layout, masks, TRUTH)
+    assert [c.channel for c in fit.channels] == ["red", "green", "blue"]
+    for c in fit.channels:
+        assert c.slope == pytest.approx(gammas[c.channel], abs=0.03), c.channel
+    from calibration.response import updated_profile
+    new = updated_profile(old, fit, source="test", when="2026-01-01T00:00:00")
+    assert new.has_rgb and new.created == "2026-01-01T00:00:00"
+    for c, k in gammas.items():
+        t = new.tone_curves[c].transmittance_for(np.array([0.8]))[0]
+        assert t == pytest.approx(g.transmittance_for(np.array([0.8]))[0] ** k, abs=0.015), c
+    # a grey photo of the colour stack cannot separate the channels
+    grey = StackPhoto("grey", lin.mean(axis=2, keepdims=True), saturated_pixels(img), pose,
+                      cmp_)
+    with pytest.raises(CalibrationError, match="grey photo of a colour stack"):
+        fit_response([grey], cam, files.layout, masks, TRUTH)
