@@ -225,3 +225,22 @@ def test_colour_stack_gives_each_channel_its_response(tmp_path):
                       cmp_)
     with pytest.raises(CalibrationError, match="grey photo of a colour stack"):
         fit_response([grey], cam, files.layout, masks, TRUTH)
+
+
+def test_cli_refuses_the_profile_but_keeps_the_alignment(stack, tmp_path, capsys):
+    s = stack
+    printed = rasterise_mask_pdf(s["files"].pdf, s["files"].sidecar, PPM, s["true"])
+    img = stack_photo(s["files"].layout, printed, s["cam"], s["poses"][0], TRUTH,
+                      np.random.default_rng(6), exposure=8.0)
+    write_photo(tmp_path / "bright.png", img)
+    out = tmp_path / "check"
+    rc = main(["check-alignment", str(tmp_path / "bright.png"), "--result",
+               str(s["files"].result), "--camera", str(s["root"] / "camera.json"), "--out",
+               str(out), "--update-profile", str(tmp_path / "new.toml")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "--update-profile: no profile written" in err and "over-exposed" in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "new.toml").exists()
+    data = json.loads((out / "alignment.json").read_text())
+    assert "over-exposed" in data["printer_response"]["error"]
+    assert data["sheets"]
