@@ -68,8 +68,15 @@ def main() -> None:
                   "--poses", str(poses), "--out", str(base / f"resolved{k}")])
             solve_s = time.perf_counter() - t
             resolved = json.loads((base / f"resolved{k}" / "metrics.json").read_text())
+            # control: the same re-solve of the same layers with every sheet where it belongs;
+            # what solving fewer layers from a clear start gives by itself (if above the
+            # design, part of the "recovery" is the re-solve, not the poses)
+            _run(["optimize", scene, *common, "--fixed", fixed, "--from", str(base / "design"),
+                  "--out", str(base / f"control{k}")])
+            control = json.loads((base / f"control{k}" / "metrics.json").read_text())
             assembled = sim["psnr_as_printed_db"]
             got = resolved["psnr_as_printed_db"]
+            ctrl = control["psnr_as_printed_db"]
             rows.append({"misplaced_layers": list(range(2, k + 2)), "fixed": fixed,
                          "resolved_layers": f"{k + 2}-5",
                          "psnr_design_db": round(design, 3),
@@ -77,6 +84,9 @@ def main() -> None:
                          "loss_db": round(design - assembled, 3),
                          "psnr_resolved_db": round(got, 3),
                          "recovery_pct": round(100 * (got - assembled) / (design - assembled), 1),
+                         "psnr_control_db": round(ctrl, 3),
+                         "recovery_vs_control_pct": round(
+                             100 * (got - assembled) / max(ctrl - assembled, 1e-9), 1),
                          "resolve_wall_s": round(solve_s, 1)})
             print(json.dumps(rows[-1]), flush=True)
     load1 = os.getloadavg()[0]
@@ -84,11 +94,13 @@ def main() -> None:
     if args.record:
         stamp = dt.datetime.now().isoformat(timespec="minutes")
         head = ("| misplaced | fixed | re-solved | design dB | assembled dB | loss dB | "
-                "re-solved dB | recovery | re-solve wall s |\n|---|---|---|---|---|---|---|---|---|\n")
+                "re-solved dB | recovery | control dB | recovery of control | re-solve wall s |"
+                "\n|---|---|---|---|---|---|---|---|---|---|---|\n")
         body = "".join(
             f"| {', '.join(map(str, r['misplaced_layers']))} | {r['fixed']} | "
             f"{r['resolved_layers']} | {r['psnr_design_db']:.2f} | {r['psnr_assembled_db']:.2f} | "
             f"{r['loss_db']:.2f} | {r['psnr_resolved_db']:.2f} | {r['recovery_pct']:.0f} % | "
+            f"{r['psnr_control_db']:.2f} | {r['recovery_vs_control_pct']:.0f} % | "
             f"{r['resolve_wall_s']:.1f} |\n" for r in rows)
         with open(ROOT / "bench" / "RESULTS.md", "a", encoding="utf-8") as f:
             f.write(f"\n## bench_closedloop — {stamp}\n\nCommand: `python bench/bench_closedloop.py "
@@ -98,7 +110,10 @@ def main() -> None:
                     f"{scene}, 5 layers, SART {args.iterations} iterations, every PSNR as "
                     "printed against the input; poses in check-alignment's conventions (layer 2: "
                     "+0.4 mm right, 0.25 mm up, 0.3° clockwise; layers 3, 4: see MISPLACED). "
-                    "Recovery = (re-solved − assembled) / (design − assembled).\n\n"
+                    "Recovery = (re-solved − assembled) / (design − assembled). Control: the "
+                    "same layers re-solved with every sheet in place (what re-solving fewer "
+                    "layers gives by itself); recovery of control = (re-solved − assembled) / "
+                    "(control − assembled).\n\n"
                     f"{head}{body}")
 
 

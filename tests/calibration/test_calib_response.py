@@ -53,7 +53,7 @@ def stack(tmp_path_factory):
     old = load_profile("generic-inkjet")
     true = darker(old)
     printed = rasterise_mask_pdf(files.pdf, files.sidecar, PPM, true)
-    cam = synthetic_camera()
+    cam = synthetic_camera(960, 720, 1950.0)
     cam.save(root / "camera.json")
     poses = orbit_poses(files.layout, 260.0, [(0.0, 0.0), (18.0, 5.0)])
     photos, images = [], []
@@ -140,7 +140,7 @@ def test_over_exposed_photos_are_refused(stack):
     rng = np.random.default_rng(5)
     printed = rasterise_mask_pdf(s["files"].pdf, s["files"].sidecar, PPM, s["true"])
     img = stack_photo(s["files"].layout, printed, s["cam"], s["poses"][0], TRUTH, rng,
-                      exposure=8.0)
+                      exposure=6.0)
     with pytest.raises(CalibrationError, match=r"clipped at the top code value \(over-exposed"):
         fit_response([shot(s, img)], s["cam"], s["files"].layout, s["masks"], TRUTH)
 
@@ -204,7 +204,7 @@ def test_colour_stack_gives_each_channel_its_response(tmp_path):
                             for c, k in gammas.items()}}
     true = old.with_changes(tone_curves=curves, min_transmission=0.05)
     printed = rasterise_mask_pdf(files.pdf, files.sidecar, PPM, true)
-    cam = synthetic_camera()
+    cam = synthetic_camera(960, 720, 1950.0)
     pose = orbit_poses(files.layout, 260.0, [(0.0, 0.0)])[0]
     img = stack_photo(files.layout, printed, cam, pose, TRUTH, rng)
     lin = decode(img)
@@ -231,7 +231,7 @@ def test_cli_refuses_the_profile_but_keeps_the_alignment(stack, tmp_path, capsys
     s = stack
     printed = rasterise_mask_pdf(s["files"].pdf, s["files"].sidecar, PPM, s["true"])
     img = stack_photo(s["files"].layout, printed, s["cam"], s["poses"][0], TRUTH,
-                      np.random.default_rng(6), exposure=8.0)
+                      np.random.default_rng(6), exposure=6.0)
     write_photo(tmp_path / "bright.png", img)
     out = tmp_path / "check"
     rc = main(["check-alignment", str(tmp_path / "bright.png"), "--result",

@@ -126,11 +126,8 @@ def test_cancel_stops_within_an_iteration_and_keeps_the_layers(page, workbench):
     page.wait_for_function("window.layered3dWorkbench.chartPoints() >= 5", timeout=240_000)
     seen = page.evaluate("window.layered3dWorkbench.chartPoints()")
     job_id = page.evaluate("window.layered3dWorkbench.watched()")
-    # the chart grows while the job runs, and past 2,000 iterates it thins itself (every
-    # second one, then every fourth …) instead of growing without end
+    # the chart grows while the job runs
     page.wait_for_function(f"window.layered3dWorkbench.chartPoints() > {seen}", timeout=120_000)
-    page.wait_for_function("window.layered3dWorkbench.chartStride() >= 2", timeout=240_000)
-    assert page.evaluate("window.layered3dWorkbench.chartPoints()") <= 2001
     # a second job queues behind the first; cancelled while queued, it never runs
     page.fill("#result-name", "never")
     page.click("#run-job")
@@ -237,3 +234,26 @@ def test_geometry_is_prefilled_and_an_edit_overrides_it(page, workbench):
     page.wait_for_function("document.querySelector('#scene-facts').innerText.includes('baseline 20 × 20 mm')",
                            timeout=120_000)
     assert "options" in page.inner_text("#scene-facts")
+
+
+def test_a_long_solve_keeps_a_chart_of_bounded_size(page):
+    """100,000 iterates (a long solve of a small problem): the chart keeps every iterate up to
+    2,000, then every second, fourth … one plus the latest, evenly spread over the solve."""
+    page.click("button[data-tab=optimise]")
+    state = page.evaluate("""() => {
+        const w = window.layered3dWorkbench;
+        const sizes = [];
+        for (let i = 0; i <= 100000; i++) {
+          w.chartFeed({t: "step", i, s: i * 1e-3, psnr: 20 + i * 1e-5});
+          if (i === 1999 || i === 2000 || i === 2001 || i === 99999) sizes.push(w.chartPoints());
+        }
+        return {sizes, stride: w.chartStride(), points: w.chartPoints(), seen: w.chartData()};
+    }""")
+    assert state["sizes"][:3] == [2000, 1001, 1002]  # full at 2,001: every second one kept (+ latest)
+    assert state["stride"] == 64 and state["points"] <= 2001  # 100,000 / 64 ≈ 1,563
+    iterations, seconds, psnr = state["seen"]
+    assert iterations[0] == 0 and iterations[-1] == 100000  # the first and the latest
+    assert all(i % 64 == 0 for i in iterations[:-1])
+    assert seconds == sorted(seconds) and psnr[-1] == pytest.approx(21.0)
+    page.wait_for_timeout(300)  # the throttled redraw drew it
+    assert page.locator("#psnr-chart canvas").count() >= 1

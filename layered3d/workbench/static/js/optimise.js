@@ -168,6 +168,12 @@ $("run-job").addEventListener("click", run);
 window.layered3dWorkbench = {
   chartPoints: () => points.s.length + (latest ? 1 : 0),
   chartStride: () => stride,
+  // the iterations, seconds and PSNR the chart holds, the latest last
+  chartData: () => [[...points.i, ...(latest ? [latest.i] : [])],
+                    [...points.s, ...(latest ? [latest.s] : [])],
+                    [...points.psnr, ...(latest ? [latest.psnr] : [])]],
+  // a step event as the job's stream delivers it (the console: try the chart on a long run)
+  chartFeed: (e) => { addPoint(e); scheduleRedraw(); },
   watched: () => watched,
 };
 setInterval(() => { if (document.querySelector("#tab-optimise.active")) refreshJobs(); }, 2000);
