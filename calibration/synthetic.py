@@ -8,7 +8,7 @@ sheets with known misalignments, then :func:`calibration.render.camera_effects`.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -17,6 +17,7 @@ import numpy as np
 
 from calibration.camera import CameraModel, pinhole
 from calibration.geometry import Misalignment, Pose
+from calibration.photo import write_photo
 from calibration.printed import PrintedStack, rasterise_mask_pdf
 from calibration.render import (
     PlaneTexture,
@@ -154,6 +155,69 @@ def stack_photo(layout: StackLayout, masks: np.ndarray | PrintedStack | None,
     linear = render_view(camera, pose, planes, supersample=supersample,
                          refraction=layout.refraction)
     return camera_effects(linear, rng, **effects)  # type: ignore[arg-type]
+
+
+#: Viewpoints of :func:`photograph_printed_stack`: straight on, 18° right and 5° above, 10° left
+#: and 8° below (as :func:`orbit_poses` takes them).
+ORBIT_VIEWS: tuple[tuple[float, float], ...] = ((0.0, 0.0), (18.0, 5.0), (-10.0, -8.0))
+
+
+def mounted_only(printed: PrintedStack, sheets: Collection[int]) -> PrintedStack:
+    """``printed`` with only ``sheets`` in the stack (sidecar indices); every other sheet is
+    clear (not mounted yet: no mask, no markers)."""
+    keep = set(sheets)
+    return replace(printed, sheets=tuple(
+        s if s.sheet in keep else replace(s, image=np.ones_like(s.image)) for s in printed.sheets))
+
+
+@dataclass(frozen=True)
+class StackPhotos:
+    """Synthetic photos written by :func:`photograph_printed_stack`."""
+
+    photos: tuple[Path, ...]
+    camera: Path
+
+
+def photograph_printed_stack(directory: str | os.PathLike[str], pdf: str | os.PathLike[str],
+                             sidecar: str | os.PathLike[str],
+                             misalignments: Mapping[int, Misalignment], *,
+                             profile: str = "generic-inkjet",
+                             mounted: Collection[int] | None = None,
+                             views: Sequence[tuple[float, float]] = ORBIT_VIEWS,
+                             distance_mm: float = 300.0, px_per_mm: float = 20.0,
+                             seed: int = 0) -> StackPhotos:
+    """Photograph the sheets of a mask PDF (``layered3d pdf``'s, with its sidecar) stacked with
+    ``misalignments`` (sidecar sheet → where it really lies), as ``check-alignment`` takes
+    them: ``photoK.png`` (uint8 sRGB, 1280×960, blur, noise, vignetting) and ``camera.json``
+    (:func:`synthetic_camera`) in ``directory``.
+
+    Parameters
+    ----------
+    profile
+        The printer profile the PDF was written for (its tone curves turn printed values into
+        transmittance).
+    mounted
+        The sheets in the stack (default: all); the others are left out (clear).
+    views
+        Camera angles for :func:`orbit_poses`, ``distance_mm`` from the mask centre.
+    seed
+        Seed of the camera noise.
+    """
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    layout = load_layout(sidecar)
+    printed = rasterise_mask_pdf(pdf, sidecar, px_per_mm, load_profile(profile))
+    if mounted is not None:
+        printed = mounted_only(printed, mounted)
+    camera = synthetic_camera()
+    camera.save(out / "camera.json")
+    rng = np.random.default_rng(seed)
+    photos = []
+    for k, pose in enumerate(orbit_poses(layout, distance_mm, views)):
+        path = out / f"photo{k}.png"
+        write_photo(path, stack_photo(layout, printed, camera, pose, dict(misalignments), rng))
+        photos.append(path)
+    return StackPhotos(tuple(photos), out / "camera.json")
 
 
 def printed_target(meta: dict, transmittance_for: Callable[[float], float],
