@@ -15,7 +15,10 @@ import numpy as np
 
 from layered3d.errors import UsageError, UserError
 from layered3d.spec import AssemblySpec
+from optimize.as_printed import PrintModel, as_printed_views, printed_layers
 from optimize.display import Display
+from optimize.lightfield import LightField
+from optimize.metrics import psnr_from_mse
 from optimize.poses import load_poses, parse_layers
 from optimize.resultdir import read_result
 
@@ -35,11 +38,14 @@ class FixedLayers:
         RESULT's masks, all layers ``(N, H, W, C)`` float32 (only ``layers`` are used).
     source
         The result folder they come from.
+    display
+        RESULT's display (its poses included): the stack it was designed for.
     """
 
     layers: tuple[int, ...]
     transmittance: np.ndarray
     source: str
+    display: Display | None = None
 
     def absorbance(self, channels: int) -> np.ndarray:
         """``−log t`` of the masks with ``channels`` channels (a grey result repeated; an RGB
@@ -60,6 +66,23 @@ class FixedLayers:
         """``"layers 1, 2 kept as printed (from RESULT)"``."""
         names = ", ".join(str(n + 1) for n in self.layers)
         return f"layer{'s' * (len(self.layers) > 1)} {names} kept as printed (from {self.source})"
+
+    def compared(self, display: Display, lf: LightField, model: PrintModel,
+                 resolved_db: float) -> dict:
+        """The PSNR (as printed, against ``lf``) of RESULT's masks on the stack they were
+        designed for and on the stack as assembled (``display``: the poses), beside the
+        re-solve's ``resolved_db``, and the share of the loss recovered; ``{}`` when RESULT's
+        display is not known. The entries of ``metrics.json``'s ``closed_loop``."""
+        if self.display is None:
+            return {}
+        t = self.transmittance
+        designed = psnr_from_mse(_printed_mse(self.display, t, lf, model))
+        built = psnr_from_mse(_printed_mse(display, t, lf, model))
+        out = {"psnr_design_db": round(designed, 3), "psnr_assembled_db": round(built, 3),
+               "psnr_resolved_db": round(resolved_db, 3)}
+        if designed - built > 1e-3:  # a loss to recover
+            out["recovery_pct"] = round(100 * (resolved_db - built) / (designed - built), 1)
+        return out
 
 
 @dataclass(frozen=True)
@@ -136,8 +159,24 @@ def assembled(spec: AssemblySpec, display: Display) -> Assembly:
             raise UserError(f"--from {spec.from_result}: {exc}") from None
         _check_same_display(display, stored.display, spec.from_result)
         fixed = FixedLayers(layers, np.asarray(stored.transmittance, np.float32),
-                            spec.from_result)
+                            spec.from_result, stored.display)
         notes.append(fixed.describe())
         record["fixed"] = [n + 1 for n in layers]
         record["from"] = spec.from_result
     return Assembly(display, fixed, tuple(notes), record)
+
+
+def _printed_mse(display: Display, transmittance: np.ndarray, lf: LightField,
+                 model: PrintModel) -> float:
+    """Mean squared error of ``transmittance`` as printed on ``display`` against ``lf`` (a view
+    row at a time; a grey print against a colour input counts in every channel)."""
+    printed = printed_layers(display, transmittance, model)
+    total = 0.0
+    for i, row in as_printed_views(printed, lf.geometry, lf.views, lf.resolution,
+                                   model.view_samples):
+        ref = lf.data[i]
+        if row.shape[-1] != ref.shape[-1]:
+            row = np.broadcast_to(row[..., :1], ref.shape)
+        total += float(np.mean(np.square(row - ref, dtype=np.float64)))
+    return total / lf.views[0]
+

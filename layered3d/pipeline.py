@@ -636,7 +636,11 @@ def run_optimize(lf: AnyLightField, display: Display, settings: SolveSettings, o
             "per_view_rmse_model": np.round(errors.model_rmse, 6).tolist(),
         }
         if closed_loop:  # the stack as built: poses and the layers kept as printed
-            metrics["closed_loop"] = closed_loop
+            metrics["closed_loop"] = dict(closed_loop)
+        if fixed is not None and not isinstance(lf, StreamedLightField):
+            stage("simulating the design as designed and as assembled")
+            metrics["closed_loop"] = {**metrics.get("closed_loop", {}), **fixed.compared(
+                display, lf, pm, printed_psnr)}
         write_json(out / "metrics.json", metrics)
         record = ResultRecord(
             display=display, geometry=lf.geometry.to_dict(), views=lf.views,

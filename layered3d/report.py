@@ -87,6 +87,60 @@ def solver_text(solver: object) -> str:
     return f"{name} ({', '.join(parts)})" if parts else name
 
 
+def poses_table(layers: list[dict], fixed: list[int] | None = None) -> str:
+    """An HTML table of the layers' poses (``LayerPose.to_dict`` each, layer 1 first): offset,
+    rotation and scale per layer in check-alignment's conventions, and, with ``fixed`` (layer
+    numbers from 1), whether each layer was kept as printed or solved."""
+    head = ("<tr><th>layer</th><th>x (mm, right)</th><th>y (mm, down)</th>"
+            "<th>rotation (°, clockwise)</th><th>scale (%)</th>"
+            + ("<th>in this solve</th>" if fixed is not None else "") + "</tr>")
+    rows = []
+    for n, p in enumerate(layers, start=1):
+        role = ("" if fixed is None else
+                f"<td>{'kept as printed' if n in fixed else 'solved'}</td>")
+        rows.append(f"<tr><td>{n}</td><td>{p['dx_mm']:+.3f}</td><td>{p['dy_mm']:+.3f}</td>"
+                    f"<td>{p['rotation_deg']:+.3f}</td><td>{p['scale_pct']:+.3f}</td>{role}</tr>")
+    return f"<table class='poses'>{head}{''.join(rows)}</table>"
+
+
+def closed_loop_html(closed: Mapping | None) -> str:
+    """The report's section on the stack as built (``metrics.json``'s ``closed_loop``): the
+    layers kept and their result, the poses, and the PSNR as designed, as assembled and
+    re-solved when known; ``""`` for a solve of the design."""
+    if not closed:
+        return ""
+    e = html.escape
+    fixed = closed.get("fixed")
+    parts = ["<h2>Closed loop: solved for the stack as built</h2>"]
+    if fixed:
+        names = ", ".join(map(str, fixed))
+        parts.append(f"<p class='fixed'>Layer{'s' * (len(fixed) > 1)} {names} kept as printed "
+                     f"from <code>{e(str(closed.get('from')))}</code>; the others solved "
+                     "around them.</p>")
+    poses = closed.get("poses")
+    if poses:
+        parts.append(f"<p>Poses from <code>{e(str(poses['file']))}</code> (x right and y down "
+                     "as the viewer sees the stack, rotation about the mask centre):</p>")
+        parts.append(poses_table(poses["layers"], fixed))
+    if "psnr_design_db" in closed:
+        source = e(str(closed.get("from", "the result kept")))
+        rows = [("as designed", closed["psnr_design_db"],
+                 f"<code>{source}</code> on the stack it was solved for"),
+                ("as assembled", closed["psnr_assembled_db"],
+                 f"<code>{source}</code> with its layers at the poses above"),
+                ("re-solved", closed["psnr_resolved_db"], "this result at the poses above")]
+        body = "".join(f"<tr><th>{k}</th><td>{v:.2f} dB</td><td>{why}</td></tr>"
+                       for k, v, why in rows)
+        parts.append(f"<table class='closed-loop'>{body}</table>")
+        loss = closed["psnr_design_db"] - closed["psnr_assembled_db"]
+        recovered = (f"; re-solving recovers {closed['recovery_pct']:.0f} % of it"
+                     if "recovery_pct" in closed else "")
+        effect = (f"costs {loss:.2f} dB{recovered}" if loss > 0 else
+                  f"costs nothing ({-loss:.2f} dB better than designed)")
+        parts.append(f"<p>PSNR as printed against the input. The assembly {effect}.</p>")
+    return "\n".join(parts)
+
+
 #: Placeholder in ``report.html`` where :func:`link_pdf` puts the printing section.
 PRINT_MARK = "<!-- layered3d: print section -->"
 
@@ -188,10 +242,13 @@ img {{ image-rendering: pixelated; max-width: 280px; width: 100%; }}
 div.parallax {{ display: flex; gap: 1em; }}
 div.parallax figure {{ width: 420px; }}
 table.views td {{ padding: 4px; vertical-align: middle; }}
+table.poses td, table.poses th, table.closed-loop td {{ padding: 2px 8px; text-align: right; }}
+table.closed-loop th {{ text-align: left; }}
 figure {{ display: inline-block; margin: 0 8px 8px 0; width: 220px; }}
 </style></head><body>
 <h1>layered3d: {e(meta['scene'])}</h1>
 <table class="info">{table}</table>
+{closed_loop_html(metrics.get("closed_loop"))}
 <h2>Error against run time</h2>
 <img src="psnr_time.png" style="max-width:640px"> <img src="psnr_views.png" style="max-width:420px">
 {_parallax_html(parallax, parallax_input)}

@@ -140,6 +140,13 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str | Path, scen
           f"solver model {metrics['psnr_model_db']:.2f} dB ({metrics['solver_model']}); "
           f"{metrics['iterations']} iterations in {metrics['seconds']:.2f} s "
           f"(total {metrics['total_seconds']:.2f} s)")
+    loop = metrics.get("closed_loop", {})
+    if "psnr_design_db" in loop:
+        recovered = (f", {loop['recovery_pct']:.0f} % of the loss recovered"
+                     if "recovery_pct" in loop else "")
+        say(f"closed loop: {loop['psnr_design_db']:.2f} dB as designed, "
+            f"{loop['psnr_assembled_db']:.2f} dB as assembled, {loop['psnr_resolved_db']:.2f} dB "
+            f"re-solved{recovered} (as printed)")
     unreached = unreached_note(metrics, printer)
     if unreached is not None:
         say(f"note: {unreached}")

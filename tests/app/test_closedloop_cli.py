@@ -10,6 +10,7 @@ import pytest
 
 from layered3d.cli import main
 from optimize.resultdir import read_result
+from tests.support import html_tables
 
 SMALL = ["--layers", "3", "--iterations", "8", "--resolution", "32", "32"]
 POSE = {"dx_mm": 0.4, "dy_mm": -0.25, "rotation_deg": 0.3, "scale_pct": 0.0}
@@ -55,6 +56,44 @@ def test_resolve_keeps_the_fixed_layers_and_records_the_stack(design, tmp_path):
     assert metrics["closed_loop"]["fixed"] == [1, 2]
     recorded = json.loads((res / "result.json").read_text())["job"]["options"]
     assert recorded["fixed"] == "1,2" and recorded["poses"] == str(poses)
+
+
+def test_report_of_a_resolve_shows_the_stack_as_built(design, tmp_path, capsys):
+    _root, out, poses = design
+    res = tmp_path / "res"
+    assert main(["optimize", "sample:perspective-grey", *SMALL, "--fixed", "1,2", "--from",
+                 str(out), "--poses", str(poses), "--out", str(res)]) == 0
+    said = capsys.readouterr().out
+    loop = json.loads((res / "metrics.json").read_text())["closed_loop"]
+    # as designed: the design's own number; as assembled: simulate --poses's
+    designed = json.loads((out / "metrics.json").read_text())["psnr_as_printed_db"]
+    assert loop["psnr_design_db"] == pytest.approx(designed, abs=1e-3)
+    assert main(["simulate", str(out), "--poses", str(poses), "--out", str(tmp_path / "s"),
+                 "-q"]) == 0
+    built = json.loads((tmp_path / "s" / "simulate.json").read_text())["psnr_as_printed_db"]
+    assert loop["psnr_assembled_db"] == pytest.approx(built, abs=1e-3)
+    resolved = json.loads((res / "metrics.json").read_text())["psnr_as_printed_db"]
+    assert loop["psnr_resolved_db"] == pytest.approx(resolved, abs=1e-3)
+    assert loop["recovery_pct"] == pytest.approx(
+        100 * (resolved - built) / (designed - built), abs=0.5)
+    assert (f"closed loop: {designed:.2f} dB as designed, {built:.2f} dB as assembled, "
+            f"{resolved:.2f} dB re-solved, {loop['recovery_pct']:.0f} % of the loss recovered"
+            in said)
+
+    tables, texts = html_tables((res / "report.html").read_text())
+    assert texts["fixed"] == [f"Layers 1, 2 kept as printed from {out}; the others solved "
+                              "around them."]
+    head, *rows = tables["poses"]
+    assert head == ["layer", "x (mm, right)", "y (mm, down)", "rotation (°, clockwise)",
+                    "scale (%)", "in this solve"]
+    assert rows == [["1", "+0.000", "+0.000", "+0.000", "+0.000", "kept as printed"],
+                    ["2", "+0.400", "-0.250", "+0.300", "+0.000", "kept as printed"],
+                    ["3", "+0.000", "+0.000", "+0.000", "+0.000", "solved"]]
+    psnr = {row[0]: row[1] for row in tables["closed-loop"]}
+    assert psnr == {"as designed": f"{designed:.2f} dB", "as assembled": f"{built:.2f} dB",
+                    "re-solved": f"{resolved:.2f} dB"}
+    # the design's own report has no such section
+    assert "closed-loop" not in html_tables((out / "report.html").read_text())[0]
 
 
 @pytest.mark.parametrize("extra, message", [
