@@ -246,9 +246,11 @@ def plot_history(path: str | os.PathLike, seconds: Sequence[float], psnr_db: Seq
     c.save(path)
 
 
-def plot_view_psnr(path: str | os.PathLike, per_view: Sequence[Sequence[float]]) -> None:
+def plot_view_psnr(path: str | os.PathLike, per_view: Sequence[Sequence[float]],
+                   title: str = "PSNR per view as printed (dB)") -> None:
     """``psnr_views.png``: the PSNR of every view as printed (dB) as a heat map (*viridis*;
-    rows are view rows ``i`` from the top, columns view columns ``j``) with its colour bar."""
+    rows are view rows ``i`` from the top, columns view columns ``j``) with its colour bar;
+    ``title`` names another per-view quantity in dB (``simulate --poses``: the loss)."""
     a = np.asarray(per_view, dtype=np.float64)
     if a.ndim != 2 or a.size == 0:
         raise ValueError(f"per-view PSNR must be a non-empty (U, V) table, got shape {a.shape}")
@@ -281,7 +283,7 @@ def plot_view_psnr(path: str | os.PathLike, per_view: Sequence[Sequence[float]])
     for v, label in zip(ticks, tick_text(ticks)):
         c.line([(bar[2], bs(v)), (bar[2] + 4, bs(v))], BLACK)
         c.text(bar[2] + 7, bs(v), label, "lm")
-    c.text((box[0] + box[2]) / 2, 8, "PSNR per view as printed (dB)", "mt", TITLE_PX)
+    c.text((box[0] + box[2]) / 2, 8, title, "mt", TITLE_PX)
     c.text((box[0] + box[2]) / 2, min(386, box[3] + 44), "view column j", "mb")
     c.text(14, (box[1] + box[3]) / 2, "view row i", vertical=True)
     c.save(path)

@@ -141,6 +141,62 @@ def closed_loop_html(closed: Mapping | None) -> str:
     return "\n".join(parts)
 
 
+def write_assembled_report(out: Path, *, result: str, summary: Mapping) -> Path:
+    """Write ``out/report.html`` and ``out/loss_views.png`` of ``simulate --poses``: the stack
+    as assembled beside the design. ``summary`` is ``simulate.json``'s content (its poses,
+    ``design_psnr_as_printed_db``, ``psnr_as_printed_db``, ``loss_db`` and every grid view's
+    ``loss_db``; a ``--model`` run's ``psnr_model_db`` keys instead); returns the page's
+    path."""
+    from layered3d import rasterplot
+
+    e = html.escape
+    key = "psnr_model_db" if "psnr_model_db" in summary else "psnr_as_printed_db"
+    views = {tuple(int(x) for x in name.split(",")): v for name, v in summary["views"].items()}
+    rows = 1 + max(i for i, _ in views)
+    cols = 1 + max(j for _, j in views)
+    loss = np.full((rows, cols), np.nan)
+    for (i, j), v in views.items():
+        loss[i, j] = v["loss_db"]
+    rasterplot.plot_view_psnr(out / "loss_views.png", loss.tolist(),
+                              "PSNR lost per view as assembled (dB)")
+    head = "<tr><th>i \\ j</th>" + "".join(f"<th>{j}</th>" for j in range(cols)) + "</tr>"
+    body = "".join(
+        f"<tr><th>{i}</th>" + "".join(
+            f"<td>{loss[i, j]:.2f}</td>" if np.isfinite(loss[i, j]) else "<td></td>"
+            for j in range(cols)) + "</tr>" for i in range(rows))
+    worst = max(views, key=lambda ij: views[ij]["loss_db"])
+    poses = summary["poses"]
+    what = e(str(summary["rendered"]))
+    page = f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>layered3d: {e(result)} as assembled</title>
+<style>
+body {{ font-family: system-ui, sans-serif; margin: 2em; max-width: 1200px; }}
+td, th {{ padding: 2px 8px; text-align: right; }}
+table.psnr th {{ text-align: left; }}
+img {{ max-width: 420px; }}
+</style></head><body>
+<h1>{e(result)} as assembled</h1>
+<p>The views of the stack with every layer at the poses of <code>{e(str(poses['file']))}</code>
+beside the design's, {what}.</p>
+{poses_table(poses['layers'])}
+<h2>PSNR against the input</h2>
+<table class="psnr"><tr><th>as designed</th><td>{summary['design_' + key]:.2f} dB</td></tr>
+<tr><th>as assembled</th><td>{summary[key]:.2f} dB</td></tr>
+<tr><th>lost</th><td>{summary['loss_db']:.2f} dB</td></tr></table>
+<h2>Loss per view (dB; view row i, view column j)</h2>
+<p class="worst">Most lost: view {worst[0]},{worst[1]}, {views[worst]['loss_db']:.2f} dB
+({views[worst]['design_' + key]:.2f} → {views[worst][key]:.2f} dB).</p>
+<table class="loss">{head}{body}</table>
+<p><img src="loss_views.png" alt="PSNR lost per view as assembled"></p>
+<p>Files: <code>simulate.json</code> (every view's PSNR as designed and as assembled),
+<code>sim_rII_cJJ.png</code>, <code>error_rII_cJJ.png</code>.</p>
+</body></html>
+"""
+    path = out / "report.html"
+    write_text(path, page)
+    return path
+
+
 #: Placeholder in ``report.html`` where :func:`link_pdf` puts the printing section.
 PRINT_MARK = "<!-- layered3d: print section -->"
 
@@ -243,7 +299,7 @@ div.parallax {{ display: flex; gap: 1em; }}
 div.parallax figure {{ width: 420px; }}
 table.views td {{ padding: 4px; vertical-align: middle; }}
 table.poses td, table.poses th, table.closed-loop td {{ padding: 2px 8px; text-align: right; }}
-table.closed-loop th {{ text-align: left; }}
+table.closed-loop th, table.closed-loop td:last-child {{ text-align: left; }}
 figure {{ display: inline-block; margin: 0 8px 8px 0; width: 220px; }}
 </style></head><body>
 <h1>layered3d: {e(meta['scene'])}</h1>

@@ -34,6 +34,7 @@ from layered3d.console import say
 from layered3d.errors import UsageError, UserError
 from layered3d.options import finite_float, open_lazy, positive_int, stack_from_spec
 from layered3d.outputs import output_folder
+from layered3d.report import write_assembled_report
 from layered3d.spec import StackSpec
 from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, simulate_as_printed
 from optimize.atomic import write_json
@@ -283,6 +284,8 @@ def run(args: argparse.Namespace) -> int:
     with output_folder(args.out, [args.result]) as out:
         images.write_many([(write, out / name, *rest) for write, name, *rest in jobs])
         write_json(out / "simulate.json", summary)
+        if posed and summary.get("compared_with_input"):
+            write_assembled_report(out, result=str(args.result), summary=summary)
     n_files = len(grid) + len(novel)
     msg = f"wrote {n_files} view(s) rendered {what} to {args.out}"
     if grid and summary.get("compared_with_input"):
@@ -295,6 +298,10 @@ def run(args: argparse.Namespace) -> int:
                     f"{summary['design_' + key]:.2f} dB as designed: {summary['loss_db']:.2f} dB "
                     f"lost (views {min(losses):.2f}–{max(losses):.2f})")
     say(msg)
+    if posed and summary.get("compared_with_input"):
+        worst = max(summary["views"], key=lambda name: summary["views"][name]["loss_db"])
+        say(f"most lost at view {worst} ({summary['views'][worst]['loss_db']:.2f} dB); loss per "
+            f"view in {args.out}/report.html and loss_views.png")
     return 0
 
 

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from layered3d.cli import main
 from optimize.resultdir import read_result
@@ -37,7 +38,25 @@ def test_simulate_as_assembled_beside_the_design(design, capsys):
     view = s["views"]["0,0"]
     assert view["loss_db"] == pytest.approx(view["design_psnr_as_printed_db"]
                                             - view["psnr_as_printed_db"], abs=2e-3)
-    assert "lost" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "lost" in said
+    worst = max(s["views"], key=lambda name: s["views"][name]["loss_db"])
+    assert f"most lost at view {worst} ({s['views'][worst]['loss_db']:.2f} dB)" in said
+
+    tables, texts = html_tables((sim / "report.html").read_text())
+    assert tables["psnr"] == [["as designed", f"{s['design_psnr_as_printed_db']:.2f} dB"],
+                              ["as assembled", f"{s['psnr_as_printed_db']:.2f} dB"],
+                              ["lost", f"{s['loss_db']:.2f} dB"]]
+    assert tables["poses"][2][:5] == ["2", "+0.400", "-0.250", "+0.300", "+0.000"]
+    head, *grid = tables["loss"]
+    assert head == ["i \\ j", *map(str, range(7))] and len(grid) == 7
+    for i, row in enumerate(grid):
+        assert row[0] == str(i)
+        assert row[1:] == [f"{s['views'][f'{i},{j}']['loss_db']:.2f}" for j in range(7)]
+    assert texts["worst"][0].startswith(f"Most lost: view {worst}, ")
+    with Image.open(sim / "loss_views.png") as plot:
+        assert plot.size == (462, 396)
+        assert len(np.unique(np.asarray(plot.convert("RGB")).reshape(-1, 3), axis=0)) > 20
 
 
 def test_resolve_keeps_the_fixed_layers_and_records_the_stack(design, tmp_path):
