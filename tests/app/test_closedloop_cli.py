@@ -130,4 +130,39 @@ def test_bad_closed_loop_options_name_the_cause(design, tmp_path, capsys, extra,
         extra += ["--from", str(out)]
     argv = ["optimize", "sample:perspective-grey", *SMALL, *extra, "--out", str(tmp_path / "o")]
     assert main(argv) != 0
-    assert message in capsys.readouterr().err
+    _one_line_error(capsys, message)
+
+
+def _one_line_error(capsys, message: str) -> None:
+    """The error is one line holding ``message`` (stage lines of the progress may precede it),
+    and no traceback."""
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if not line.startswith("  ")]
+    assert len(errors) == 1 and message in errors[0], err
+    assert "Traceback" not in err, err
+
+
+#: Hand-written pose files a person at the bench can get wrong (the display: 3 layers of 60 mm).
+BAD_POSES = [
+    ({"sheet": 3, "misalignment": {"dx_mm": 0.1}},
+     "gives a pose for layer 4 (sheet 3) but the display has 3 layers"),
+    ({"sheet": 1, "misalignment": {"dx_mm": 8.0}},
+     "moves a corner of the sheet 8 mm (13 % of the layer) off the display (60 × 60 mm)"),
+    ({"sheet": 2, "misalignment": {"rotation_deg": 15.0}}, "off the display (60 × 60 mm)"),
+    ({"sheet": 1, "misalignment": {"scale_pct": 40.0}}, "off the display (60 × 60 mm)"),
+]
+
+
+@pytest.mark.parametrize("command", ["simulate", "optimize"])
+@pytest.mark.parametrize("sheet, message", BAD_POSES)
+def test_bad_pose_files_are_one_clear_line(design, tmp_path, capsys, command, sheet, message):
+    _root, out, _poses = design
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"sheets": [sheet]}))
+    if command == "simulate":
+        argv = ["simulate", str(out)]
+    else:
+        argv = ["optimize", "sample:perspective-grey", *SMALL, "--fixed", "1", "--from", str(out)]
+    assert main([*argv, "--poses", str(bad), "--out", str(tmp_path / "o")]) == 1
+    _one_line_error(capsys, f"layered3d {command}: error: --poses: {bad}: ")
+    assert not (tmp_path / "o").exists()

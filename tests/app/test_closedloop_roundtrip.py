@@ -66,3 +66,13 @@ def test_poses_measured_from_photos_resolve_as_well_as_the_true_ones(tmp_path, c
     assert abs(psnr["measured"] - psnr["true"]) <= 0.2  # the acceptance
     # and the measured poses recover (nearly) all that the true ones do
     assert psnr["measured"] - assembled >= 0.9 * (psnr["true"] - assembled) > 0
+
+    # the same alignment.json for another stack: refused in one line, naming the cause
+    for extra, message in ((["--layers", "4"], "measured on a stack of 3 layers but the display "
+                                               "has 4: a pose file of another stack"),
+                           (["--layer-size", "50"], "measured on 60 × 60 mm layers")):
+        argv = ["optimize", "sample:perspective-grey", *SMALL, *extra]
+        assert main([*argv, "--poses", str(check / "alignment.json"), "--out",
+                     str(tmp_path / "other")]) == 1
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err and len(err.splitlines()) == 1, err
