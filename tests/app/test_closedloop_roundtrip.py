@@ -22,8 +22,8 @@ SMALL = ["--layers", "3", "--iterations", "8", "--resolution", "32", "32"]
 TRUTH = Misalignment(0.4, -0.25, 0.3, 0.0)
 
 
-def _psnr(folder) -> dict:
-    return json.loads((folder / "simulate.json").read_text())
+def _psnr(folder) -> float:
+    return float(json.loads((folder / "simulate.json").read_text())["psnr_as_printed_db"])
 
 
 def test_poses_measured_from_photos_resolve_as_well_as_the_true_ones(tmp_path, capsys):
@@ -57,11 +57,10 @@ def test_poses_measured_from_photos_resolve_as_well_as_the_true_ones(tmp_path, c
         # both judged on the stack as it really is: the true poses
         assert main(["simulate", str(out), "--poses", str(true), "--out",
                      str(tmp_path / f"sim_{name}"), "-q"]) == 0
-        psnr[name] = _psnr(tmp_path / f"sim_{name}")["psnr_as_printed_db"]
-    assert main(["simulate", str(design), "--poses", str(true), "--out",
-                 str(tmp_path / "asbuilt"), "-q"]) == 0
-    built = _psnr(tmp_path / "asbuilt")
-    assembled, designed = built["psnr_as_printed_db"], built["design_psnr_as_printed_db"]
+        psnr[name] = _psnr(tmp_path / f"sim_{name}")
+    # the true-pose re-solve's record: the design on its own stack and as assembled
+    loop = json.loads((tmp_path / "re_true" / "metrics.json").read_text())["closed_loop"]
+    assembled, designed = loop["psnr_assembled_db"], loop["psnr_design_db"]
     assert designed - assembled > 0.1  # the misplacement costs something to recover
     assert abs(psnr["measured"] - psnr["true"]) <= 0.2  # the acceptance
     # and the measured poses recover (nearly) all that the true ones do
