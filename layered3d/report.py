@@ -87,6 +87,116 @@ def solver_text(solver: object) -> str:
     return f"{name} ({', '.join(parts)})" if parts else name
 
 
+def poses_table(layers: list[dict], fixed: list[int] | None = None) -> str:
+    """An HTML table of the layers' poses (``LayerPose.to_dict`` each, layer 1 first): offset,
+    rotation and scale per layer in check-alignment's conventions, and, with ``fixed`` (layer
+    numbers from 1), whether each layer was kept as printed or solved."""
+    head = ("<tr><th>layer</th><th>x (mm, right)</th><th>y (mm, down)</th>"
+            "<th>rotation (°, clockwise)</th><th>scale (%)</th>"
+            + ("<th>in this solve</th>" if fixed is not None else "") + "</tr>")
+    rows = []
+    for n, p in enumerate(layers, start=1):
+        role = ("" if fixed is None else
+                f"<td>{'kept as printed' if n in fixed else 'solved'}</td>")
+        rows.append(f"<tr><td>{n}</td><td>{p['dx_mm']:+.3f}</td><td>{p['dy_mm']:+.3f}</td>"
+                    f"<td>{p['rotation_deg']:+.3f}</td><td>{p['scale_pct']:+.3f}</td>{role}</tr>")
+    return f"<table class='poses'>{head}{''.join(rows)}</table>"
+
+
+def closed_loop_html(closed: Mapping | None) -> str:
+    """The report's section on the stack as built (``metrics.json``'s ``closed_loop``): the
+    layers kept and their result, the poses, and the PSNR as designed, as assembled and
+    re-solved when known; ``""`` for a solve of the design."""
+    if not closed:
+        return ""
+    e = html.escape
+    fixed = closed.get("fixed")
+    parts = ["<h2>Closed loop: solved for the stack as built</h2>"]
+    if fixed:
+        names = ", ".join(map(str, fixed))
+        parts.append(f"<p class='fixed'>Layer{'s' * (len(fixed) > 1)} {names} kept as printed "
+                     f"from <code>{e(str(closed.get('from')))}</code>; the others solved "
+                     "around them.</p>")
+    poses = closed.get("poses")
+    if poses:
+        parts.append(f"<p>Poses from <code>{e(str(poses['file']))}</code> (x right and y down "
+                     "as the viewer sees the stack, rotation about the mask centre):</p>")
+        parts.append(poses_table(poses["layers"], fixed))
+    if "psnr_design_db" in closed:
+        source = e(str(closed.get("from", "the result kept")))
+        rows = [("as designed", closed["psnr_design_db"],
+                 f"<code>{source}</code> on the stack it was solved for"),
+                ("as assembled", closed["psnr_assembled_db"],
+                 f"<code>{source}</code> with its layers at the poses above"),
+                ("re-solved", closed["psnr_resolved_db"], "this result at the poses above")]
+        body = "".join(f"<tr><th>{k}</th><td>{v:.2f} dB</td><td>{why}</td></tr>"
+                       for k, v, why in rows)
+        parts.append(f"<table class='closed-loop'>{body}</table>")
+        loss = closed["psnr_design_db"] - closed["psnr_assembled_db"]
+        recovered = (f"; re-solving recovers {closed['recovery_pct']:.0f} % of it"
+                     if "recovery_pct" in closed else "")
+        effect = (f"costs {loss:.2f} dB{recovered}" if loss > 0 else
+                  f"costs nothing ({-loss:.2f} dB better than designed)")
+        parts.append(f"<p>PSNR as printed against the input. The assembly {effect}.</p>")
+    return "\n".join(parts)
+
+
+def write_assembled_report(out: Path, *, result: str, summary: Mapping) -> Path:
+    """Write ``out/report.html`` and ``out/loss_views.png`` of ``simulate --poses``: the stack
+    as assembled beside the design. ``summary`` is ``simulate.json``'s content (its poses,
+    ``design_psnr_as_printed_db``, ``psnr_as_printed_db``, ``loss_db`` and every grid view's
+    ``loss_db``; a ``--model`` run's ``psnr_model_db`` keys instead); returns the page's
+    path."""
+    from layered3d import rasterplot
+
+    e = html.escape
+    key = "psnr_model_db" if "psnr_model_db" in summary else "psnr_as_printed_db"
+    views = {tuple(int(x) for x in name.split(",")): v for name, v in summary["views"].items()}
+    rows = 1 + max(i for i, _ in views)
+    cols = 1 + max(j for _, j in views)
+    loss = np.full((rows, cols), np.nan)
+    for (i, j), v in views.items():
+        loss[i, j] = v["loss_db"]
+    rasterplot.plot_view_psnr(out / "loss_views.png", loss.tolist(),
+                              "PSNR lost per view as assembled (dB)")
+    head = "<tr><th>i \\ j</th>" + "".join(f"<th>{j}</th>" for j in range(cols)) + "</tr>"
+    body = "".join(
+        f"<tr><th>{i}</th>" + "".join(
+            f"<td>{loss[i, j]:.2f}</td>" if np.isfinite(loss[i, j]) else "<td></td>"
+            for j in range(cols)) + "</tr>" for i in range(rows))
+    worst = max(views, key=lambda ij: views[ij]["loss_db"])
+    poses = summary["poses"]
+    what = e(str(summary["rendered"]))
+    page = f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>layered3d: {e(result)} as assembled</title>
+<style>
+body {{ font-family: system-ui, sans-serif; margin: 2em; max-width: 1200px; }}
+td, th {{ padding: 2px 8px; text-align: right; }}
+table.psnr th {{ text-align: left; }}
+img {{ max-width: 420px; }}
+</style></head><body>
+<h1>{e(result)} as assembled</h1>
+<p>The views of the stack with every layer at the poses of <code>{e(str(poses['file']))}</code>
+beside the design's, {what}.</p>
+{poses_table(poses['layers'])}
+<h2>PSNR against the input</h2>
+<table class="psnr"><tr><th>as designed</th><td>{summary['design_' + key]:.2f} dB</td></tr>
+<tr><th>as assembled</th><td>{summary[key]:.2f} dB</td></tr>
+<tr><th>lost</th><td>{summary['loss_db']:.2f} dB</td></tr></table>
+<h2>Loss per view (dB; view row i, view column j)</h2>
+<p class="worst">Most lost: view {worst[0]},{worst[1]}, {views[worst]['loss_db']:.2f} dB
+({views[worst]['design_' + key]:.2f} → {views[worst][key]:.2f} dB).</p>
+<table class="loss">{head}{body}</table>
+<p><img src="loss_views.png" alt="PSNR lost per view as assembled"></p>
+<p>Files: <code>simulate.json</code> (every view's PSNR as designed and as assembled),
+<code>sim_rII_cJJ.png</code>, <code>error_rII_cJJ.png</code>.</p>
+</body></html>
+"""
+    path = out / "report.html"
+    write_text(path, page)
+    return path
+
+
 #: Placeholder in ``report.html`` where :func:`link_pdf` puts the printing section.
 PRINT_MARK = "<!-- layered3d: print section -->"
 
@@ -188,10 +298,13 @@ img {{ image-rendering: pixelated; max-width: 280px; width: 100%; }}
 div.parallax {{ display: flex; gap: 1em; }}
 div.parallax figure {{ width: 420px; }}
 table.views td {{ padding: 4px; vertical-align: middle; }}
+table.poses td, table.poses th, table.closed-loop td {{ padding: 2px 8px; text-align: right; }}
+table.closed-loop th, table.closed-loop td:last-child {{ text-align: left; }}
 figure {{ display: inline-block; margin: 0 8px 8px 0; width: 220px; }}
 </style></head><body>
 <h1>layered3d: {e(meta['scene'])}</h1>
 <table class="info">{table}</table>
+{closed_loop_html(metrics.get("closed_loop"))}
 <h2>Error against run time</h2>
 <img src="psnr_time.png" style="max-width:640px"> <img src="psnr_views.png" style="max-width:420px">
 {_parallax_html(parallax, parallax_input)}
