@@ -226,7 +226,7 @@ POSE_SCHEMA = Schema({
     **{k: Field(nullable=True) for k in (
         "units", "reference_sheet", "tolerance", "camera", "rms_px", "fit_quality",
         "warnings", "stack", "refraction", "photos", "notes", "result", "fiducials",
-        "stack_source", "comparison")},
+        "stack_source", "comparison", "compared_sheets", "printer_response")},
 }, what="pose file (alignment.json)", format="layered3d-alignment", format_required=False,
     version=1, error=PoseError,
     hint="write it with `layered3d check-alignment`, or by hand as {\"sheets\": [{\"sheet\": "

@@ -222,6 +222,16 @@ def run(args: argparse.Namespace) -> int:
         data["display"] = {"layers": stored.display.layers,  # checked by optimize.poses
                            "layer_size_mm": [stored.display.height_mm, stored.display.width_mm]}
         comparisons = []
+        # a stack built one sheet at a time: the photos show only the sheets mounted so far,
+        # and so does the simulation they are compared with (sheets found in no photo are
+        # left out of it, as clear film)
+        seen = report.fit.misalignment
+        mounted = replace(layout, sheets=tuple(s for s in layout.sheets if s.sheet in seen))
+        missing = [s.sheet for s in layout.sheets if s.sheet not in seen]
+        if missing and not args.no_compare:
+            say(f"note: sheet(s) {', '.join(str(k) for k in missing)} found in no photo: the "
+                "simulation shows the stack without them (not mounted yet)")
+        data["compared_sheets"] = [s.sheet for s in mounted.sheets]
         for k, (name, img) in enumerate(photos):
             stem = _stem(k, name)
             write_photo(out / f"annotated_{stem}.png", annotate_photo(img, report, layout, k,
@@ -230,8 +240,9 @@ def run(args: argparse.Namespace) -> int:
                 continue
             pose = report.fit.poses[report.fit.photos.index(name)]
             try:
-                cmp_ = compare_with_simulation(decode(img, args.encoding), camera, pose, layout,
-                                               stored.transmittance, report.fit.misalignment)
+                cmp_ = compare_with_simulation(decode(img, args.encoding), camera, pose,
+                                               mounted, stored.transmittance,
+                                               report.fit.misalignment)
             except CalibrationError as exc:
                 warn(f"{name}: no comparison with the simulation: {exc}")
                 continue
@@ -250,7 +261,7 @@ def run(args: argparse.Namespace) -> int:
         data["comparison"] = comparisons
         if update is not None:
             try:
-                fit = fit_response(shots, camera, layout, stored.transmittance,
+                fit = fit_response(shots, camera, mounted, stored.transmittance,
                                    report.fit.misalignment)
                 data["printer_response"], update_lines = profile_update.write_update(
                     fit, update[1], update[0], args.result)

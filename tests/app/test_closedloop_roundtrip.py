@@ -35,11 +35,16 @@ def test_poses_measured_from_photos_resolve_as_well_as_the_true_ones(tmp_path, c
                                      {1: TRUTH}, mounted=(0, 1), views=ORBIT_VIEWS[:2])
     check = tmp_path / "check"
     assert main(["check-alignment", *map(str, shots.photos), "--result", str(design),
-                 "--camera", str(shots.camera), "--fiducials", str(sidecar), "--no-compare",
+                 "--camera", str(shots.camera), "--fiducials", str(sidecar),
                  "--out", str(check)]) == 0
+    said = capsys.readouterr().out
     assert re.search(r"layer 2: move 0\.4\d mm left, move 0\.2\d mm down, rotate 0\.3\d° "
-                     r"counter-clockwise", capsys.readouterr().out)
-    sheets = {s["sheet"]: s for s in json.loads((check / "alignment.json").read_text())["sheets"]}
+                     r"counter-clockwise", said)
+    report = json.loads((check / "alignment.json").read_text())
+    # the photos show two sheets; the simulation they are compared with shows the same two
+    assert "found in no photo" in said and report["compared_sheets"] == [0, 1]
+    assert min(c["psnr_db"] for c in report["comparison"]) > 30.0, report["comparison"]
+    sheets = {s["sheet"]: s for s in report["sheets"]}
     assert sheets[2]["status"] == "not found" and sheets[2]["misalignment"] is None
     got = sheets[1]["misalignment"]
     assert abs(got["dx_mm"] - 0.4) <= 0.01 and abs(got["dy_mm"] + 0.25) <= 0.01

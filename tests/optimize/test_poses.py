@@ -171,7 +171,9 @@ def test_alignment_report_round_trip(tmp_path):
             "units": {}, "tolerance": {}, "camera": {}, "rms_px": 0.2, "fit_quality": None,
             "warnings": [], "stack": None, "refraction": False, "photos": [], "notes": [],
             "result": "r", "fiducials": "missing.json", "stack_source": "none",
-            "comparison": [], "display": {"layers": 3, "layer_size_mm": [12.0, 16.0]},
+            "comparison": [], "compared_sheets": [0, 1, 2],
+            "printer_response": {"error": "over-exposed"},  # with --update-profile
+            "display": {"layers": 3, "layer_size_mm": [12.0, 16.0]},
             "sheets": [{"sheet": k, "name": f"layer {k + 1}", "status": "ok",
                         "misalignment": m.to_dict(), "uncertainty": None, "photo_spread": None,
                         "markers_found": 4, "markers_total": 4, "correction": "x"}
