@@ -114,8 +114,14 @@ class StackLayout:
         return {i: s.sheet for s in self.sheets for i in s.markers}
 
     def sheet(self, index: int) -> SheetMarkers:
-        """The sheet with index ``index``."""
-        return self.sheets[index]
+        """The sheet with index ``index`` (its ``sheet``: a layout may hold some sheets only,
+        e.g. those mounted so far)."""
+        if 0 <= index < len(self.sheets) and self.sheets[index].sheet == index:
+            return self.sheets[index]
+        for s in self.sheets:
+            if s.sheet == index:
+                return s
+        raise KeyError(f"the stack has no sheet {index}")
 
 
 def _fail(where: str, msg: str) -> FiducialError:

@@ -225,9 +225,9 @@ def run(args: argparse.Namespace) -> int:
         # a stack built one sheet at a time: the photos show only the sheets mounted so far,
         # and so does the simulation they are compared with (sheets found in no photo are
         # left out of it, as clear film)
-        seen = report.fit.misalignment
-        mounted = replace(layout, sheets=tuple(s for s in layout.sheets if s.sheet in seen))
-        missing = [s.sheet for s in layout.sheets if s.sheet not in seen]
+        missing = [r.sheet for r in report.sheets if r.status == "not found"]
+        mounted = replace(layout, sheets=tuple(s for s in layout.sheets
+                                               if s.sheet not in missing))
         if missing and not args.no_compare:
             say(f"note: sheet(s) {', '.join(str(k) for k in missing)} found in no photo: the "
                 "simulation shows the stack without them (not mounted yet)")

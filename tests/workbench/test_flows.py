@@ -131,8 +131,9 @@ def test_cancel_stops_within_an_iteration_and_keeps_the_layers(page, workbench):
     # a second job queues behind the first; cancelled while queued, it never runs
     page.fill("#result-name", "never")
     page.click("#run-job")
-    page.wait_for_selector("#job-list tr[data-state=queued]", timeout=30_000)
-    queued = page.get_attribute("#job-list tr[data-state=queued]", "data-job")
+    second = f"#job-list tr[data-state=queued]:not([data-job='{job_id}'])"
+    page.wait_for_selector(second, timeout=30_000)
+    queued = page.get_attribute(second, "data-job")
     page.click(f"#job-list tr[data-job='{queued}'] button.cancel")
     page.wait_for_selector(f"#job-list tr[data-job='{queued}'][data-state=cancelled]", timeout=30_000)
     at_cancel = _job_state(workbench, job_id)["last_step"]["i"]

@@ -114,9 +114,17 @@ export function watch(job) {
   stream.onerror = () => { /* the browser reconnects by itself; the job goes on */ };
 }
 
+// refreshes overlap (a timer, submits, cancels) and their answers may arrive out of order on
+// a busy machine: an older answer must never replace a newer list (a Cancel button would
+// then sit where another job's row now is)
+let refreshAsked = 0, refreshShown = 0;
+
 export async function refreshJobs() {
+  const mine = ++refreshAsked;
   let data;
   try { data = await api("/api/jobs"); } catch (e) { return; }
+  if (mine < refreshShown) return;
+  refreshShown = mine;
   state.jobs = data.jobs;
   const rows = data.jobs.filter((j) => j.kind === "optimize").slice(0, 20).map((j) => {
     const step = j.last_step;
