@@ -202,9 +202,6 @@ def run_job(spec: JobSpec, *, observer: Callable[[Step], object] | None = None,
     printer = load_printer(spec.printer)
     tiling = spec.solve.tiling
     loaded = open_input(spec.input, spec.display, printer, stream_over=stream_threshold(tiling))
-    if spec.assembly.fixed is not None and spec.solve.solver == "lsq":
-        raise UsageError("--fixed: the lsq solver cannot keep layers fixed (scipy's lsq_linear "
-                         "solves every unknown); use sart, fista, os-sart or transmittance")
     built = assembled(spec.assembly, loaded.display)
     plan, lf, _depth, _suggestion = build_plan(
         loaded.light_field, built.display, settings, tiling, printer,

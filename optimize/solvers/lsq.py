@@ -144,10 +144,6 @@ class LSQ(Solver):
             raise ValueError("lsq takes no relaxation (lsq_linear has no step size)")
         if initial is not None:
             raise ValueError("lsq takes no initial absorbance (lsq_linear chooses its start)")
-        if problem.fixed_layers:
-            raise ValueError("lsq cannot keep layers fixed (scipy's lsq_linear solves every "
-                             "column and takes no equal bounds): use sart, fista, os-sart or "
-                             "transmittance with fixed layers")
         super().__init__(problem)
         require_int_at_least("max_unknowns", max_unknowns, 1)
         self.tol = require_positive("tol", tol)
@@ -170,7 +166,16 @@ class LSQ(Solver):
     def _setup(self) -> None:
         problem = self.problem
         operator, self._w = _weighted_operator(problem)
+        self._raw = operator
         self._operator = CountedOperator(operator, self._beat_now)
+        # fixed layers (the closed loop): lsq_linear takes no equal bounds, so a channel is
+        # solved over the free layers' columns only, against the target less what the fixed
+        # layers absorb (the model is linear in the absorbance)
+        self._free: np.ndarray | None = None
+        if problem.fixed_layers:
+            free = np.ones(problem.projector.layer_shape, dtype=bool)
+            free[list(problem.fixed_layers)] = False
+            self._free = free.ravel()
         self.alpha = np.zeros(problem.layer_array_shape, dtype=problem.projector.dtype)
         self._unreached = problem.inverse_column_sums[..., 0] == 0
         # the log-domain target, built here and not through problem.target, which would keep
@@ -208,6 +213,9 @@ class LSQ(Solver):
         from scipy.optimize import lsq_linear
 
         b = self._w * self._target[..., c].astype(np.float64).ravel()
+        fixed_x = None
+        if self._free is not None:
+            fixed_x, b = self._fixed_channel(c, b)
         self._operator.start(b)
         self.cancelled_channel = None
         try:
@@ -217,6 +225,10 @@ class LSQ(Solver):
         except StepCancelled:  # the layers keep the channels solved so far; this one stays clear
             self.cancelled_channel = c
             raise
+        if fixed_x is not None:
+            full = fixed_x.copy()
+            full[self._free] = res.x
+            res.x = full
         x = res.x.reshape(self.problem.projector.layer_shape)
         x[self._unreached] = 0.0  # columns no ray reaches do not enter the objective: clear
         self.alpha[..., c] = x
@@ -224,6 +236,31 @@ class LSQ(Solver):
         self.statuses.append(int(res.status))
         self.trf_iterations.append(int(res.nit))
         return True
+
+    def _fixed_channel(self, c: int, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Channel ``c`` over the free columns: the fixed layers' absorbance (the other
+        columns zero) and the right-hand side less their product; :attr:`_operator` becomes
+        the counted operator of the free columns."""
+        from scipy.sparse.linalg import LinearOperator
+
+        assert self._free is not None and self.problem.fixed_alpha is not None
+        free = self._free
+        fixed_x = np.where(free, 0.0, self.problem.fixed_alpha[..., c].astype(np.float64).ravel())
+        raw = self._raw
+        fixed_product = np.asarray(raw.dot(fixed_x), dtype=np.float64).ravel()
+
+        def matvec(x: np.ndarray) -> np.ndarray:
+            full = np.zeros(free.size)
+            full[free] = np.ravel(x)
+            return np.asarray(raw.dot(full), dtype=np.float64).ravel()
+
+        def rmatvec(r: np.ndarray) -> np.ndarray:
+            return np.asarray(raw.T.dot(np.ravel(r)), dtype=np.float64).ravel()[free]
+
+        reduced = LinearOperator((raw.shape[0], int(free.sum())), matvec=matvec,
+                                 rmatvec=rmatvec, dtype=np.float64)
+        self._operator = CountedOperator(reduced, self._beat_now)
+        return fixed_x, b - fixed_product
 
     def ended_by(self, rule: str) -> str:
         done = len(self.statuses) == self.problem.channels

@@ -119,7 +119,6 @@ def test_report_of_a_resolve_shows_the_stack_as_built(design, tmp_path, capsys):
     (["--fixed", "1,2,3"], "every layer is fixed"),
     (["--fixed", "1"], "--fixed and --from go together"),
     (["--fixed", "4", "--from", "DESIGN"], "outside 1–3"),
-    (["--fixed", "1", "--from", "DESIGN", "--solver", "lsq"], "lsq"),
     (["--fixed", "1", "--from", "DESIGN", "--layers", "4"], "does not match"),
     (["--poses", "MISSING.json"], "no such file"),
 ])

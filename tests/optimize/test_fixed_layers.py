@@ -35,10 +35,20 @@ def test_fixed_layers_never_move(solver):
     assert result.final.psnr_db > result.history[0].psnr_db
 
 
-def test_lsq_and_every_layer_fixed_are_refused():
+def test_every_layer_fixed_is_refused():
     _p, truth = _problem()
     with pytest.raises(ValueError, match="every layer is fixed"):
         _problem(((0, 1, 2), truth))
+
+
+def test_lsq_solves_the_free_layers_around_the_fixed_ones():
+    """lsq_linear takes no equal bounds: it solves the free columns against the target less
+    the fixed layers' product; on a consistent problem that is the exact answer."""
+    _p, truth = _problem()
     problem, _ = _problem(((0,), truth))
-    with pytest.raises(ValueError, match="lsq cannot keep layers fixed"):
-        run_solver("lsq", problem, rules=StopRules(1), relaxation=None, initial=None)
+    result = run_solver("lsq", problem, rules=StopRules(50), relaxation=None, initial=None)
+    assert np.array_equal(result.absorbance[0], truth[0])
+    assert result.final.psnr_db > 45.0, result.final.psnr_db
+    # every ray's error is tiny, and the free layers are the truth where rays constrain them
+    reached = problem.inverse_column_sums[1:, ..., 0] > 0
+    assert np.abs(result.absorbance[1:] - truth[1:])[reached].max() < 0.05
