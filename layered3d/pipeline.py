@@ -219,14 +219,12 @@ def _solve_planned(lf: AnyLightField, settings: SolveSettings, plan: Plan,
         except ValueError as exc:
             raise UserError(f"--fixed: {exc}") from None
         del data
-        if fixed is not None and settings.solver == "lsq":
-            raise UserError("--fixed: the lsq solver cannot keep layers fixed (scipy's "
-                            "lsq_linear solves every column): use sart, fista, os-sart or "
-                            "transmittance")
         result = solver(problem, rules=rules, relaxation=settings.relaxation, initial=None,
                         callback=on_step, cancel=cancel, progress=on_progress)
         return result.absorbance, result.history, result.stopped_by, result.solver, []
+    held = None if fixed is None else (fixed.layers, fixed.absorbance(solved))
     tiled = solve_tiled(proj.layout, window_reader(lf, solved), solved, plan.grid, solver,
+                        fixed=held,
                         rules=rules, relaxation=settings.relaxation, projector=settings.projector,
                         executor=executor, max_pending=2 * workers, on_tile=on_tile,
                         send_reader=executor is not None and isinstance(lf, StreamedLightField))
@@ -529,11 +527,10 @@ def run_optimize(lf: AnyLightField, display: Display, settings: SolveSettings, o
     setup_seconds = time.perf_counter() - t_start
     stage("solving" if plan.grid is None else f"solving {len(plan.grid.tiles())} tiles")
     rules = settings.rules()
-    if plan.grid is not None and (fixed is not None or display.rotated):
-        why = "fixed layers (--fixed)" if fixed is not None else "a rotated layer (--poses)"
+    if plan.grid is not None and display.rotated:
         raise UserError(f"this solve is planned in {len(plan.grid.tiles())} tiles, and tiled "
-                        f"solves do not support {why} yet: raise --memory-budget (or reduce the "
-                        "problem) so that it runs untiled")
+                        "solves do not support a rotated layer (--poses) yet: raise "
+                        "--memory-budget (or reduce the problem) so that it runs untiled")
     alpha, history, stopped_by, solver_info, tiles = _solve_planned(
         lf, settings, plan, proj, rules, on_step, on_tile, executor, workers, cancel,
         on_progress, fixed)

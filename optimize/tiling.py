@@ -228,6 +228,9 @@ class TileTask:
     rules: StopRules
     relaxation: float | None
     projector: str
+    #: Layers kept as they are and the tile's crop of their absorbance ``(N, h, w, C)``
+    #: (:func:`optimize.problem.prepare_problem`'s ``fixed``), or ``None``.
+    fixed: tuple[tuple[int, ...], np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -254,7 +257,7 @@ def solve_tile(task: TileTask) -> TileOutcome:
             raise ValueError(f"tile {tp.tile.index}: neither data nor a window reader given")
         data = tp.gather(task.reader(*tp.window))
     proj = projector_for_layout(tp.layout, task.projector)
-    problem = prepare_problem(proj, data)
+    problem = prepare_problem(proj, data, task.fixed)
     del data
     result = task.solver(problem, rules=task.rules, relaxation=task.relaxation, initial=None,
                          callback=None)
@@ -277,7 +280,8 @@ def solve_tiled(layout: RayLayout, reader: WindowReader, channels: int, grid: Ti
                 solver: Solver, *, rules: StopRules | None = None, relaxation: float | None = 1.0,
                 projector: str = "matrix-free", executor=None, max_pending: int | None = None,
                 send_reader: bool = False, blend: tuple[bool, bool] | None = None,
-                on_tile: Callable[[int, int, TileOutcome], object] | None = None) -> TiledResult:
+                on_tile: Callable[[int, int, TileOutcome], object] | None = None,
+                fixed: tuple[tuple[int, ...], np.ndarray] | None = None) -> TiledResult:
     """Solve the problem of ``layout`` tile by tile and blend the tiles.
 
     Parameters
@@ -306,6 +310,10 @@ def solve_tiled(layout: RayLayout, reader: WindowReader, channels: int, grid: Ti
         Blend along (rows, cols); default: along every axis with overlap.
     on_tile
         Called with ``(done, total, outcome)`` after each tile.
+    fixed
+        ``(layers, absorbance (N, rows, cols, channels))``: those layers (0-based) are kept at
+        that absorbance in every tile (each tile gets its crop), the others solved; blended,
+        the kept layers come out as given.
     """
     t0 = time.perf_counter()
     disp = layout.display
@@ -328,8 +336,12 @@ def solve_tiled(layout: RayLayout, reader: WindowReader, channels: int, grid: Ti
 
     def task_of(tp: TileProblem) -> TileTask:
         data = None if send_reader else tp.gather(reader(*tp.window))
+        held = None
+        if fixed is not None:
+            (r0, r1), (c0, c1) = tp.tile.rows, tp.tile.cols
+            held = (fixed[0], np.ascontiguousarray(fixed[1][:, r0:r1, c0:c1]))
         return TileTask(tp, data, reader if send_reader else None, solver, rules, relaxation,
-                        projector)
+                        projector, held)
 
     def absorb(out: TileOutcome) -> None:
         (r0, r1), (c0, c1) = out.tile.rows, out.tile.cols

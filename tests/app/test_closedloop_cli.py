@@ -165,3 +165,43 @@ def test_bad_pose_files_are_one_clear_line(design, tmp_path, capsys, command, sh
     assert main([*argv, "--poses", str(bad), "--out", str(tmp_path / "o")]) == 1
     _one_line_error(capsys, f"layered3d {command}: error: --poses: {bad}: ")
     assert not (tmp_path / "o").exists()
+
+
+def test_lsq_re_solves_around_fixed_layers(tmp_path):
+    """lsq too: the free layers' columns only, against the target less the fixed layers'."""
+    small = ["--layers", "3", "--grid", "3", "3", "--resolution", "20", "20"]
+    design = tmp_path / "design"
+    assert main(["optimize", "sample:perspective-grey", *small, "--iterations", "8",
+                 "--out", str(design), "-q"]) == 0
+    poses = tmp_path / "poses.json"
+    poses.write_text(json.dumps({"sheets": [{"sheet": 1, "misalignment": POSE}]}))
+    res = tmp_path / "lsq"
+    assert main(["optimize", "sample:perspective-grey", *small, "--solver", "lsq", "--fixed",
+                 "1,2", "--from", str(design), "--poses", str(poses), "--out", str(res),
+                 "-q"]) == 0
+    before, after = read_result(design), read_result(res)
+    assert np.array_equal(before.transmittance[:2], after.transmittance[:2])
+    loop = json.loads((res / "metrics.json").read_text())["closed_loop"]
+    assert loop["fixed"] == [1, 2] and loop["psnr_resolved_db"] > loop["psnr_assembled_db"]
+
+
+def test_a_tiled_re_solve_keeps_the_fixed_layers(design, tmp_path, capsys):
+    """Tiles get their crop of the fixed layers; a rotated layer still needs an untiled solve."""
+    root, out, _poses = design
+    shifted = root / "shifted.json"
+    shifted.write_text(json.dumps({"sheets": [{"sheet": 1, "misalignment": dict(
+        POSE, rotation_deg=0.0, scale_pct=0.1)}]}))
+    res = tmp_path / "tiled"
+    argv = ["optimize", "sample:perspective-grey", *SMALL, "--fixed", "1,2", "--from", str(out),
+            "--tile", "16"]
+    assert main([*argv, "--poses", str(shifted), "--out", str(res), "-q"]) == 0
+    before, after = read_result(out), read_result(res)
+    assert np.array_equal(before.transmittance[:2], after.transmittance[:2])
+    assert not np.array_equal(before.transmittance[2], after.transmittance[2])
+    metrics = json.loads((res / "metrics.json").read_text())
+    assert metrics["closed_loop"]["psnr_resolved_db"] > metrics["closed_loop"]["psnr_assembled_db"]
+    assert len(metrics["tiles"]) > 1
+    capsys.readouterr()
+    assert main([*argv, "--poses", str(root / "poses.json"), "--out", str(tmp_path / "rot"),
+                 "-q"]) != 0
+    assert "rotated layer" in capsys.readouterr().err
