@@ -355,8 +355,9 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
     A block of view rows at a time (at most ``block_bytes`` of float32 views,
     :func:`optimize.as_printed.row_blocks`; projectors restricted to it): a kernel call
     resamples the layers for every view column, so larger blocks share more of that work,
-    and the simulated light field need not exist whole (the float64 sum of the views as
-    printed and the solver model's views take about four times ``block_bytes``). The PNGs
+    and the simulated light field need not exist whole (the float32 sum of the views as
+    printed, one sample in flight and the solver model's views take about three times
+    ``block_bytes``). The PNGs
     are encoded on ``pool``'s threads (zlib and OpenCV release the GIL) from 8-bit pictures
     while the next block renders; at most two blocks are in flight. ``alpha`` (the solver model's
     absorbance) and ``transmittance`` (the masks to print) may hold one channel for a grey

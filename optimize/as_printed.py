@@ -57,7 +57,7 @@ MAX_VIEW_SAMPLES = 16
 #: thesis' smaller scenes. The same work in fewer kernel calls, each of which starts the
 #: kernels' parallel regions once per view column: the output stage of 9×9 × 256² took
 #: 10–12 s in one block against 23–35 s row by row on a loaded 2-core machine (one thread's
-#: CPU time: 4.4 against 4.9 s); it then holds about four times this, plus a few view rows,
+#: CPU time: 4.4 against 4.9 s); it then holds about three times this, plus a few view rows,
 #: besides the light field.
 VIEW_BLOCK_BYTES = 64 * 2**20
 
@@ -282,7 +282,7 @@ def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[in
 
     Every view pixel is the mean transmittance of its ``view_samples²`` rays, each traced
     exactly through the stack. A block of view rows (at most ``block_bytes`` of float32 views,
-    :func:`row_blocks`; the float64 sum takes twice that) and one sub-pixel point are traced
+    :func:`row_blocks`; summed in float32, in the first sample's array) and one sub-pixel point are traced
     per kernel call: every call resamples the layers for each view column, so rows rendered
     together share that work. The views are the same whatever the blocks.
     """
@@ -293,16 +293,14 @@ def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[in
     row_bytes = v_count * resolution[0] * resolution[1] * chans * 4
     for block in row_blocks(range(u_count) if view_rows is None else view_rows, row_bytes,
                             block_bytes):
-        acc = np.zeros((len(block), v_count, *resolution, chans), dtype=np.float64)
-        for geo in subs:  # one block of view rows of one sub-pixel point per kernel call
-            proj = make_projector(select_views(geo, block, cols, views), printed.display,
-                                  (len(block), v_count), resolution,
-                                  printed.interpolation,  # type: ignore[arg-type]
-                                  refraction="exact")
-            acc += proj.emitted(printed.absorbance)
-        acc /= len(subs)
+        # one block of view rows of one sub-pixel point per kernel call
+        acc = _sample_mean(
+            make_projector(select_views(geo, block, cols, views), printed.display,
+                           (len(block), v_count), resolution,
+                           printed.interpolation,  # type: ignore[arg-type]
+                           refraction="exact") for geo in subs)(printed.absorbance)
         for b, i in enumerate(block):
-            yield i, np.clip(acc[b], 0.0, 1.0, out=acc[b]).astype(np.float32)
+            yield i, acc[b]
 
 
 def as_printed_blocks(printed: PrintedLayers, geometry: Geometry, views: tuple[int, int],
@@ -318,23 +316,39 @@ def as_printed_blocks(printed: PrintedLayers, geometry: Geometry, views: tuple[i
     """
     u_count, v_count = views
     step = max(1, min(int(block), v_count))
-    chans = printed.absorbance.shape[3]
     subs = sample_geometries(geometry, printed.display, resolution, view_samples)
     for i in range(u_count):
         for j0 in range(0, v_count, step):
             cols = list(range(j0, min(v_count, j0 + step)))
-            acc = np.zeros((len(cols), *resolution, chans), dtype=np.float64)
-            for geo in subs:  # one block of one sub-pixel point per kernel call
-                proj = make_projector(select_views(geo, [i], cols, views), printed.display,
-                                      (1, len(cols)), resolution,
-                                      printed.interpolation,  # type: ignore[arg-type]
-                                      refraction="exact")
-                acc += proj.emitted(printed.absorbance)[0]
-            acc /= len(subs)
-            np.clip(acc, 0.0, 1.0, out=acc)
-            block_views = acc.astype(np.float32)
-            del acc, proj  # not held while the caller works on the block
-            yield i, cols, block_views
+            acc = _sample_mean(
+                make_projector(select_views(geo, [i], cols, views), printed.display,
+                               (1, len(cols)), resolution,
+                               printed.interpolation,  # type: ignore[arg-type]
+                               refraction="exact") for geo in subs)(printed.absorbance)[0]
+            yield i, cols, acc  # (nothing else of the block is held while the caller works)
+
+
+def _sample_mean(projectors: Iterable) -> Callable[[np.ndarray], np.ndarray]:
+    """``absorbance → mean of exp(−P_k absorbance)`` over the sub-pixel projectors ``P_k``,
+    clipped to [0, 1], float32: the first sample's array holds the sum (``K² ≤ 256`` values
+    in [0, 1]: ~1e-7 relative, far below an 8-bit step), each projector built only when its
+    sample is traced."""
+    def mean(absorbance: np.ndarray) -> np.ndarray:
+        acc: np.ndarray | None = None
+        count = 0
+        for proj in projectors:
+            e = proj.emitted(absorbance)
+            if acc is None:
+                acc = e
+            else:
+                acc += e
+            count += 1
+            del e, proj
+        if acc is None:
+            raise ValueError("no sub-pixel sample to trace")
+        acc *= np.float32(1.0 / count)
+        return np.clip(acc, 0.0, 1.0, out=acc)
+    return mean
 
 
 def simulate_as_printed(display: Display, transmittance: np.ndarray, geometry: Geometry,

@@ -24,6 +24,7 @@ whatever thread ran it.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Iterator
@@ -40,7 +41,9 @@ MIN_WORK_PER_THREAD = 200_000
 FREE_CORES_TTL_S = 1.0
 
 _free: tuple[float, int] | None = None  # (monotonic time, free cores)
-_usage: tuple[float, float] | None = None  # (monotonic time, process CPU seconds) at last look
+# (monotonic time, process CPU seconds) at the last look; the first look measures from import,
+# so a process that has been busy loading its input does not count itself as another's load
+_usage: tuple[float, float] | None = (time.monotonic(), time.process_time())
 
 
 def configure_wait_policy() -> None:
@@ -78,7 +81,9 @@ def free_cores(now: float | None = None) -> int:
         own = max(0.0, (cpu - _usage[1]) / (t - _usage[0]))
     _usage = (t, cpu)
     others = max(0.0, load - own)
-    free = max(1, min(cores, int(cores - others + 0.5)))
+    # a core counts as taken once others use three quarters of it: the 1-minute average
+    # trails what has ended, and with passive waiting a thread too many costs little
+    free = max(1, min(cores, cores - math.floor(others + 0.25)))
     _free = (t, free)
     return free
 

@@ -31,6 +31,26 @@ def test_free_cores_subtracts_the_other_processes_load(monkeypatch):
     assert threads.free_cores(now=104.0) == 4
 
 
+def test_a_core_counts_as_taken_at_three_quarters(monkeypatch):
+    """A 2-core machine whose 1-minute load is 0.6 (the tail of a job that ended, a browser)
+    keeps both threads; at 0.8 others really hold a core."""
+    monkeypatch.setattr(threads, "usable_cores", lambda: 2)
+    monkeypatch.setattr(threads.os, "getloadavg", lambda: (0.6, 0.0, 0.0))
+    assert threads.free_cores(now=200.0) == 2
+    monkeypatch.setattr(threads.os, "getloadavg", lambda: (0.8, 0.0, 0.0))
+    assert threads.free_cores(now=202.0) == 1
+
+
+def test_the_first_look_knows_the_process_own_use(monkeypatch):
+    """The process's CPU time since import counts as its own share of the load, not as
+    another process's: a process that was busy loading is not told that a core is taken."""
+    monkeypatch.setattr(threads, "usable_cores", lambda: 2)
+    monkeypatch.setattr(threads.os, "getloadavg", lambda: (1.0, 0.0, 0.0))
+    monkeypatch.setattr(threads, "_usage", (100.0, 0.0))
+    monkeypatch.setattr(threads.time, "process_time", lambda: 9.0)  # 9 s of CPU in 10 s
+    assert threads.free_cores(now=110.0) == 2
+
+
 def test_small_work_runs_on_one_thread_and_large_work_on_the_free_cores(monkeypatch):
     monkeypatch.setattr(threads, "free_cores", lambda: 8)
     mine = numba.get_num_threads()
