@@ -456,11 +456,13 @@ class Solver(ABC):
         if beat is None:
             return
         if beat.callback is not None:
-            now = time.perf_counter()
+            # throttled on the solve's own clock, the one the heartbeats report (it leaves out
+            # the time spent measuring the error between iterations)
+            now = beat.recorder.elapsed()
             if now - beat.last >= self.progress_interval:
                 beat.last = now
                 beat.callback(Progress(self.iteration + 1, beat.recorder.rules.iterations,
-                                       beat.recorder.elapsed(), part, int(done), total, unit,
+                                       now, part, int(done), total, unit,
                                        dict(counts or {})))
         if beat.cancel is not None and beat.cancel.is_set():
             raise StepCancelled(f"{self.name}: cancelled during iteration {self.iteration + 1}")
@@ -510,7 +512,7 @@ class Solver(ABC):
         previous = np.empty_like(self.iterate) if track else None
         # resumed: the iterate was measured by the run that stopped here
         measured = bool(self.history) and self.history[-1].iteration == self.iteration
-        self._beat = _Beat(progress, cancel, rec, time.perf_counter())
+        self._beat = _Beat(progress, cancel, rec, rec.elapsed())
         try:
             self._loop(rec, previous, measured, cancel)
         finally:
