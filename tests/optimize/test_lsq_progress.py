@@ -61,13 +61,16 @@ def test_heartbeats_come_before_each_channel_completes_with_increasing_counts(pr
 
 
 def test_heartbeats_are_throttled(problem):
-    solver = _lsq(problem, 0.1)
+    # the interval a tenth of the solve's own time, so a fast (quiet) machine sees beats too
+    seconds = _lsq(problem, 1e9).run(StopRules(50)).final.seconds
+    interval = seconds / 10
+    solver = _lsq(problem, interval)
     beats: list[Progress] = []
     result = solver.run(StopRules(50), progress=beats.append)
-    assert 3 <= len(beats) <= result.final.seconds / 0.1 + 1
+    assert 3 <= len(beats) <= result.final.seconds / interval + 1
     gaps = np.diff([b.seconds for b in beats])
-    assert gaps.min() >= 0.1 - 2e-3
-    assert beats[0].seconds >= 0.1 - 2e-3
+    assert gaps.min() >= interval - 1e-9  # on the clock the beats report
+    assert beats[0].seconds >= interval - 1e-9
 
 
 def test_a_cancel_mid_channel_stops_at_once_and_keeps_the_channels_solved(problem):
