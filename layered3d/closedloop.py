@@ -19,7 +19,7 @@ from optimize.as_printed import PrintModel, as_printed_views, printed_layers
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import psnr_from_mse
-from optimize.poses import load_poses, parse_layers
+from optimize.poses import PoseFile, load_poses, parse_layers
 from optimize.resultdir import read_result
 
 #: Largest difference (mm) between RESULT's and the new display's layer size and depths.
@@ -121,6 +121,18 @@ def _check_same_display(display: Display, other: Display, source: str) -> None:
                         "solved with")
 
 
+def pose_file(path: str, display: Display) -> PoseFile:
+    """The poses of ``path`` for ``display`` (:func:`optimize.poses.load_poses`); a missing or
+    bad file is a :class:`UserError` naming it and the cause (``--poses`` of ``optimize`` and
+    ``simulate``)."""
+    try:
+        return load_poses(path, display)
+    except FileNotFoundError:
+        raise UserError(f"--poses {path}: no such file") from None
+    except ValueError as exc:
+        raise UserError(f"--poses: {exc}") from None
+
+
 def assembled(spec: AssemblySpec, display: Display) -> Assembly:
     """The display of ``spec``'s stack as built and the layers it keeps (see the module
     docstring); ``display`` is the one the options describe.
@@ -133,12 +145,7 @@ def assembled(spec: AssemblySpec, display: Display) -> Assembly:
     notes: list[str] = []
     record: dict = {}
     if spec.poses is not None:
-        try:
-            found = load_poses(spec.poses, display)
-        except FileNotFoundError:
-            raise UserError(f"--poses {spec.poses}: no such file") from None
-        except ValueError as exc:
-            raise UserError(f"--poses: {exc}") from None
+        found = pose_file(spec.poses, display)
         display = replace(display, poses=found.poses)
         notes.extend(found.notes)
         record["poses"] = {"file": spec.poses, "layers": [p.to_dict() for p in found.poses]}

@@ -294,11 +294,11 @@ def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[in
     for block in row_blocks(range(u_count) if view_rows is None else view_rows, row_bytes,
                             block_bytes):
         # one block of view rows of one sub-pixel point per kernel call
-        acc = _sample_mean(
-            make_projector(select_views(geo, block, cols, views), printed.display,
-                           (len(block), v_count), resolution,
-                           printed.interpolation,  # type: ignore[arg-type]
-                           refraction="exact") for geo in subs)(printed.absorbance)
+        acc = _sample_mean((make_projector(select_views(geo, block, cols, views),
+                                           printed.display, (len(block), v_count), resolution,
+                                           printed.interpolation,  # type: ignore[arg-type]
+                                           refraction="exact") for geo in subs),
+                           printed.absorbance)
         for b, i in enumerate(block):
             yield i, acc[b]
 
@@ -320,35 +320,33 @@ def as_printed_blocks(printed: PrintedLayers, geometry: Geometry, views: tuple[i
     for i in range(u_count):
         for j0 in range(0, v_count, step):
             cols = list(range(j0, min(v_count, j0 + step)))
-            acc = _sample_mean(
-                make_projector(select_views(geo, [i], cols, views), printed.display,
-                               (1, len(cols)), resolution,
-                               printed.interpolation,  # type: ignore[arg-type]
-                               refraction="exact") for geo in subs)(printed.absorbance)[0]
+            acc = _sample_mean((make_projector(select_views(geo, [i], cols, views),
+                                               printed.display, (1, len(cols)), resolution,
+                                               printed.interpolation,  # type: ignore[arg-type]
+                                               refraction="exact") for geo in subs),
+                               printed.absorbance)[0]
             yield i, cols, acc  # (nothing else of the block is held while the caller works)
 
 
-def _sample_mean(projectors: Iterable) -> Callable[[np.ndarray], np.ndarray]:
-    """``absorbance → mean of exp(−P_k absorbance)`` over the sub-pixel projectors ``P_k``,
-    clipped to [0, 1], float32: the first sample's array holds the sum (``K² ≤ 256`` values
-    in [0, 1]: ~1e-7 relative, far below an 8-bit step), each projector built only when its
-    sample is traced."""
-    def mean(absorbance: np.ndarray) -> np.ndarray:
-        acc: np.ndarray | None = None
-        count = 0
-        for proj in projectors:
-            e = proj.emitted(absorbance)
-            if acc is None:
-                acc = e
-            else:
-                acc += e
-            count += 1
-            del e, proj
+def _sample_mean(projectors: Iterable, absorbance: np.ndarray) -> np.ndarray:
+    """The mean of ``exp(−P_k absorbance)`` over the sub-pixel projectors ``P_k``, clipped to
+    [0, 1], float32: the first sample's array holds the sum (``K² ≤ 256`` values in [0, 1]:
+    ~1e-7 relative, far below an 8-bit step), each projector built only when its sample is
+    traced (``projectors`` may be a generator)."""
+    acc: np.ndarray | None = None
+    count = 0
+    for proj in projectors:
+        e = proj.emitted(absorbance)
         if acc is None:
-            raise ValueError("no sub-pixel sample to trace")
-        acc *= np.float32(1.0 / count)
-        return np.clip(acc, 0.0, 1.0, out=acc)
-    return mean
+            acc = e
+        else:
+            acc += e
+        count += 1
+        del e, proj
+    if acc is None:
+        raise ValueError("no sub-pixel sample to trace")
+    acc *= np.float32(1.0 / count)
+    return np.clip(acc, 0.0, 1.0, out=acc)
 
 
 def simulate_as_printed(display: Display, transmittance: np.ndarray, geometry: Geometry,

@@ -29,6 +29,7 @@ from fab.print_model import print_model as printer_print_model
 from fab.profile import load_profile
 from fab.psf import InkBlur
 from layered3d import images
+from layered3d.closedloop import pose_file
 from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.errors import UsageError, UserError
@@ -41,7 +42,6 @@ from optimize.atomic import write_json
 from optimize.display import Display
 from optimize.lightfield import Geometry, LightField, ObliqueGeometry, PerspectiveGeometry
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
-from optimize.poses import load_poses
 from optimize.rays import Interpolation
 from optimize.resultdir import StoredResult, read_result
 from optimize.scenes import sample_scene
@@ -92,12 +92,7 @@ def assembled_display(display: Display, poses_file: str | None) -> tuple[Display
     loader's notes; a bad file is a :class:`UserError` naming it and the cause."""
     if poses_file is None:
         return display, []
-    try:
-        found = load_poses(poses_file, display)
-    except FileNotFoundError:
-        raise UserError(f"--poses {poses_file}: no such file") from None
-    except ValueError as exc:
-        raise UserError(f"--poses: {exc}") from None
+    found = pose_file(poses_file, display)
     return replace(display, poses=found.poses), list(found.notes)
 
 
