@@ -131,22 +131,35 @@ def command_parser(parser: argparse.ArgumentParser, command: str) -> argparse.Ar
     return None
 
 
-def limit_heap_growth() -> None:
-    """Make glibc return every allocation of 1 MiB or more to the system when it is freed.
+#: Arrays of this many bytes or more are mapped on their own (:func:`limit_heap_growth`).
+HEAP_MMAP_THRESHOLD = 8 << 20
+#: Freed heap memory kept for reuse before glibc returns it (:func:`limit_heap_growth`).
+HEAP_TRIM_THRESHOLD = 64 << 20
 
-    By default glibc raises its mmap threshold to 32 MiB after the first large ``free``, so
-    the many per-view-row arrays of the solve and of the output stage (1–30 MiB each) come from
-    the heap and stay resident: measured at the thesis reference size, peak RSS grew from
-    626 MB to 757 MB (light field 243 MB). A fixed threshold keeps peak memory that of the
-    arrays alive at once. No-op where glibc's ``mallopt`` is not available.
+
+def limit_heap_growth() -> None:
+    """Set glibc's heap policy for a run: arrays of 8 MiB or more are mapped on their own and
+    go back to the system when freed; smaller ones come from the heap, which keeps up to
+    64 MiB of freed memory for the next ones.
+
+    glibc's default raises its mmap threshold to 32 MiB after the first large ``free`` and keeps
+    freed arrays of that size resident (at the thesis reference size peak RSS grew from 626 to
+    757 MB); a fixed 1 MiB threshold kept peak memory down but made every new array of 1 MiB
+    or more fault in its pages afresh: the output stage's per-view sRGB, error and metric
+    arrays (3 MiB at 512² RGB) then took 3–4× their time, 36 against 12 ms a view, and the
+    reference size's output stage 15.7 s against 8.0 s (issue 17, 2-core AMD EPYC). The
+    heap's 64 MiB bound keeps the peak within about 10 % of the arrays alive at once;
+    large arrays are mapped with transparent huge pages where the system allows (numpy
+    asks for them from 4 MiB). No-op where glibc's ``mallopt`` is not available.
     """
     try:
         libc = ctypes.CDLL(None)
         mallopt = libc.mallopt
     except (OSError, AttributeError):
         return
-    m_mmap_threshold = -3
-    mallopt(ctypes.c_int(m_mmap_threshold), ctypes.c_int(1 << 20))
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    mallopt(ctypes.c_int(m_mmap_threshold), ctypes.c_int(HEAP_MMAP_THRESHOLD))
+    mallopt(ctypes.c_int(m_trim_threshold), ctypes.c_int(HEAP_TRIM_THRESHOLD))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

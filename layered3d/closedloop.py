@@ -15,7 +15,7 @@ import numpy as np
 
 from layered3d.errors import UsageError, UserError
 from layered3d.spec import AssemblySpec
-from optimize.as_printed import PrintModel, as_printed_views, printed_layers
+from optimize.as_printed import PrintModel, as_printed_columns, printed_layers
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import psnr_from_mse
@@ -175,15 +175,15 @@ def assembled(spec: AssemblySpec, display: Display) -> Assembly:
 
 def _printed_mse(display: Display, transmittance: np.ndarray, lf: LightField,
                  model: PrintModel) -> float:
-    """Mean squared error of ``transmittance`` as printed on ``display`` against ``lf`` (a view
-    row at a time; a grey print against a colour input counts in every channel)."""
+    """Mean squared error of ``transmittance`` as printed on ``display`` against ``lf`` (a block
+    of view columns at a time; a grey print against a colour input counts in every channel)."""
     printed = printed_layers(display, transmittance, model)
     total = 0.0
-    for i, row in as_printed_views(printed, lf.geometry, lf.views, lf.resolution,
-                                   model.view_samples):
-        ref = lf.data[i]
-        if row.shape[-1] != ref.shape[-1]:
-            row = np.broadcast_to(row[..., :1], ref.shape)
-        total += float(np.mean(np.square(row - ref, dtype=np.float64)))
-    return total / lf.views[0]
+    for cols, block in as_printed_columns(printed, lf.geometry, lf.views, lf.resolution,
+                                          model.view_samples):
+        ref = lf.data[:, cols]
+        if block.shape[-1] != ref.shape[-1]:
+            block = np.broadcast_to(block[..., :1], ref.shape)
+        total += float(np.sum(np.square(block - ref, dtype=np.float64)))
+    return total / lf.data.size
 

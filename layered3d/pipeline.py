@@ -27,9 +27,8 @@ from optimize.as_printed import (
     DEFAULT_VIEW_SAMPLES,
     VIEW_BLOCK_BYTES,
     PrintModel,
-    as_printed_views,
+    as_printed_columns,
     printed_layers,
-    row_blocks,
 )
 from optimize.atomic import write_json, write_text
 from optimize.colour import linear_to_srgb, srgb_to_uint8
@@ -352,16 +351,16 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
     report's views), and return the per-view errors in the solver model and as printed, with
     the parallax animations' frames.
 
-    A block of view rows at a time (at most ``block_bytes`` of float32 views,
-    :func:`optimize.as_printed.row_blocks`; projectors restricted to it): a kernel call
-    resamples the layers for every view column, so larger blocks share more of that work,
-    and the simulated light field need not exist whole (the float32 sum of the views as
-    printed, one sample in flight and the solver model's views take about three times
-    ``block_bytes``). The PNGs
-    are encoded on ``pool``'s threads (zlib and OpenCV release the GIL) from 8-bit pictures
-    while the next block renders; at most two blocks are in flight. ``alpha`` (the solver model's
-    absorbance) and ``transmittance`` (the masks to print) may hold one channel for a grey
-    light field; the views are repeated to the light field's channels.
+    A block of whole view columns at a time (at most ``block_bytes`` of float32 views,
+    :func:`optimize.as_printed.as_printed_columns`; projectors restricted to it): a kernel call
+    resamples the layers once for each view column it renders, so each column is resampled
+    once per sub-pixel point, and the simulated light field need not exist whole (the float32
+    sum of the views as printed, one sample in flight and the solver model's views take about
+    three times ``block_bytes``). The PNGs are encoded on ``pool``'s threads (zlib and OpenCV
+    release the GIL) from 8-bit pictures while the next block renders; at most two blocks are
+    in flight. ``alpha`` (the solver model's absorbance) and ``transmittance`` (the masks to
+    print) may hold one channel for a grey light field; the views are repeated to the light
+    field's channels.
     """
     u_count, v_count = light_field.shape[:2]
     errors = [np.empty((u_count, v_count)) for _ in range(6)]
@@ -370,36 +369,32 @@ def write_views(proj: Projector, alpha: np.ndarray, light_field: np.ndarray, vie
     shown_views = set(report_views((u_count, v_count))) | path
     printed = printed_layers(display, transmittance, print_model)
     channels = light_field.shape[4]
-    row_bytes = int(np.prod(light_field.shape[1:])) * 4
-    blocks = row_blocks(range(u_count), row_bytes, block_bytes)
 
-    def full(row: np.ndarray) -> np.ndarray:
-        return np.repeat(row, channels, axis=-1) if row.shape[-1] != channels else row
+    def full(view: np.ndarray) -> np.ndarray:
+        return np.repeat(view, channels, axis=-1) if view.shape[-1] != channels else view
 
     with view_writes(pool) as writes:
-        for block in blocks:
-            model = (proj if len(block) == u_count else
-                     proj.restrict_views(np.array(block), None)).emitted(alpha)
-            for b, (i, row) in enumerate(as_printed_views(
-                    printed, geometry, light_field.shape[:2], light_field.shape[2:4],
-                    print_model.view_samples, view_rows=block,
-                    block_bytes=len(block) * row_bytes)):
-                model_row, row, given = full(model[b]), full(row), light_field[i]
-                errors[0][i], errors[1][i] = (a[0] for a in per_view_metrics(model_row[None],
-                                                                             given[None]))
-                errors[2][i], errors[3][i] = (a[0] for a in per_view_metrics(row[None],
-                                                                             given[None]))
-                for j in range(v_count):
+        for cols, block in as_printed_columns(printed, geometry, light_field.shape[:2],
+                                              light_field.shape[2:4], print_model.view_samples,
+                                              block_bytes):
+            model = (proj if cols.stop - cols.start == v_count else
+                     proj.restrict_views(None, np.arange(cols.start, cols.stop))).emitted(alpha)
+            for i in range(u_count):
+                for b, j in enumerate(range(cols.start, cols.stop)):
+                    model_view, view, given = full(model[i, b]), full(block[i, b]), light_field[i, j]
+                    for k, (sim, ref) in ((0, (model_view, given)), (2, (view, given))):
+                        rmse, psnr_db = per_view_metrics(sim[None, None], ref[None, None])
+                        errors[k][i, j], errors[k + 1][i, j] = rmse[0, 0], psnr_db[0, 0]
                     # sRGB once per view, for the perceptual error and the pictures; the
                     # pictures as 8-bit arrays, so a block waiting for its PNGs holds little
-                    encoded, encoded_given = linear_to_srgb(row[j]), linear_to_srgb(given[j])
+                    encoded, encoded_given = linear_to_srgb(view), linear_to_srgb(given)
                     rmse, psnr_db = per_view_metrics(encoded[None, None], encoded_given[None, None])
                     errors[4][i, j], errors[5][i, j] = rmse[0, 0], psnr_db[0, 0]
                     source = (srgb_to_uint8(encoded_given) if (i, j) in shown_views else None)
                     writes.write((i, j), views_dir, srgb_to_uint8(encoded),
-                                 images.error_colours(error_map(row[j], given[j])), source,
+                                 images.error_colours(error_map(view, given)), source,
                                  (i, j) in path)
-            del model
+            del model, block
             writes.end_block()
         return writes.finish(errors)
 

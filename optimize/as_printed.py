@@ -52,13 +52,14 @@ from optimize.validation import require_finite_array, require_int_at_least
 DEFAULT_VIEW_SAMPLES = 4
 #: Largest ``view_samples`` accepted (``K² `` rays per view pixel).
 MAX_VIEW_SAMPLES = 16
-#: Most bytes of float32 views rendered at once (:func:`row_blocks`): two view rows at the
-#: thesis reference size (9×9 × 512² RGB, 28 MiB a row), the whole light field of the
-#: thesis' smaller scenes. The same work in fewer kernel calls, each of which starts the
-#: kernels' parallel regions once per view column: the output stage of 9×9 × 256² took
-#: 10–12 s in one block against 23–35 s row by row on a loaded 2-core machine (one thread's
-#: CPU time: 4.4 against 4.9 s); it then holds about three times this, plus a few view rows,
-#: besides the light field.
+#: Most bytes of float32 views rendered at once (:func:`row_blocks`, :func:`as_printed_columns`):
+#: two view columns at the thesis reference size (9×9 × 512² RGB, 28 MiB a column), the whole
+#: light field of the thesis' smaller scenes. A kernel call resamples the layers once for each
+#: view column it renders and then traces every view of that column, so a block of whole view
+#: columns resamples each column once per sub-pixel point, the least work there is: at the
+#: reference size one sample's pass over all views took 0.14–0.15 s in blocks of two columns
+#: against 0.38–0.65 s in blocks of two view rows (2-core AMD EPYC, quiet). The output stage
+#: holds about three times this, plus a few views, besides the light field.
 VIEW_BLOCK_BYTES = 64 * 2**20
 
 
@@ -267,11 +268,54 @@ def sample_geometries(geometry: Geometry, display: Display, resolution: tuple[in
 
 def row_blocks(rows: Iterable[int], row_bytes: int, block_bytes: int = VIEW_BLOCK_BYTES
                ) -> list[list[int]]:
-    """``rows`` (view rows) in consecutive blocks of at most ``block_bytes`` (at least one row
-    each), a row taking ``row_bytes``."""
+    """``rows`` (view rows, or view columns) in consecutive blocks of at most ``block_bytes``
+    (at least one row each), a row taking ``row_bytes``."""
     rows = list(rows)
     step = max(1, int(block_bytes) // max(1, int(row_bytes)))
     return [rows[k:k + step] for k in range(0, len(rows), step)]
+
+
+def render_views(printed: PrintedLayers, geometry: Geometry, views: tuple[int, int],
+                 resolution: tuple[int, int], view_rows: Iterable[int], view_cols: Iterable[int],
+                 view_samples: int = DEFAULT_VIEW_SAMPLES) -> np.ndarray:
+    """The views ``view_rows × view_cols`` of the printed layers: ``(rows, cols, S, T, C)``
+    float32.
+
+    Every view pixel is the mean transmittance of its ``view_samples²`` rays, each traced
+    exactly through the stack, one sub-pixel point per kernel call (summed in float32, in the
+    first sample's array). A call resamples the layers once for each view column it renders,
+    so the views of whole columns (:func:`as_printed_columns`) cost the least per view.
+    """
+    rows, cols = list(view_rows), list(view_cols)
+    subs = sample_geometries(geometry, printed.display, resolution, view_samples)
+    # the 2-D kernels whatever the block (a single view row would take the row kernels,
+    # whose exponential rounds differently in the last bit): the same views in any blocks
+    return _sample_mean((make_projector(select_views(geo, rows, cols, views), printed.display,
+                                        (len(rows), len(cols)), resolution,
+                                        printed.interpolation,  # type: ignore[arg-type]
+                                        kind="matrix-free-2d", refraction="exact")
+                         for geo in subs),
+                        printed.absorbance)
+
+
+def as_printed_columns(printed: PrintedLayers, geometry: Geometry, views: tuple[int, int],
+                       resolution: tuple[int, int], view_samples: int = DEFAULT_VIEW_SAMPLES,
+                       block_bytes: int = VIEW_BLOCK_BYTES
+                       ) -> Iterator[tuple[slice, np.ndarray]]:
+    """Render the printed layers a block of whole view columns at a time: yields ``(columns,
+    (U, len(columns), S, T, C) float32)``, ``columns`` a slice of the view columns, left to
+    right; a block holds at most ``block_bytes`` of float32 views (at least one column).
+
+    The least work per view (:func:`render_views`: each column's layers are resampled once per
+    sub-pixel point); the views are those of :func:`as_printed_views`.
+    """
+    u_count, v_count = views
+    chans = printed.absorbance.shape[3]
+    column_bytes = u_count * resolution[0] * resolution[1] * chans * 4
+    for block in row_blocks(range(v_count), column_bytes, block_bytes):
+        yield (slice(block[0], block[-1] + 1),
+               render_views(printed, geometry, views, resolution, range(u_count), block,
+                            view_samples))
 
 
 def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[int, int],
@@ -280,25 +324,19 @@ def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[in
                      block_bytes: int = VIEW_BLOCK_BYTES) -> Iterator[tuple[int, np.ndarray]]:
     """Render the printed layers view row by view row: yields ``(i, (V, S, T, C) float32)``.
 
-    Every view pixel is the mean transmittance of its ``view_samples²`` rays, each traced
-    exactly through the stack. A block of view rows (at most ``block_bytes`` of float32 views,
-    :func:`row_blocks`; summed in float32, in the first sample's array) and one sub-pixel point are traced
-    per kernel call: every call resamples the layers for each view column, so rows rendered
-    together share that work. The views are the same whatever the blocks.
+    Every view pixel is the mean transmittance of its ``view_samples²`` rays
+    (:func:`render_views`), a block of view rows (at most ``block_bytes`` of float32 views,
+    :func:`row_blocks`) per kernel call. Where the whole light field is rendered, blocks of
+    columns (:func:`as_printed_columns`) do less work; the views are the same whatever the
+    blocks.
     """
     u_count, v_count = views
     chans = printed.absorbance.shape[3]
-    subs = sample_geometries(geometry, printed.display, resolution, view_samples)
-    cols = list(range(v_count))
     row_bytes = v_count * resolution[0] * resolution[1] * chans * 4
     for block in row_blocks(range(u_count) if view_rows is None else view_rows, row_bytes,
                             block_bytes):
-        # one block of view rows of one sub-pixel point per kernel call
-        acc = _sample_mean((make_projector(select_views(geo, block, cols, views),
-                                           printed.display, (len(block), v_count), resolution,
-                                           printed.interpolation,  # type: ignore[arg-type]
-                                           refraction="exact") for geo in subs),
-                           printed.absorbance)
+        acc = render_views(printed, geometry, views, resolution, block, range(v_count),
+                           view_samples)
         for b, i in enumerate(block):
             yield i, acc[b]
 
@@ -316,33 +354,29 @@ def as_printed_blocks(printed: PrintedLayers, geometry: Geometry, views: tuple[i
     """
     u_count, v_count = views
     step = max(1, min(int(block), v_count))
-    subs = sample_geometries(geometry, printed.display, resolution, view_samples)
     for i in range(u_count):
         for j0 in range(0, v_count, step):
             cols = list(range(j0, min(v_count, j0 + step)))
-            acc = _sample_mean((make_projector(select_views(geo, [i], cols, views),
-                                               printed.display, (1, len(cols)), resolution,
-                                               printed.interpolation,  # type: ignore[arg-type]
-                                               refraction="exact") for geo in subs),
-                               printed.absorbance)[0]
+            acc = render_views(printed, geometry, views, resolution, [i], cols, view_samples)[0]
             yield i, cols, acc  # (nothing else of the block is held while the caller works)
 
 
 def _sample_mean(projectors: Iterable, absorbance: np.ndarray) -> np.ndarray:
     """The mean of ``exp(−P_k absorbance)`` over the sub-pixel projectors ``P_k``, clipped to
     [0, 1], float32: the first sample's array holds the sum (``K² ≤ 256`` values in [0, 1]:
-    ~1e-7 relative, far below an 8-bit step), each projector built only when its sample is
-    traced (``projectors`` may be a generator)."""
+    ~1e-7 relative, far below an 8-bit step), the others added into it
+    (:meth:`~optimize.projectors.base.Projector.add_emitted`: in the kernel, for the separable
+    projector), each projector built only when its sample is traced (``projectors`` may be a
+    generator)."""
     acc: np.ndarray | None = None
     count = 0
     for proj in projectors:
-        e = proj.emitted(absorbance)
         if acc is None:
-            acc = e
+            acc = proj.emitted(absorbance)
         else:
-            acc += e
+            proj.add_emitted(absorbance, acc)
         count += 1
-        del e, proj
+        del proj
     if acc is None:
         raise ValueError("no sub-pixel sample to trace")
     acc *= np.float32(1.0 / count)
@@ -372,6 +406,7 @@ def simulate_as_printed(display: Display, transmittance: np.ndarray, geometry: G
     printed = printed_layers(display, transmittance, model)
     chans = printed.absorbance.shape[3]
     out = np.empty((*views, *resolution, chans), dtype=np.float32)
-    for i, row in as_printed_views(printed, geometry, views, resolution, model.view_samples):
-        out[i] = row
+    for cols, block in as_printed_columns(printed, geometry, views, resolution,
+                                          model.view_samples):
+        out[:, cols] = block
     return LightField(out, geometry, name=name)

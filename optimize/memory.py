@@ -79,6 +79,8 @@ def resident_memory() -> int:
 
 #: ``mallopt`` parameter of glibc's mmap threshold (``M_MMAP_THRESHOLD`` in ``malloc.h``).
 _M_MMAP_THRESHOLD = -3
+#: ``mallopt`` parameter of glibc's trim threshold (``M_TRIM_THRESHOLD``).
+_M_TRIM_THRESHOLD = -1
 
 
 def return_freed_memory(threshold: int = 2**20) -> bool:
@@ -88,8 +90,10 @@ def return_freed_memory(threshold: int = 2**20) -> bool:
     By default glibc raises its threshold (up to 32 MiB) after the first large blocks are
     freed and then keeps freed arrays of that size in its heap: a long run's resident memory
     creeps up by its largest temporaries (measured: +80 MB over a streamed run of
-    9×9 × 480² views, ``tests/app/test_bigdata.py``). Returns ``False`` where ``mallopt`` is
-    not available (not glibc); costs a page fault per page of each new large array.
+    9×9 × 480² views, ``tests/app/test_bigdata.py``). The heap's own free memory goes back
+    from 128 KiB (glibc's default trim threshold; the CLI's run policy keeps more). Returns
+    ``False`` where ``mallopt`` is not available (not glibc); costs a page fault per page of
+    each new large array.
     """
     import ctypes
 
@@ -97,4 +101,5 @@ def return_freed_memory(threshold: int = 2**20) -> bool:
         libc = ctypes.CDLL("libc.so.6")
     except OSError:
         return False
-    return bool(libc.mallopt(_M_MMAP_THRESHOLD, int(threshold)))
+    trimmed = libc.mallopt(_M_TRIM_THRESHOLD, 128 * 1024)
+    return bool(libc.mallopt(_M_MMAP_THRESHOLD, int(threshold))) and bool(trimmed)

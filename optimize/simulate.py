@@ -50,7 +50,5 @@ def simulate(display: Display, transmittance: np.ndarray, geometry: Geometry,
     proj = make_projector(geometry, display, views, resolution, interpolation,
                           refraction=refraction)
     alpha = -np.log(t.astype(np.float32))
-    q = proj.forward(alpha)
-    np.negative(q, out=q)
-    np.exp(q, out=q)
-    return LightField(np.clip(q, 0.0, 1.0), geometry, name=name)
+    e = proj.emitted(alpha)
+    return LightField(np.clip(e, 0.0, 1.0, out=e), geometry, name=name)

@@ -125,7 +125,7 @@ class LayoutShapes:
 #: The compiled operations of a :class:`FusedProjector`, each compiled on first use (or
 #: loaded from numba's cache), with its name for people.
 OPERATIONS = {"forward": "forward projection", "adjoint": "back projection",
-              "fused": "fused pass", "row_sums": "row sums"}
+              "fused": "fused pass", "row_sums": "row sums", "emit": "emitted light"}
 
 
 class Projector(LayoutShapes, ABC):
@@ -296,6 +296,13 @@ class Projector(LayoutShapes, ABC):
         np.exp(q, out=q)
         return q
 
+    def add_emitted(self, alpha: np.ndarray, acc: np.ndarray) -> None:
+        """``acc += exp(−P alpha)`` (``acc`` shaped like :meth:`emitted`'s result, in the
+        projector's dtype): the running sum of several sub-pixel points' light fields
+        (:mod:`optimize.as_printed`). The separable matrix-free projector adds in its kernel,
+        with no ray-sized temporary."""
+        acc += self.emitted(alpha)
+
     def prepare(self, operations: Iterable[str] = ("forward", "adjoint", "fused")) -> None:
         """Compile whatever ``operations`` (``"forward"``, ``"adjoint"``, ``"fused"``,
         ``"row_sums"``) need before they are timed; nothing to do here (numpy and scipy),
@@ -395,6 +402,30 @@ class FusedProjector(Projector):
         with threads_for(self._work(a.shape[3])):
             self._kernels.forward(a, out)
         return out
+
+    def emitted(self, alpha: np.ndarray) -> np.ndarray:
+        if "emit" not in self._kernels.dispatchers:
+            return super().emitted(alpha)
+        a = self._check_layers(alpha)
+        out = np.zeros((*self.ray_shape, a.shape[3]), dtype=self.dtype)
+        self._emit(a, out)
+        return out
+
+    def add_emitted(self, alpha: np.ndarray, acc: np.ndarray) -> None:
+        if "emit" not in self._kernels.dispatchers:
+            super().add_emitted(alpha, acc)
+            return
+        a = self._check_layers(alpha)
+        shape = (*self.ray_shape, a.shape[3])
+        if acc.shape != shape or acc.dtype != self.dtype or not acc.flags.c_contiguous:
+            raise ValueError(f"the sum of emitted light fields must be a contiguous {shape} "
+                             f"{self.dtype} array, got {acc.shape} {acc.dtype}")
+        self._emit(a, acc)
+
+    def _emit(self, alpha: np.ndarray, out: np.ndarray) -> None:
+        self.prepare(("emit",))
+        with threads_for(self._work(alpha.shape[3])):
+            self._kernels.emit(alpha, out)  # type: ignore[attr-defined]
 
     def adjoint(self, rays: np.ndarray) -> np.ndarray:
         r = self._check_rays(rays)
@@ -553,6 +584,8 @@ def exercise(proj: Projector, operation: str) -> None:
                 proj.transmittance_backprojection(alpha, rays, weighted=weighted, curvature=True)
         elif operation == "row_sums":
             proj.row_sums()
+        elif operation == "emit":
+            proj.add_emitted(alpha, np.zeros((*proj.ray_shape, chans), dtype=proj.dtype))
         else:
             raise ValueError(f"unknown projector operation {operation!r}; one of "
                              f"{', '.join(OPERATIONS)}")

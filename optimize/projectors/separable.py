@@ -16,7 +16,7 @@ from optimize.lightfield import ObliqueGeometry
 from optimize.projectors.base import FusedProjector, Scratch
 from optimize.projectors.explicit import build_sparse_matrix
 from optimize.projectors.kernels import separable as kernels
-from optimize.projectors.kernels.fused import absent
+from optimize.projectors.kernels.fused import absent, exp_constants
 from optimize.rays import AxisTables, RayLayout, ray_layout, require_separable
 
 if TYPE_CHECKING:  # scipy is imported where it is used (a solve needs none)
@@ -41,6 +41,7 @@ class TableKernels:
         "forward": (kernels.forward_kernel,),
         "adjoint": (kernels.adjoint_kernel,),
         "fused": (kernels.fused_pass_kernel,),
+        "emit": (kernels.emit_kernel,),
     }
 
     def __init__(self, rows: tuple, cols: tuple, per_view: bool, chunks: int,
@@ -63,6 +64,15 @@ class TableKernels:
     def forward(self, alpha: np.ndarray, out: np.ndarray) -> None:
         z = self._views(alpha.shape, out.shape[3], alpha.shape[3])
         kernels.forward_kernel(alpha, self.rows, self.cols, self.chunk, self.per_view, z, out)
+
+    def emit(self, alpha: np.ndarray, out: np.ndarray) -> None:
+        """``out += exp(−P alpha)`` (:func:`~optimize.projectors.kernels.separable.emit_kernel`)."""
+        z = self._views(alpha.shape, out.shape[3], alpha.shape[3])
+        rows = (self.stat_rows, out.shape[3] * out.shape[4])
+        reduction, taylor = exp_constants(out.dtype)
+        kernels.emit_kernel(alpha, self.rows, self.cols, self.chunk, self.per_view, reduction,
+                            taylor, z, self._scratch.get("emit_q", rows),
+                            self._scratch.get("emit_e", rows), self._scratch.bits(rows), out)
 
     def adjoint(self, rays: np.ndarray, out: np.ndarray) -> None:
         zt = self._spread(out.shape[0], rays.shape[3], rays.shape[4])

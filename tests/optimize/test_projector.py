@@ -126,3 +126,32 @@ def test_target_derived_on_the_fly_equals_the_stored_target(kind, dtype, rng):
     assert np.abs(a.backprojection - b.backprojection).max() <= tol * np.abs(b.backprojection).max()
     assert a.weighted_residual == pytest.approx(b.weighted_residual, rel=tol)
     assert a.squared_error == pytest.approx(b.squared_error, rel=tol)
+
+
+# ---------------------------------------------------------------- emitted light in the kernel
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_emitted_light_in_the_kernel_is_exp_of_minus_the_forward_projection(dtype):
+    from optimize.lightfield import ObliqueGeometry
+    from optimize.projectors.base import Projector
+
+    d = Display(layers=3, rows=20, cols=24, height_mm=20.0, width_mm=24.0, thickness_mm=6.0)
+    rng = np.random.default_rng(5)
+    for geo in (PerspectiveGeometry(20.0, 30.0, 150.0), ObliqueGeometry(12.0, 16.0)):
+        for interp in ("nearest", "bilinear"):
+            proj = make_projector(geo, d, (3, 4), (18, 22), interp, kind="matrix-free-2d",
+                                  dtype=dtype)
+            assert "emit" in proj._kernels.dispatchers
+            for chans in (1, 3):
+                alpha = rng.uniform(0.0, 2.0, (3, 20, 24, chans)).astype(dtype)
+                expected = Projector.emitted(proj, alpha)  # numpy: exp(−forward)
+                got = proj.emitted(alpha)
+                assert got.dtype == dtype and got.shape == expected.shape
+                np.testing.assert_allclose(got, expected, rtol=4 * np.finfo(dtype).eps, atol=0)
+                acc = np.full_like(got, 0.25)
+                proj.add_emitted(alpha, acc)
+                np.testing.assert_allclose(acc, expected + 0.25,
+                                           rtol=8 * np.finfo(dtype).eps, atol=0)
+    with pytest.raises(ValueError, match="contiguous"):
+        proj.add_emitted(alpha, np.zeros((3, 4, 18, 22, 3), dtype=np.float64 if dtype ==
+                                         np.float32 else np.float32))

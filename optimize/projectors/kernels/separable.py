@@ -32,7 +32,7 @@ import numba as nb
 import numpy as np
 from numba import njit, prange
 
-from optimize.projectors.kernels.fused import SART, fused_row, row_scratch
+from optimize.projectors.kernels.fused import SART, exp_neg, fused_row, row_scratch
 
 # ---------------------------------------------------------------------------- setup
 
@@ -294,6 +294,27 @@ def _forward_rows(z, step, rows, out):
 
 
 @njit(cache=True, parallel=True)
+def _emit_rows(z, step, rows, reduction, taylor, out, q, e, bits):
+    """``out[i, j, k] += exp(−q)``, ``q`` the row tables applied to ``z``, for every ray row
+    of column step ``step``; chunk ``ch`` of the rows works in ``q[ch]``, ``e[ch]`` and
+    ``bits[ch]`` (:func:`~.fused.exp_neg`)."""
+    _c, j, i_first, i_count, r_first = step
+    chunks = q.shape[0]
+    total = i_count * out.shape[2]
+    for ch in prange(chunks):
+        qc, ec, bc = q[ch], e[ch], bits[ch]
+        for ik in range(ch * total // chunks, (ch + 1) * total // chunks):
+            k = ik // i_count
+            di = ik - k * i_count
+            _combine_rows(z, r_first + di, k, rows, qc)
+            exp_neg(qc, reduction, taylor, ec, bc)
+            row = out[i_first + di, j, k]
+            flat = row.reshape(row.size)
+            for m in range(flat.size):
+                flat[m] += ec[m]
+
+
+@njit(cache=True, parallel=True)
 def _adjoint_rows(res, step, rows, base, zt):
     """Spread every ray row ``res[i, j, k]`` of column step ``step`` onto ``zt`` (chunk ``ch``
     onto ``zt[ch]``)."""
@@ -362,6 +383,20 @@ def forward_kernel(alpha, rows, cols, chunk, per_view, z, out):
         step = _view_step(s, per_view, u_count, v_count)
         _resample_view(alpha, step[0], cols, chunk, z)
         _forward_rows(z, step, rows, out)
+
+
+@njit(cache=True)
+def emit_kernel(alpha, rows, cols, chunk, per_view, reduction, taylor, z, q, e, bits, out):
+    """``out += exp(−P alpha)`` for every ray: the light the layers ``alpha`` let through,
+    added to ``out`` (zeros: the emitted light field; a running sum: the mean of several
+    sub-pixel points, no ray-sized temporary). ``z`` is scratch as in :func:`forward_kernel`;
+    ``q`` and ``e`` (float) and ``bits`` (integer of the float's size) are ``(chunks, T·C)``
+    row scratch; ``reduction`` and ``taylor`` from :func:`~.fused.exp_constants`."""
+    u_count, v_count = out.shape[0], out.shape[1]
+    for s in range(_step_count(per_view, u_count, v_count)):
+        step = _view_step(s, per_view, u_count, v_count)
+        _resample_view(alpha, step[0], cols, chunk, z)
+        _emit_rows(z, step, rows, reduction, taylor, out, q, e, bits)
 
 
 @njit(cache=True)
