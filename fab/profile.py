@@ -38,6 +38,9 @@ BUILTIN_PROFILES: dict[str, Path] = {
     "generic-inkjet": _BUILTIN_DIR / "generic_inkjet.toml",
     "default": _BUILTIN_DIR / "generic_inkjet.toml",
 }
+#: Profile of ``pdf`` and ``demo`` when none is named (uncalibrated; the output says so).
+DEFAULT_PRINTER = "generic-inkjet"
+
 
 @dataclass(frozen=True)
 class ToneCurve:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from fab.profile import PrinterProfile, load_profile
 from layered3d.errors import UsageError, UserError
 from layered3d.spec import NATIVE_RESOLUTION, DisplaySpec, GeometrySpec, InputSpec, PrinterSpec, StackSpec
-from optimize.as_printed import DEFAULT_VIEW_SAMPLES
+from optimize.choices import DEFAULT_VIEW_SAMPLES, ORDERINGS, PROJECTOR_KINDS, SOLVER_NAMES
 from optimize.costs import EXACT_COST
 from optimize.display import Display
 from optimize.formats import FORMATS, AxisRange, GeometryHint, LazyLightField, open_light_field
@@ -22,12 +22,8 @@ from optimize.formats.arrays import ArraySource
 from optimize.formats.quilt import LOOKING_GLASS, parse_layout
 from optimize.formats.selection import scale_geometry
 from optimize.lightfield import Geometry, LightField, geometry_from_dict
-from optimize.plan import matched_resolution
-from optimize.projectors import PROJECTOR_KINDS
 from optimize.rays import INTERPOLATIONS
 from optimize.scenes import SCENE_NAMES, SampleScene, sample_scene
-from optimize.solvers.registry import SOLVER_NAMES
-from optimize.solvers.subsets import ORDERINGS
 from optimize.stack import Stack, load_stack
 from optimize.streamed import AnyLightField, StreamedLightField
 
@@ -481,6 +477,8 @@ def open_input(spec: InputSpec, display_spec: DisplaySpec,
     gives the printer's pixels over the layer size; the minimum transmission defaults to what
     one printed layer reaches.
     """
+    from optimize.plan import matched_resolution  # (the planner loads numba: not for --help)
+
     ds = display_spec
     native = ds.resolution == NATIVE_RESOLUTION
     if native and printer is None:

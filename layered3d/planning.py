@@ -12,20 +12,24 @@ import contextlib
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fab.profile import PrinterProfile
 from layered3d.errors import UsageError, UserError
-from layered3d.pipeline import SolveSettings, plan_for
 from layered3d.spec import TilingSpec
-from optimize.as_printed import DEFAULT_VIEW_SAMPLES
 from optimize.atomic import write_json
-from optimize.depth import DepthRange, estimate_depth_range, scale_baseline, suggest_baseline
+from optimize.choices import DEFAULT_VIEW_SAMPLES
 from optimize.display import Display
 from optimize.formats.stats import dark_capture_warning
 from optimize.lightfield import LightField
 from optimize.memory import available_memory
-from optimize.plan import Plan, has_parallax
 from optimize.streamed import AnyLightField, iter_views, rebind
+
+if TYPE_CHECKING:  # the planner, the pipeline and the depth estimate load numba: imported in
+    # build_plan, so that a command's --help (add_plan_options) does not wait for them
+    from layered3d.pipeline import SolveSettings
+    from optimize.depth import DepthRange
+    from optimize.plan import Plan
 
 #: Views larger than this (px per side) are block-averaged before the depth estimate
 #: (:func:`optimize.depth.estimate_depth_range`'s ``max_size``).
@@ -61,6 +65,10 @@ def build_plan(lf: AnyLightField, display: Display, settings: SolveSettings, til
     from disk is never read whole: the depth is estimated on views area-averaged to the size
     the estimate works at, the dark-capture check reads one view at a time.
     """
+    from layered3d.pipeline import plan_for
+    from optimize.depth import estimate_depth_range, scale_baseline, suggest_baseline
+    from optimize.plan import has_parallax
+
     depth = suggestion = None
     scale, reason = 1.0, "as given (--baseline auto fits the scene into the depth of field)"
     if baseline_auto or analyse:

@@ -31,21 +31,25 @@ import argparse
 import math
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, field, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from layered3d.errors import UsageError
 from layered3d.jobfile import Job, options_namespace
-from layered3d.pipeline import SolveSettings
-from optimize.as_printed import DEFAULT_VIEW_SAMPLES
+from optimize.choices import (
+    DEFAULT_VIEW_SAMPLES,
+    ORDERINGS,
+    PRINT_MODEL_CHOICES,
+    PROJECTOR_KINDS,
+    SOLVER_NAMES,
+)
 from optimize.formats import FORMATS, AxisRange
 from optimize.formats.quilt import LOOKING_GLASS
-from optimize.plan import PRINT_MODEL_CHOICES
-from optimize.projectors import PROJECTOR_KINDS
 from optimize.rays import INTERPOLATIONS
-from optimize.solvers.registry import SOLVER_NAMES, get_solver
-from optimize.solvers.subsets import ORDERINGS
 from optimize.stack import parse_index
 from optimize.validation import require_int_at_least
+
+if TYPE_CHECKING:  # the pipeline and the solvers load numba: imported where a spec is checked
+    from layered3d.pipeline import SolveSettings
 
 #: ``--resolution native``: the printer's own pixels over the layer size.
 NATIVE_RESOLUTION = "native"
@@ -628,6 +632,8 @@ class SolveSpec(_Options):
         if not isinstance(self.tiling, TilingSpec):
             raise UsageError(f"tiling must be a TilingSpec, got {self.tiling!r}")
         if self.solver is not None:
+            from optimize.solvers.registry import get_solver
+
             try:
                 get_solver(self.solver).check_relaxation(self.relaxation)
             except ValueError as exc:
@@ -664,6 +670,8 @@ class SolveSpec(_Options):
         Raises :class:`UsageError` where the command names no solver, or the options do not
         go together.
         """
+        from layered3d.pipeline import SolveSettings
+
         if self.solver is None or self.iterations is None:
             raise UsageError("a solve needs --solver and --iterations")
         options = self.solver_options([self.solver])[self.solver]

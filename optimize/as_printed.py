@@ -43,13 +43,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from optimize.choices import DEFAULT_VIEW_SAMPLES
 from optimize.display import Display
 from optimize.lightfield import Geometry, LightField, image_plane_size, select_views
 from optimize.projectors import make_projector
 from optimize.validation import require_finite_array, require_int_at_least
 
-#: Rays per view pixel and axis of the as-printed model (``--view-samples``).
-DEFAULT_VIEW_SAMPLES = 4
 #: Largest ``view_samples`` accepted (``K² `` rays per view pixel).
 MAX_VIEW_SAMPLES = 16
 #: Most bytes of float32 views rendered at once (:func:`row_blocks`): two view rows at the

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, sample_geometries
+from optimize.choices import PRINT_MODEL_CHOICES
 from optimize.costs import (
     EXACT_COST,
     EXPLICIT_TIME_FACTOR,
@@ -44,8 +45,6 @@ from optimize.windows import WindowReader
 
 log = logging.getLogger(__name__)
 
-#: ``print_model`` choices of :func:`make_plan`.
-PRINT_MODEL_CHOICES = ("auto", "on", "off")
 #: Light field bytes per 1-D band when a 1-D problem must be split for memory.
 BAND_BYTES = 4 * 2**20
 #: Light field bytes per band read to test greyness (:func:`is_grey`).

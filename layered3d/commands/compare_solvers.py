@@ -15,7 +15,6 @@ import time
 
 import numpy as np
 
-from fab.print_model import print_model as printer_print_model
 from layered3d.commands import command_help
 from layered3d.compare_report import plot_comparison, table_csv, table_text, write_compare_report
 from layered3d.console import say
@@ -29,15 +28,12 @@ from layered3d.options import (
     load_printer,
 )
 from layered3d.outputs import check_output, output_folder
-from layered3d.pipeline import SolveSettings, plan_for, settled, setup_problem
 from layered3d.progress import solver_progress
 from layered3d.spec import JobSpec
-from optimize.as_printed import simulate_as_printed
 from optimize.atomic import write_json, write_text
+from optimize.choices import SOLVER_NAMES
 from optimize.metrics import per_view_metrics, psnr, psnr_from_mse
 from optimize.solvers.base import StopRules
-from optimize.solvers.compare import compare_solvers, comparison_csv, target_table
-from optimize.solvers.registry import SOLVER_NAMES
 
 #: Iteration cap when only a time budget is given.
 UNLIMITED_ITERATIONS = 1_000_000
@@ -77,6 +73,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def printed_psnrs(results: dict, lf, display, model) -> dict[str, tuple[float, float]]:
     """Per solver, the PSNR of its final layers as printed (:mod:`optimize.as_printed`), in
     linear light and in sRGB values (perceptual)."""
+    from optimize.as_printed import simulate_as_printed
+
     out = {}
     for name, r in results.items():
         t = r.transmittance
@@ -90,6 +88,11 @@ def printed_psnrs(results: dict, lf, display, model) -> dict[str, tuple[float, f
 
 def run(args: argparse.Namespace) -> int:
     """Run ``compare-solvers``."""
+    # the solvers, the pipeline and the print model load numba: not for `--help`
+    from fab.print_model import print_model as printer_print_model
+    from layered3d.pipeline import SolveSettings, plan_for, settled, setup_problem
+    from optimize.solvers.compare import compare_solvers, comparison_csv, target_table
+
     spec = JobSpec.from_namespace(args, "compare-solvers")
     solve = spec.solve
     if solve.time_budget_s is None and solve.iterations is None:

@@ -6,12 +6,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from fab.profile import DEFAULT_PRINTER
 from layered3d.commands import command_help
 from layered3d.commands.optimize_cmd import solve_and_report
-from layered3d.commands.pdf import DEFAULT_PRINTER, write_and_describe
 from layered3d.console import say
 from layered3d.outputs import output_folder
-from layered3d.pipeline import SolveSettings
 from layered3d.report import link_pdf
 from layered3d.spec import OutputSpec
 from optimize.scenes import SCENE_NAMES, sample_scene
@@ -33,6 +32,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``demo``."""
+    # the solve and the PDF writer load numba, OpenCV and reportlab: not for `demo --help`
+    from layered3d.commands.pdf import write_and_describe
+    from layered3d.pipeline import SolveSettings
+
     settings = SolveSettings(iterations=args.iterations)
     scene = sample_scene(args.scene, (7, 7), (128, 128))
     say(f"demo scene: {scene.description}")

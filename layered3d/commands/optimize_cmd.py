@@ -6,10 +6,8 @@ import argparse
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
-from fab.print_model import print_model as printer_print_model
-from layered3d.closedloop import FixedLayers, assembled
 from layered3d.commands import command_help
 from layered3d.console import progress, say
 from layered3d.errors import UsageError
@@ -21,7 +19,6 @@ from layered3d.options import (
     open_input,
 )
 from layered3d.outputs import check_output, output_folder
-from layered3d.pipeline import SolveSettings, plan_for, run_optimize, settled, unreached_note
 from layered3d.planning import (
     add_plan_options,
     build_plan,
@@ -31,8 +28,13 @@ from layered3d.planning import (
 )
 from layered3d.progress import solver_progress
 from layered3d.spec import JobSpec
-from optimize.as_printed import DEFAULT_VIEW_SAMPLES
+from optimize.choices import DEFAULT_VIEW_SAMPLES
 from optimize.solvers.base import Cancel, Progress, Step
+
+if TYPE_CHECKING:  # the solve's modules load numba: imported where the command runs, so that
+    # `layered3d optimize --help` answers without them (issue 17)
+    from layered3d.closedloop import FixedLayers
+    from layered3d.pipeline import SolveSettings
 
 #: An event type of a callback (:class:`Step` or :class:`Progress`).
 E = TypeVar("E")
@@ -87,6 +89,9 @@ def solve_and_report(lf, display, settings: SolveSettings, out: str | Path, scen
     every stage's text, and ``cancel`` stops the solve (see
     :func:`layered3d.pipeline.run_optimize`).
     """
+    from fab.print_model import print_model as printer_print_model
+    from layered3d.pipeline import plan_for, run_optimize, settled, unreached_note
+
     if geometry_source:
         u, v = lf.views
         s, t = lf.resolution
@@ -192,6 +197,8 @@ def run_job(spec: JobSpec, *, observer: Callable[[Step], object] | None = None,
     solve; ``cancel`` (an event) stops the solve after the iteration in progress (``lsq``:
     within it) and keeps the layers reached: the workbench streams and cancels its jobs
     through them."""
+    from layered3d.closedloop import assembled
+
     out_dir = spec.output.out
     if out_dir is None:
         raise UsageError("optimize needs --out DIR (the result folder)")

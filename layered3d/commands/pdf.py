@@ -9,13 +9,10 @@ import numpy as np
 
 from fab.keepout import DEFAULT_VIEW_ANGLE_DEG
 from fab.mask_pdf import sidecar_path_for, write_mask_pdf
-from fab.profile import load_profile
+from fab.profile import DEFAULT_PRINTER, load_profile
 from fab.result_dir import load_result
 from layered3d.commands import command_help
 from layered3d.console import say, warn
-
-#: Profile of ``pdf`` and ``demo`` when none is named (uncalibrated; the output says so).
-DEFAULT_PRINTER = "generic-inkjet"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -23,9 +23,7 @@ from layered3d.options import (
     open_input,
 )
 from layered3d.planning import add_plan_options, build_plan, plan_text, stream_threshold, write_plan
-from layered3d.plots import plot_dof, plot_spectral_support
 from layered3d.spec import JobSpec
-from optimize.dof import default_frequency, emitted_epi_spectrum
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,6 +43,10 @@ def plan_outputs(spec: JobSpec, out: str | None = None) -> dict:
     ``spectral_support.png`` (and ``trusted.png``) to ``out`` (default ``spec.output.out`` or
     the current folder). Returns ``{"plan": Plan, "text", "depth", "suggestion", "notes",
     "folder", "written"}``: what ``layered3d plan`` prints, and the workbench shows."""
+    # the depth-of-field model and the plots load numba and matplotlib: not for `plan --help`
+    from layered3d.plots import plot_dof, plot_spectral_support
+    from optimize.dof import default_frequency, emitted_epi_spectrum
+
     settings = spec.solve.settings()
     printer = load_printer(spec.printer)
     loaded = open_input(spec.input, spec.display, printer,

@@ -18,12 +18,8 @@ from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.options import add_display_options, add_input_options, load_input
 from layered3d.outputs import output_folder
-from layered3d.plots import contact_sheet
 from layered3d.spec import DisplaySpec, InputSpec
 from optimize.atomic import atomic_path
-from optimize.depth import estimate_depth_range, scale_baseline, suggest_baseline
-from optimize.projectors import make_projector
-from optimize.refocus import back_project
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -40,6 +36,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``refocus``."""
+    # the projectors, the depth estimate and the plots load numba: not for `refocus --help`
+    from layered3d.plots import contact_sheet
+    from optimize.depth import estimate_depth_range, scale_baseline, suggest_baseline
+    from optimize.projectors import make_projector
+    from optimize.refocus import back_project
+
     spec = InputSpec.from_namespace(args)
     lf, display, _scene = load_input(spec, DisplaySpec.from_namespace(args))
     geometry = lf.geometry

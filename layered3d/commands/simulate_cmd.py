@@ -21,15 +21,12 @@ import argparse
 import re
 from dataclasses import replace
 from pathlib import Path
-from typing import cast
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
-from fab.print_model import print_model as printer_print_model
 from fab.profile import load_profile
-from fab.psf import InkBlur
 from layered3d import images
-from layered3d.closedloop import pose_file
 from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.errors import UsageError, UserError
@@ -37,15 +34,17 @@ from layered3d.options import finite_float, open_lazy, positive_int, stack_from_
 from layered3d.outputs import output_folder
 from layered3d.report import write_assembled_report
 from layered3d.spec import StackSpec
-from optimize.as_printed import DEFAULT_VIEW_SAMPLES, PrintModel, simulate_as_printed
 from optimize.atomic import write_json
+from optimize.choices import DEFAULT_VIEW_SAMPLES
 from optimize.display import Display
 from optimize.lightfield import Geometry, LightField, ObliqueGeometry, PerspectiveGeometry
 from optimize.metrics import error_map, per_view_metrics, psnr_from_mse
 from optimize.rays import Interpolation
 from optimize.resultdir import StoredResult, read_result
 from optimize.scenes import sample_scene
-from optimize.simulate import simulate
+
+if TYPE_CHECKING:  # the renderers load numba: imported where they run, not for `--help`
+    from optimize.as_printed import PrintModel
 
 #: What argparse reads as a (negative) value, not an option: numbers and ``Y,X`` pairs.
 _NEGATIVE_PAIR = re.compile(r"^-\d*\.?\d+(,-?\d*\.?\d+)?$")
@@ -90,6 +89,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def assembled_display(display: Display, poses_file: str | None) -> tuple[Display, list[str]]:
     """``display`` with its layers at the poses of ``poses_file`` (``None``: as it is) and the
     loader's notes; a bad file is a :class:`UserError` naming it and the cause."""
+    from layered3d.closedloop import pose_file
+
     if poses_file is None:
         return display, []
     found = pose_file(poses_file, display)
@@ -148,6 +149,8 @@ def result_print_model(stored: StoredResult, display: Display,
     """The print model of a result: with the printer profile it was solved with (ink spread,
     tone curve) when it can be found. Returns the model and a note (``None`` without a printer).
     ``simulate`` and the workbench's preview use it."""
+    from fab.print_model import print_model as printer_print_model
+
     printer = stored.record.printer
     if not printer:
         return printer_print_model(None, display, view_samples), None
@@ -182,6 +185,9 @@ def _render(solver_refraction: str | None, display: Display, layers: np.ndarray,
             interp: Interpolation, model: PrintModel) -> np.ndarray:
     """The views as printed (``model``), or with ``solver_refraction`` given the solver's
     model with that ray model (``--model``)."""
+    from optimize.as_printed import simulate_as_printed
+    from optimize.simulate import simulate
+
     if solver_refraction is not None:
         return simulate(display, layers, geometry, views, res, interp,
                         refraction=solver_refraction).data
@@ -303,6 +309,8 @@ def run(args: argparse.Namespace) -> int:
 def _blurred(stored, display: Display) -> tuple[np.ndarray, str | None]:
     """The solver model's layers of a ``--printer`` solve: the masks spread by the ink on the
     layer grid (``K``), as the solver saw them."""
+    from fab.psf import InkBlur
+
     printer = stored.record.printer or {}
     for source in (printer.get("source"), printer.get("name")):
         if source is None:  # (load_profile(None) raises TypeError, which is not caught below)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from optimize.choices import SOLVER_NAMES
 from optimize.problem import Problem
 from optimize.solvers.base import (
     Callback,
@@ -86,8 +87,8 @@ SOLVERS: dict[str, SolverSpec] = {
     )
 }
 
-#: Registered solver names, in a stable order.
-SOLVER_NAMES: tuple[str, ...] = tuple(SOLVERS)
+# SOLVER_NAMES (the keys of SOLVERS, in this order) comes from optimize.choices, where the
+# parsers read it without importing the solvers (tests/optimize/test_choices.py compares them).
 
 
 def get_solver(name: str) -> SolverSpec:

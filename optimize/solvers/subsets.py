@@ -21,11 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from optimize.choices import ORDERINGS
 from optimize.problem import Problem
 from optimize.projectors import Projector
 from optimize.validation import require_int_at_least
-
-ORDERINGS = ("ordered", "random", "angular-distance")
 
 
 def angular_distance_order(count: int) -> list[int]:

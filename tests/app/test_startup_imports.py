@@ -13,6 +13,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from layered3d.commands import COMMANDS
+
 ROOT = Path(__file__).resolve().parents[2]
 
 #: Libraries no plain ``optimize`` run needs (a printer profile, --scheduler, another solver
@@ -54,6 +58,32 @@ def test_optimize_help_imports_no_image_plot_or_cluster_library(tmp_path):
     # only the command asked for: no other command's module
     assert sorted(m for m in mods if m.startswith("layered3d.commands.")) == [
         "layered3d.commands.optimize_cmd"]
+
+
+#: The commands that build their parser from :mod:`layered3d.options` (the solve's and the
+#: input's options), and ``rerun``: their ``--help`` needs the options' choices, not the
+#: kernels, solvers, image and plot libraries behind them (numba alone took 0.5 s).
+OPTIONS_COMMANDS = ("optimize", "simulate", "plan", "rerun", "demo", "compare-solvers", "refocus",
+                    "info", "convert", "workbench")
+#: What no such ``--help`` imports (llvmlite: numba's compiler, imported by numba alone).
+NOT_FOR_HELP = ("numba", "llvmlite", "scipy", "cv2", "matplotlib", "PIL", "reportlab", "dask")
+
+
+@pytest.mark.parametrize("command", OPTIONS_COMMANDS)
+def test_a_solving_commands_help_imports_no_kernel_image_or_plot_library(tmp_path, command):
+    mods = _modules_after([command, "--help"], tmp_path)
+    assert _loaded(mods, NOT_FOR_HELP) == []
+    assert not [m for m in mods if m.startswith(("optimize.projectors", "optimize.solvers.registry",
+                                                 "layered3d.pipeline", "optimize.as_printed"))]
+    assert COMMANDS[command].module in mods  # (its parser was built)
+
+
+def test_the_solving_commands_still_import_what_they_run(tmp_path):
+    # the imports moved into the functions that run the command: a plan still plans
+    mods = _modules_after(["-q", "plan", "sample:perspective-grey", "--grid", "3", "3",
+                           "--resolution", "16", "--out", str(tmp_path / "p")], tmp_path)
+    assert (tmp_path / "p" / "plan.json").is_file() and (tmp_path / "p" / "dof.png").is_file()
+    assert {"numba", "layered3d.pipeline", "optimize.plan", "optimize.dof"} <= mods
 
 
 def test_info_imports_no_plot_pdf_cluster_or_solver_library(tmp_path):
