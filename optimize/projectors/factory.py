@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from optimize import choices
 from optimize.display import Display
 from optimize.lightfield import Geometry
 from optimize.projectors.base import Projector
@@ -16,8 +17,9 @@ from optimize.projectors.separable import MatrixFreeProjector
 from optimize.rays import Interpolation, RayLayout, ray_layout
 from optimize.refraction import exact_rays, ray_display
 
-#: Projector kinds of :func:`projector_for_layout`.
-PROJECTOR_KINDS = ("matrix-free", "matrix-free-2d", "explicit")
+#: Projector kinds of :func:`projector_for_layout` (defined without kernels in
+#: :mod:`optimize.choices`, for the command-line parsers).
+PROJECTOR_KINDS = choices.PROJECTOR_KINDS
 
 #: Ray models of a refracting stack (see :func:`resolve_refraction`).
 REFRACTION_MODELS = ("exact", "paraxial")
