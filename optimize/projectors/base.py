@@ -389,8 +389,27 @@ class FusedProjector(Projector):
         for operation in operations:
             if operation == "row_sums":
                 continue  # numpy from the tables; the exact projector has its own
+            self._compile_companions(operation)
             warm_up_once(kernels.name, self.dtype, operation,
                          kernels.dispatchers.get(operation, ()), partial(self._exercise, operation))
+
+    def _compile_companions(self, operation: str) -> None:
+        """Where ``operation`` is about to compile (not in numba's cache), start child
+        processes compiling the operations a run needs after it (the kernels'
+        ``companions``), so that a first run compiles them on another core
+        (:mod:`optimize.projectors.precompile`)."""
+        kernels = self._kernels
+        later = getattr(kernels, "companions", {}).get(operation, ())
+        if not later or (kernels.name, self.dtype, operation) in _WARMED:
+            return
+        if kernels_cached(kernels.dispatchers.get(operation, ()), self.dtype) is not False:
+            return
+        from optimize.projectors import precompile
+
+        for other in later:
+            if ((kernels.name, self.dtype, other) not in _WARMED and
+                    kernels_cached(kernels.dispatchers.get(other, ()), self.dtype) is False):
+                precompile.start(kernels.name, self.dtype, other)
 
     def _exercise(self, operation: str) -> None:
         exercise(self._tiny(), operation)
@@ -538,6 +557,9 @@ def warm_up_once(kind: str, dtype: type | np.dtype, operation: str,
     for listener in KERNEL_LISTENERS:
         listener(event)
     start = time.perf_counter()
+    from optimize.projectors import precompile
+
+    precompile.wait(kind, key[1], operation)  # a child compiling it: then a load from the cache
     run()
     done = replace(event, seconds=time.perf_counter() - start)
     for listener in KERNEL_LISTENERS:

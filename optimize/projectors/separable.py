@@ -43,6 +43,10 @@ class TableKernels:
         "fused": (kernels.fused_pass_kernel,),
         "emit": (kernels.emit_kernel,),
     }
+    #: Operations a run needs after the key's (a solve's fused pass, then the views as
+    #: printed): compiled in a child process while the key's compiles on a cold cache
+    #: (:mod:`optimize.projectors.precompile`).
+    companions: ClassVar[dict[str, tuple[str, ...]]] = {"fused": ("emit",)}
 
     def __init__(self, rows: tuple, cols: tuple, per_view: bool, chunks: int,
                  scratch: Scratch) -> None:
@@ -121,6 +125,11 @@ class MatrixFreeProjector(FusedProjector):
                                      self._scratch)
 
     def _tiny(self) -> MatrixFreeProjector:
+        return self.tiny(self.dtype)
+
+    @classmethod
+    def tiny(cls, dtype: type | np.dtype = np.float32) -> MatrixFreeProjector:
+        """A projector of a tiny problem with the kernels' argument types for ``dtype`` (what
+        :meth:`prepare` and :mod:`optimize.projectors.precompile` compile on)."""
         display = Display(layers=2, rows=4, cols=4, height_mm=4.0, width_mm=4.0, thickness_mm=1.0)
-        return MatrixFreeProjector(ray_layout(ObliqueGeometry(2.0, 2.0), display, (2, 2), (4, 4)),
-                                   self.dtype)
+        return cls(ray_layout(ObliqueGeometry(2.0, 2.0), display, (2, 2), (4, 4)), dtype)

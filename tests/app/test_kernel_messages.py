@@ -93,3 +93,49 @@ from optimize.solvers.base import StopRules
 solver.run(StopRules(iterations=3))
 print(heard)
 """
+
+
+def test_a_cold_fused_pass_compiles_the_emitted_light_in_a_child_process(tmp_path, monkeypatch):
+    """A first run compiles the views' emitted light on another core while the fused pass
+    compiles: the child writes numba's cache, the run then loads it."""
+    from optimize.projectors import precompile
+    from optimize.projectors.separable import MatrixFreeProjector
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))  # the child's cache: empty
+    monkeypatch.setattr(base, "kernels_cached", lambda dispatchers, dtype: False)  # all cold
+    monkeypatch.setattr(base, "_WARMED", set())
+    proj = MatrixFreeProjector.tiny(np.float32)
+    proj._compile_companions("emit")  # nothing needed after the emitted light
+    assert not precompile._RUNNING
+    proj._compile_companions("fused")
+    assert list(precompile._RUNNING) == [("separable", "float32", "emit")]
+    assert precompile.wait("separable", np.float32, "emit") is True
+    assert precompile.wait("separable", np.float32, "emit") is None  # waited for once
+    written = [f.name for f in tmp_path.rglob("*.nbi")]
+    assert any("emit_kernel" in name for name in written), written
+
+
+def test_warm_up_waits_for_a_child_compiling_the_kernel(monkeypatch):
+    from optimize.projectors import precompile
+
+    order: list[str] = []
+
+    class Child:
+        def wait(self) -> int:
+            order.append("waited")
+            return 0
+
+    monkeypatch.setattr(base, "_WARMED", set())
+    monkeypatch.setitem(precompile._RUNNING, ("probe", "float32", "emit"), Child())
+    base.warm_up_once("probe", np.float32, "emit", (), lambda: order.append("loaded"))
+    assert order == ["waited", "loaded"]
+    assert ("probe", "float32", "emit") not in precompile._RUNNING
+
+
+def test_the_compile_worker_refuses_what_it_cannot_compile(capsys):
+    from optimize.projectors import compile_worker, precompile
+
+    assert compile_worker.main(["exact", "float32", "emit"]) == 2
+    assert compile_worker.main(["separable", "float32", "nonsense"]) == 2
+    assert "unknown operation 'nonsense'" in capsys.readouterr().err
+    assert precompile.start("exact", np.float32, "emit") is False  # only the separable kernels
