@@ -19,7 +19,9 @@ from hardware.errors import DeviceError
 def memory_light(new_device, fast, l3d_backend):
     device = new_device()
     if l3d_backend == "avr":  # simavr runs slower than the chip on a loaded machine (load 8:
-        fast.update(timeout=1.0, boot_timeout=3.0)  # no VER reply within 0.4 s, 5 tries)
+        # no VER reply within 0.4 s, 5 tries; load 12: no banner within 3 s); a quick
+        # simulator answers at once, so the bounds cost nothing there
+        fast.update(timeout=2.0, boot_timeout=10.0)
     with Backlight("memory", adapter=MemoryAdapter(device), **fast) as light:
         yield light, device
     device.close()
