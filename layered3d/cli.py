@@ -132,25 +132,27 @@ def command_parser(parser: argparse.ArgumentParser, command: str) -> argparse.Ar
 
 
 #: Arrays of this many bytes or more are mapped on their own (:func:`limit_heap_growth`).
-HEAP_MMAP_THRESHOLD = 8 << 20
+HEAP_MMAP_THRESHOLD = 32 << 20
 #: Freed heap memory kept for reuse before glibc returns it (:func:`limit_heap_growth`).
 HEAP_TRIM_THRESHOLD = 64 << 20
 
 
 def limit_heap_growth() -> None:
-    """Set glibc's heap policy for a run: arrays of 8 MiB or more are mapped on their own and
-    go back to the system when freed; smaller ones come from the heap, which keeps up to
-    64 MiB of freed memory for the next ones.
+    """Set glibc's heap policy for a run: arrays of 32 MiB or more (glibc's largest mmap
+    threshold) are mapped on their own and go back to the system when freed; smaller ones
+    come from the heap, which keeps up to 64 MiB of freed memory for the next ones.
 
     glibc's default raises its mmap threshold to 32 MiB after the first large ``free`` and keeps
     freed arrays of that size resident (at the thesis reference size peak RSS grew from 626 to
     757 MB); a fixed 1 MiB threshold kept peak memory down but made every new array of 1 MiB
     or more fault in its pages afresh: the output stage's per-view sRGB, error and metric
-    arrays (3 MiB at 512² RGB) then took 3–4× their time, 36 against 12 ms a view, and the
-    reference size's output stage 15.7 s against 8.0 s (issue 17, 2-core AMD EPYC). The
-    heap's 64 MiB bound keeps the peak within about 10 % of the arrays alive at once;
-    large arrays are mapped with transparent huge pages where the system allows (numpy
-    asks for them from 4 MiB). No-op where glibc's ``mallopt`` is not available.
+    arrays (3 MiB at 512² RGB) then took 3× their time, 36 against 12 ms a view, the
+    reference size's output stage 8.5 s against 4.4 s, and every solver iteration faulted in
+    its layer-sized arrays (issue 17, 2-core AMD EPYC; with an 8 MiB threshold the reference
+    solve took 7.6 s, with 32 MiB 7.3 s, peak RSS 838 against 860 MB). The heap's 64 MiB
+    bound keeps the peak within a few % of the arrays alive at once; large arrays are mapped
+    with transparent huge pages where the system allows (numpy asks for them from 4 MiB).
+    No-op where glibc's ``mallopt`` is not available.
     """
     try:
         libc = ctypes.CDLL(None)
