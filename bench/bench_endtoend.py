@@ -24,8 +24,11 @@ and one numpy pass over an array the size of each light field (``np.multiply(lf,
 out=...)``). Repeats give min and median; the load average before and after is printed,
 and each run's peak resident memory (``VmHWM``, the largest of the repeats).
 
-Run: ``python bench/bench_endtoend.py [--repeats 5] [--scenes small thesis reference]
-[--compare OTHER_CHECKOUT] [--threads N] [--record LABEL]``; ``--compare`` runs another
+Run: ``python bench/bench_endtoend.py [--repeats 5] [--scenes small oblique thesis reference]
+[--compare OTHER_CHECKOUT] [--threads N] [--busy N] [--record LABEL]``; ``oblique`` is the
+thesis code's oblique grey scene (5×5 × 128², 10° field of view, same display; run on
+request), ``--busy N`` runs N CPU-bound busy loops beside every run (issue 17's loaded
+machine); ``--compare`` runs another
 checkout's code too (before/after in one run, repeats alternating; e.g. ``git worktree add
 --detach ../before COMMIT``), ``--threads`` sets ``NUMBA_NUM_THREADS`` of the runs,
 ``--record LABEL`` appends a section to ``bench/RESULTS.md``.
@@ -90,16 +93,19 @@ def child(argv: list[str]) -> int:
 
 def scene_command(name: str, npy: str, out: str, iterations: int) -> list[str]:
     """The ``layered3d optimize`` arguments of scene ``name`` read from ``npy``."""
-    common = ["--projection", "perspective", "--baseline", "50", "--camera-distance", "300",
-              "--layer-size", "60", "60", "--layers", "5", "--iterations", str(iterations),
-              "-q"]
+    rays = (["--projection", "oblique", "--fov", "10"] if name == "oblique" else
+            ["--projection", "perspective", "--baseline", "50", "--camera-distance", "300"])
+    common = [*rays, "--layer-size", "60", "60", "--layers", "5", "--iterations",
+              str(iterations), "-q"]
     if name == "reference":
         return ["optimize", npy, "--out", out, *common, "--thickness", "12", "--interp", "bilinear"]
     return ["optimize", npy, "--out", out, *common, "--thickness", "16", "--interp", "nearest"]
 
 
-SCENES = {"small": ("perspective-grey", 5, 128), "thesis": ("perspective-rgb", 7, 256),
-          "reference": ("perspective-rgb", 9, 512)}
+SCENES = {"small": ("perspective-grey", 5, 128), "oblique": ("oblique-grey", 5, 128),
+          "thesis": ("perspective-rgb", 7, 256), "reference": ("perspective-rgb", 9, 512)}
+#: Scenes run unless ``--scenes`` says otherwise (the oblique one on request).
+DEFAULT_SCENES = ["small", "thesis", "reference"]
 
 
 def run_once(npy: str, out: str, name: str, iterations: int, env: dict, tree: str) -> dict:
@@ -131,6 +137,25 @@ def run_once(npy: str, out: str, name: str, iterations: int, env: dict, tree: st
             "psnr_model": metrics["psnr_model_db"], "peak_mb": info["peak_kb"] / 1024}
 
 
+def busy_loops(count: int) -> None:
+    """Start ``count`` CPU-bound busy loops beside the benchmark (killed when it exits) and
+    give the load average two seconds to see them."""
+    import atexit
+    import subprocess
+
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+             for _ in range(max(0, count))]
+
+    def stop() -> None:
+        for proc in procs:
+            proc.kill()
+            proc.wait()
+
+    atexit.register(stop)
+    if procs:
+        time.sleep(2.0)
+
+
 def main() -> int:
     import argparse
     import datetime as dt
@@ -150,8 +175,11 @@ def main() -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--iterations", type=int, default=50)
-    ap.add_argument("--scenes", nargs="*", choices=tuple(SCENES), default=list(SCENES),
-                    help="scenes to run (none: only the start-up lines)")
+    ap.add_argument("--scenes", nargs="*", choices=tuple(SCENES), default=DEFAULT_SCENES,
+                    help="scenes to run (none: only the start-up lines; default: small thesis "
+                         "reference)")
+    ap.add_argument("--busy", type=int, default=0, metavar="N",
+                    help="run N CPU-bound busy loops beside the benchmark (a loaded machine)")
     ap.add_argument("--record", metavar="LABEL", help="append a section to bench/RESULTS.md")
     ap.add_argument("--compare", metavar="CHECKOUT",
                     help="also run the code of this checkout (e.g. a worktree of the commit "
@@ -167,6 +195,7 @@ def main() -> int:
     trees = {"this": str(root)}
     if args.compare:
         trees = {"before": str(Path(args.compare).resolve()), "after": str(root)}
+    busy_loops(args.busy)
     load_before = os.getloadavg()
 
     def pass_seconds() -> float:
@@ -175,7 +204,8 @@ def main() -> int:
         return time.perf_counter() - t0
 
     starts = [pass_seconds() for _ in range(max(3, args.repeats))]
-    lines = [f"machine: {machine()}; numba threads: {args.threads or 'default (one per core)'}",
+    lines = [f"machine: {machine()}; numba threads: {args.threads or 'default (one per core)'}"
+             + (f"; {args.busy} CPU-bound busy loops beside it" if args.busy else ""),
              f"load average before: {' '.join(f'{x:.2f}' for x in load_before)}",
              f"`python -c pass`: min {min(starts):.3f} s, median {statistics.median(starts):.3f} s"]
     for label, tree in trees.items():  # start-up of commands that solve nothing
