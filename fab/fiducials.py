@@ -12,11 +12,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from fab.errors import LayoutError
+
+if TYPE_CHECKING:
+    import cv2
 
 #: The ArUco dictionary used for layer fiducials and calibration targets.
 DICTIONARY_NAME = "DICT_4X4_250"
@@ -26,6 +29,8 @@ MARKER_CELLS = 6
 
 def dictionary() -> cv2.aruco.Dictionary:
     """The OpenCV dictionary of :data:`DICTIONARY_NAME`."""
+    import cv2  # here: fab.keepout (the `pdf` command's --help) needs no OpenCV (issue 17)
+
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, DICTIONARY_NAME))
 
 

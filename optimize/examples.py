@@ -14,7 +14,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from optimize.atomic import atomic_path, write_text
@@ -62,6 +61,8 @@ def _render(geometry: Geometry, views: tuple[int, int], resolution: tuple[int, i
 
 
 def _write_png(path: Path, linear: np.ndarray) -> None:
+    import cv2  # here: `layered3d example --help` needs only the names of EXAMPLES (issue 17)
+
     rgb = to_uint8_srgb(linear)
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1])):

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from calibration.charuco import calibrate_camera, load_board
-from calibration.photo import read_photo
 from layered3d.commands import command_help
 from layered3d.console import progress, say, warn
 
@@ -26,6 +24,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``layered3d camera-calibrate``."""
+    # here, not at import: OpenCV and the board's PDF writer; --help needs neither (issue 17)
+    from calibration.charuco import calibrate_camera, load_board
+    from calibration.photo import read_photo
+
     spec = load_board(args.board)
     photos = [(p, read_photo(p)) for p in args.photos]
     run_ = calibrate_camera(photos, spec, source=", ".join(args.photos[:3]) +

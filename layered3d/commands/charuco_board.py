@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from calibration.charuco import BoardSpec, write_board_pdf
 from layered3d.commands import command_help
 from layered3d.console import say
 
@@ -27,6 +26,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``layered3d charuco-board``."""
+    # here, not at import: the board loads OpenCV and the PDF writer; --help needs neither
+    from calibration.charuco import BoardSpec, write_board_pdf
+
     spec = BoardSpec(args.squares[0], args.squares[1], args.square_mm, args.marker_mm)
     jp = write_board_pdf(spec, args.out, sheet=args.sheet)
     say(f"wrote {args.out} ({spec.size_mm[0]:g} x {spec.size_mm[1]:g} mm) and {jp}")

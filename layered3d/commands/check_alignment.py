@@ -6,18 +6,10 @@ import argparse
 import re
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from calibration.alignment import Tolerance, check_alignment
-from calibration.annotate import annotate_photo
-from calibration.camera import camera_from_exif, load_camera
-from calibration.compare import compare_with_simulation
-from calibration.errors import CalibrationError
-from calibration.photo import decode, read_photo, write_photo
-from calibration.response import StackPhoto, fit_response, saturated_pixels
-from calibration.stack_layout import StackLayout, find_sidecar, load_layout
-from layered3d import profile_update
 from layered3d.commands import command_help
 from layered3d.console import progress, say, warn
 from layered3d.errors import UsageError, UserError
@@ -29,6 +21,9 @@ from optimize.atomic import write_json
 from optimize.colour import to_uint8_srgb
 from optimize.resultdir import read_result
 from optimize.stack import Stack, parse_index
+
+if TYPE_CHECKING:
+    from calibration.stack_layout import StackLayout
 
 #: Difference maps are colour-mapped over [0, DIFF_MAX] (linear RMSE).
 DIFF_MAX = 0.1
@@ -174,6 +169,18 @@ def _stem(k: int, photo: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``layered3d check-alignment``."""
+    # here, not at import: the fit, the photos and the simulation load scipy, OpenCV and the
+    # as-printed model (numba); --help needs none of them (issue 17)
+    from calibration.alignment import Tolerance, check_alignment
+    from calibration.annotate import annotate_photo
+    from calibration.camera import camera_from_exif, load_camera
+    from calibration.compare import compare_with_simulation
+    from calibration.errors import CalibrationError
+    from calibration.photo import decode, read_photo, write_photo
+    from calibration.response import StackPhoto, fit_response, saturated_pixels
+    from calibration.stack_layout import find_sidecar, load_layout
+    from layered3d import profile_update
+
     stored = read_result(args.result)
     side = Path(args.fiducials) if args.fiducials else find_sidecar(args.result)
     layout = load_layout(side)

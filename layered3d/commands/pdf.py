@@ -8,9 +8,7 @@ import os
 import numpy as np
 
 from fab.keepout import DEFAULT_VIEW_ANGLE_DEG
-from fab.mask_pdf import sidecar_path_for, write_mask_pdf
 from fab.profile import DEFAULT_PRINTER, load_profile
-from fab.result_dir import load_result
 from layered3d.commands import command_help
 from layered3d.console import say, warn
 
@@ -63,6 +61,11 @@ def write_and_describe(result_dir, printer: str, out, *, sheet: str = "A4", per_
     and what to watch for (uncalibrated profile, clipped tones, resampling, mirroring); returns
     the PDF's metadata (:func:`fab.mask_pdf.write_mask_pdf`). ``shown``: the PDF's path named
     in the messages (default ``out``; the demo writes into a staging folder)."""
+    # here, not at import: the PDF writer loads the as-printed model (numba); --help needs
+    # none of it (issue 17)
+    from fab.mask_pdf import sidecar_path_for, write_mask_pdf
+    from fab.result_dir import load_result
+
     profile = load_profile(printer)
     layers = load_result(result_dir)
     meta = write_mask_pdf(layers, profile, out, sheet=sheet, per_page=per_page,

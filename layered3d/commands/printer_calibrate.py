@@ -5,9 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from calibration.photo import read_photo
-from calibration.printer_calibration import calibrate_printer
-from fab.profile import load_profile
 from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.errors import UsageError
@@ -41,6 +38,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``layered3d printer-calibrate``."""
+    # here, not at import: OpenCV and scipy; --help needs neither (issue 17)
+    from calibration.photo import read_photo
+    from calibration.printer_calibration import calibrate_printer
+    from fab.profile import load_profile
+
     if args.camera_blur_px < 0:
         raise UsageError(f"--camera-blur-px must be >= 0, got {args.camera_blur_px}")
     base = load_profile(args.base)

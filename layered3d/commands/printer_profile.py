@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from fab.profile import PSFSpec, load_profile
-from fab.profile_fit import fit_profile, read_measurements
 from layered3d.commands import command_help
 from layered3d.console import say
 from layered3d.errors import UsageError
@@ -46,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run_fit(args: argparse.Namespace) -> int:
     """Run ``layered3d printer-profile fit``."""
+    from fab.profile import PSFSpec, load_profile  # here: the fit loads scipy (issue 17)
+    from fab.profile_fit import fit_profile, read_measurements
+
     if args.psf_sigma_px is not None and not args.psf_sigma_px >= 0:
         raise UsageError(f"--psf-sigma-px must be >= 0, got {args.psf_sigma_px}")
     if args.dpi is not None and not args.dpi > 0:
@@ -72,6 +73,8 @@ def run_fit(args: argparse.Namespace) -> int:
 
 def run_show(args: argparse.Namespace) -> int:
     """Run ``layered3d printer-profile show``."""
+    from fab.profile import load_profile
+
     p = load_profile(args.profile)
     print(f"{p.name}: {p.printer} on {p.media}, {p.dpi:g} dpi"
           + ("" if p.calibrated else "  [UNCALIBRATED]"))

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from fab.profile import load_profile
-from fab.target import target_sidecar_path, write_target
 from layered3d.commands import command_help
 from layered3d.console import say
 
@@ -30,6 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``layered3d target``."""
+    from fab.profile import load_profile  # here: --help needs no PDF or OpenCV (issue 17)
+    from fab.target import target_sidecar_path, write_target
+
     profile = load_profile(args.printer)
     meta = write_target(profile, args.out, sheet=args.sheet, steps=args.steps)
     say(f"wrote {args.out}: {len(meta['patches'])} patches at {profile.dpi:g} dpi; "

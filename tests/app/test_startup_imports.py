@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pikepdf
 import pytest
 
 from layered3d.commands import COMMANDS
@@ -60,21 +61,22 @@ def test_optimize_help_imports_no_image_plot_or_cluster_library(tmp_path):
         "layered3d.commands.optimize_cmd"]
 
 
-#: The commands that build their parser from :mod:`layered3d.options` (the solve's and the
-#: input's options), and ``rerun``: their ``--help`` needs the options' choices, not the
-#: kernels, solvers, image and plot libraries behind them (numba alone took 0.5 s).
-OPTIONS_COMMANDS = ("optimize", "simulate", "plan", "rerun", "demo", "compare-solvers", "refocus",
-                    "info", "convert", "workbench")
-#: What no such ``--help`` imports (llvmlite: numba's compiler, imported by numba alone).
+#: What no command's ``--help`` imports (llvmlite: numba's compiler, imported by numba alone):
+#: the parsers need the options' choices and defaults, not the kernels, solvers, image, PDF
+#: and plot libraries behind them (numba alone took 0.5 s; the fabrication and calibration
+#: commands' parsers loaded it through the PDF writer's as-printed model).
 NOT_FOR_HELP = ("numba", "llvmlite", "scipy", "cv2", "matplotlib", "PIL", "reportlab", "dask")
+#: The modules behind those libraries, none of which a ``--help`` needs either.
+NOT_FOR_HELP_MODULES = ("optimize.projectors", "optimize.solvers.registry", "layered3d.pipeline",
+                        "optimize.as_printed", "fab.mask_pdf", "fab.target", "fab.profile_fit",
+                        "calibration")
 
 
-@pytest.mark.parametrize("command", OPTIONS_COMMANDS)
-def test_a_solving_commands_help_imports_no_kernel_image_or_plot_library(tmp_path, command):
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_no_commands_help_imports_a_kernel_image_pdf_or_plot_library(tmp_path, command):
     mods = _modules_after([command, "--help"], tmp_path)
     assert _loaded(mods, NOT_FOR_HELP) == []
-    assert not [m for m in mods if m.startswith(("optimize.projectors", "optimize.solvers.registry",
-                                                 "layered3d.pipeline", "optimize.as_printed"))]
+    assert not [m for m in mods if m.startswith(NOT_FOR_HELP_MODULES)]
     assert COMMANDS[command].module in mods  # (its parser was built)
 
 
@@ -84,6 +86,27 @@ def test_the_solving_commands_still_import_what_they_run(tmp_path):
                            "--resolution", "16", "--out", str(tmp_path / "p")], tmp_path)
     assert (tmp_path / "p" / "plan.json").is_file() and (tmp_path / "p" / "dof.png").is_file()
     assert {"numba", "layered3d.pipeline", "optimize.plan", "optimize.dof"} <= mods
+
+
+def test_a_fab_command_still_imports_what_it_runs(tmp_path):
+    # fab.fiducials loads OpenCV where it draws a marker: the target still has its markers
+    mods = _modules_after(["-q", "target", "--printer", "generic-inkjet", "--out",
+                           str(tmp_path / "t.pdf")], tmp_path)
+    side = json.loads((tmp_path / "t.target.json").read_text())
+    assert len(side["patches"]) == 4 * 21 and side["markers"]  # 4 wedges of 21 steps, ArUco
+    with pikepdf.open(tmp_path / "t.pdf") as pdf:
+        assert len(pdf.pages) == 1
+    assert {"cv2", "fab.target", "fab.fiducials"} <= mods
+
+
+def test_a_calibration_command_still_imports_what_it_runs(tmp_path):
+    from calibration.charuco import BoardSpec, load_board
+
+    mods = _modules_after(["-q", "charuco-board", "--out", str(tmp_path / "b.pdf"),
+                           "--squares", "5", "4"], tmp_path)
+    assert (tmp_path / "b.pdf").read_bytes()[:5] == b"%PDF-"
+    assert load_board(tmp_path / "b.json") == BoardSpec(5, 4)
+    assert {"cv2", "calibration.charuco"} <= mods
 
 
 def test_info_imports_no_plot_pdf_cluster_or_solver_library(tmp_path):
