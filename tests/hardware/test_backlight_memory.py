@@ -12,17 +12,28 @@ import pytest
 from hardware.adapter import MemoryAdapter
 from hardware.driver import Backlight
 from hardware.emulator import WLEDDevice
-from hardware.errors import DeviceError
+from hardware.errors import BacklightError, DeviceError
 
 
 @pytest.fixture
 def memory_light(new_device, fast, l3d_backend):
     device = new_device()
-    if l3d_backend == "avr":  # simavr runs slower than the chip on a loaded machine (load 8:
-        # no VER reply within 0.4 s, 5 tries; load 12: no banner within 3 s); a quick
-        # simulator answers at once, so the bounds cost nothing there
+    if l3d_backend != "avr":
+        light = Backlight("memory", adapter=MemoryAdapter(device), **fast)
+    else:  # simavr runs slower than the chip on a loaded machine (load 8: no VER reply
+        # within 0.4 s, 5 tries; load 12: no banner within 3 s); a quick simulator answers
+        # at once, so the bounds cost nothing there
         fast.update(timeout=2.0, boot_timeout=10.0)
-    with Backlight("memory", adapter=MemoryAdapter(device), **fast) as light:
+        try:
+            light = Backlight("memory", adapter=MemoryAdapter(device), **fast)
+        except BacklightError:
+            # starved of CPU (the suite at -n 4 on 2 cores, load 12) the simulated chip's
+            # boot output reached the driver garbled twice in six suite runs (bad checksums,
+            # unreadable lines): one fresh chip more, the tests then run on it
+            device.close()
+            device = new_device()
+            light = Backlight("memory", adapter=MemoryAdapter(device), **fast)
+    with light:
         yield light, device
     device.close()
 
