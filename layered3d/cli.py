@@ -13,7 +13,6 @@ subcommand (``layered3d -v optimize ...``) or among its own options (``layered3d
 from __future__ import annotations
 
 import argparse
-import ctypes
 import gc
 import importlib
 import logging
@@ -154,14 +153,9 @@ def limit_heap_growth() -> None:
     with transparent huge pages where the system allows (numpy asks for them from 4 MiB).
     No-op where glibc's ``mallopt`` is not available.
     """
-    try:
-        libc = ctypes.CDLL(None)
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return
-    m_trim_threshold, m_mmap_threshold = -1, -3
-    mallopt(ctypes.c_int(m_mmap_threshold), ctypes.c_int(HEAP_MMAP_THRESHOLD))
-    mallopt(ctypes.c_int(m_trim_threshold), ctypes.c_int(HEAP_TRIM_THRESHOLD))
+    from optimize.heap import set_heap_policy
+
+    set_heap_policy(HEAP_MMAP_THRESHOLD, HEAP_TRIM_THRESHOLD)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -306,7 +306,7 @@ def as_printed_columns(printed: PrintedLayers, geometry: Geometry, views: tuple[
     right; a block holds at most ``block_bytes`` of float32 views (at least one column).
 
     The least work per view (:func:`render_views`: each column's layers are resampled once per
-    sub-pixel point); the views are those of :func:`as_printed_views`.
+    sub-pixel point); the views are the same whatever the blocks.
     """
     u_count, v_count = views
     chans = printed.absorbance.shape[3]
@@ -317,37 +317,14 @@ def as_printed_columns(printed: PrintedLayers, geometry: Geometry, views: tuple[
                             view_samples))
 
 
-def as_printed_views(printed: PrintedLayers, geometry: Geometry, views: tuple[int, int],
-                     resolution: tuple[int, int], view_samples: int = DEFAULT_VIEW_SAMPLES,
-                     view_rows: Iterable[int] | None = None,
-                     block_bytes: int = VIEW_BLOCK_BYTES) -> Iterator[tuple[int, np.ndarray]]:
-    """Render the printed layers view row by view row: yields ``(i, (V, S, T, C) float32)``.
-
-    Every view pixel is the mean transmittance of its ``view_samples²`` rays
-    (:func:`render_views`), a block of view rows (at most ``block_bytes`` of float32 views,
-    :func:`row_blocks`) per kernel call. Where the whole light field is rendered, blocks of
-    columns (:func:`as_printed_columns`) do less work; the views are the same whatever the
-    blocks.
-    """
-    u_count, v_count = views
-    chans = printed.absorbance.shape[3]
-    row_bytes = v_count * resolution[0] * resolution[1] * chans * 4
-    for block in row_blocks(range(u_count) if view_rows is None else view_rows, row_bytes,
-                            block_bytes):
-        acc = render_views(printed, geometry, views, resolution, block, range(v_count),
-                           view_samples)
-        for b, i in enumerate(block):
-            yield i, acc[b]
-
-
 def as_printed_blocks(printed: PrintedLayers, geometry: Geometry, views: tuple[int, int],
                       resolution: tuple[int, int], view_samples: int = DEFAULT_VIEW_SAMPLES,
                       block: int = 1) -> Iterator[tuple[int, list[int], np.ndarray]]:
     """Render the printed layers ``block`` views of a view row at a time, for views too large
-    for :func:`as_printed_views`' view rows: yields ``(i, columns, (len(columns), S, T, C)
+    for :func:`as_printed_columns`' view columns: yields ``(i, columns, (len(columns), S, T, C)
     float32)``, row-major.
 
-    Each view is rendered on its own rays, so the views are those of :func:`as_printed_views`;
+    Each view is rendered on its own rays, so the views are those of :func:`as_printed_columns`;
     the generator holds nothing of a block once it is yielded (about 16 bytes per view value
     while it renders one).
     """

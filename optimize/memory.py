@@ -77,12 +77,6 @@ def resident_memory() -> int:
     return _proc_kib("/proc/self/status", "VmRSS") or 0
 
 
-#: ``mallopt`` parameter of glibc's mmap threshold (``M_MMAP_THRESHOLD`` in ``malloc.h``).
-_M_MMAP_THRESHOLD = -3
-#: ``mallopt`` parameter of glibc's trim threshold (``M_TRIM_THRESHOLD``).
-_M_TRIM_THRESHOLD = -1
-
-
 def return_freed_memory(threshold: int = 2**20) -> bool:
     """Make glibc's ``malloc`` give blocks of ``threshold`` bytes or more back to the system
     as soon as they are freed (a fixed mmap threshold), for the rest of the process.
@@ -95,11 +89,6 @@ def return_freed_memory(threshold: int = 2**20) -> bool:
     ``False`` where ``mallopt`` is not available (not glibc); costs a page fault per page of
     each new large array.
     """
-    import ctypes
+    from optimize.heap import set_heap_policy
 
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-    except OSError:
-        return False
-    trimmed = libc.mallopt(_M_TRIM_THRESHOLD, 128 * 1024)
-    return bool(libc.mallopt(_M_MMAP_THRESHOLD, int(threshold))) and bool(trimmed)
+    return set_heap_policy(threshold, 128 * 1024)

@@ -145,10 +145,11 @@ def test_masks_printed_on_a_finer_printer_grid_are_squares_of_its_pixels():
         printed_layers(coarse, t, PrintModel(2, printed_px=(4, 17)))
 
 
-def test_views_are_the_same_whatever_the_blocks_of_view_rows():
-    # several view rows per kernel call share the layers' resampling; every ray is the same
-    # (row by row, in blocks, all at once; air and glass, perspective and oblique)
-    from optimize.as_printed import as_printed_views, row_blocks
+def test_views_are_the_same_whatever_the_blocks_of_views():
+    # several views per kernel call share the layers' resampling; every ray is the same
+    # (column by column, in blocks, all at once, single view rows; air and glass,
+    # perspective and oblique)
+    from optimize.as_printed import as_printed_columns, render_views, row_blocks
     from optimize.scenes import sample_scene
 
     assert row_blocks(range(5), 10, 25) == [[0, 1], [2, 3], [4]]
@@ -159,14 +160,19 @@ def test_views_are_the_same_whatever_the_blocks_of_view_rows():
         lf, d = scene.light_field, scene.display
         t = rng.uniform(0.05, 1.0, (d.layers, d.rows, d.cols, lf.channels)).astype(np.float32)
         printed = printed_layers(d, t, PrintModel(2))
-        row_bytes = 3 * 12 * 10 * lf.channels * 4
-        runs = [dict(as_printed_views(printed, lf.geometry, lf.views, lf.resolution, 2,
-                                      block_bytes=k * row_bytes)) for k in (1, 2, 5)]
-        assert sorted(runs[0]) == list(range(5))
+        column_bytes = 5 * 12 * 10 * lf.channels * 4
+        runs = []
+        for k in (1, 2, 3):
+            whole = np.empty((5, 3, 12, 10, lf.channels), np.float32)
+            blocks = list(as_printed_columns(printed, lf.geometry, lf.views, lf.resolution, 2,
+                                             block_bytes=k * column_bytes))
+            assert [c for c, _ in blocks] == [slice(j, min(3, j + k)) for j in range(0, 3, k)]
+            for cols, block in blocks:
+                whole[:, cols] = block
+            runs.append(whole)
         for other in runs[1:]:
             for i in range(5):
                 np.testing.assert_array_equal(runs[0][i], other[i], err_msg=f"{name} row {i}")
-        rows = dict(as_printed_views(printed, lf.geometry, lf.views, lf.resolution, 2,
-                                     view_rows=[3, 1], block_bytes=2 * row_bytes))
-        assert sorted(rows) == [1, 3]
-        np.testing.assert_array_equal(rows[3], runs[0][3])
+        for i in (3, 1):  # a single view row (the row kernels' layout) renders the same views
+            row = render_views(printed, lf.geometry, lf.views, lf.resolution, [i], range(3), 2)
+            np.testing.assert_array_equal(row[0], runs[0][i], err_msg=f"{name} row {i} alone")
