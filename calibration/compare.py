@@ -150,13 +150,19 @@ def _grey(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img.mean(axis=2) if img.ndim == 3 else img, np.float32)
 
 
+def gain_basis(h: int, w: int, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+    """The quadratic basis of the smooth gain at pixels ``(ys, xs)`` of an ``h × w`` image:
+    ``(1, u, v, u², uv, v²)`` with ``u, v`` in [−1, 1] from the centre, on a new last axis."""
+    u = (xs - w / 2) / (w / 2)
+    v = (ys - h / 2) / (h / 2)
+    return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1).astype(np.float64)
+
+
 def fit_gain(photo: np.ndarray, sim: np.ndarray, region: np.ndarray) -> np.ndarray:
     """Smooth gain ``g(x, y)`` (quadratic in x, y) with ``photo ≈ g · sim`` over ``region``."""
     h, w = region.shape
     yy, xx = np.mgrid[0:h, 0:w]
-    u = (xx - w / 2) / (w / 2)
-    v = (yy - h / 2) / (h / 2)
-    basis = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1).astype(np.float64)
+    basis = gain_basis(h, w, yy, xx)
     ps, ss = _grey(photo).astype(np.float64), _grey(sim).astype(np.float64)
     sel = region & (ss > 1e-3)
     if sel.sum() < 50:

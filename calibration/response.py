@@ -46,7 +46,7 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from calibration.camera import CameraModel
-from calibration.compare import Comparison, undistort_photo
+from calibration.compare import Comparison, gain_basis, undistort_photo
 from calibration.errors import CalibrationError
 from calibration.geometry import Misalignment, Pose
 from calibration.render import render_view, stack_textures, texture_resolution
@@ -162,12 +162,6 @@ def saturated_pixels(image: np.ndarray) -> np.ndarray:
     return np.asarray(sat.any(axis=2) if sat.ndim == 3 else sat, bool)
 
 
-def _gain_basis(h: int, w: int, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
-    u = (xs - w / 2) / (w / 2)
-    v = (ys - h / 2) / (h / 2)
-    return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=1)
-
-
 @dataclass
 class _Samples:
     """The used pixels of one photo: log photo, per-sheet requests, tile, channel values."""
@@ -238,7 +232,7 @@ def _photo_samples(shot: StackPhoto, camera: CameraModel, layout: StackLayout,
     tile = tile_offset + (ys // TILE_PX) * tiles_x + xs // TILE_PX
     flat = 1.0 / (1.0 + (change[ys, xs].astype(np.float64) / EDGE_CHANGE) ** 2)
     return _Samples(reg[ys, xs].astype(np.float64), sheets,
-                    _gain_basis(h, w, ys.astype(np.float64), xs.astype(np.float64)), tile,
+                    gain_basis(h, w, ys.astype(np.float64), xs.astype(np.float64)), tile,
                     flat)
 
 
@@ -337,6 +331,12 @@ def fit_response(shots: Sequence[StackPhoto], camera: CameraModel, layout: Stack
     n_gain = 6 * len(samples)
     tiles = np.concatenate([s.tile for s in samples])
     flat = np.concatenate([s.flat for s in samples])
+    gain = np.zeros((used, n_gain))  # each photo's gain basis in its own columns: every channel's
+    row = 0
+    for k, s in enumerate(samples):
+        m = s.photo.shape[0]
+        gain[row:row + m, 6 * k:6 * k + 6] = s.basis
+        row += m
     out = []
     for c, name in enumerate(names):
         t = np.concatenate([s.sheets[:, :, c] for s in samples])
@@ -353,24 +353,20 @@ def fit_response(shots: Sequence[StackPhoto], camera: CameraModel, layout: Stack
         feat = _hat_features(lt, knots)  # (M, K)
         # log f at knot k = -Σ_{j ≥ k} d_j (j < K - 1), log f(1) = 0: d ≥ 0 keeps f monotone
         cum = -np.cumsum(feat[:, :-1], axis=1)
-        gain = np.zeros((used, n_gain))
-        row = 0
-        for k, s in enumerate(samples):
-            m = s.photo.shape[0]
-            gain[row:row + m, 6 * k:6 * k + 6] = s.basis
-            row += m
         a = np.concatenate([gain, cum], axis=1)
         y = np.log(p)
         base = p * p * flat  # value²: the weighted log residual is the linear one
         x, wts = _robust_fit(a, y, base, n_gain)
         logf = _knot_log_f(x[n_gain:])
         # before: the profile as believed (f = 1), gain alone
-        a0 = gain
-        x0, _ = _robust_fit(a0, y - lt.sum(axis=1), base, n_gain)
-        model_before = np.exp(a0 @ x0 + lt.sum(axis=1))
+        believed = lt.sum(axis=1)  # log of the requests' product: f = 1
+        x0, _ = _robust_fit(gain, y - believed, base, n_gain)
+        fitted = gain @ x0
+        gain_before = np.exp(fitted)
+        model_before = np.exp(fitted + believed)
         model_after = np.exp(a @ x)
         keep = wts > 0
-        rms_b = _rel_rms(p[keep], model_before[keep], np.exp(a0 @ x0)[keep])
+        rms_b = _rel_rms(p[keep], model_before[keep], gain_before[keep])
         rms_a = _rel_rms(p[keep], model_after[keep], np.exp(gain @ x[:n_gain])[keep])
         sigma = _bootstrap(a, y, wts, n_gain, tiles, rng)
         slope = float(np.polyfit(knots, logf, 1)[0])

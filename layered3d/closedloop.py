@@ -19,7 +19,7 @@ from optimize.as_printed import PrintModel, as_printed_columns, printed_layers
 from optimize.display import Display
 from optimize.lightfield import LightField
 from optimize.metrics import psnr_from_mse
-from optimize.poses import PoseFile, load_poses, parse_layers
+from optimize.poses import LayerPose, PoseFile, load_poses, parse_layers
 from optimize.resultdir import read_result
 
 #: Largest difference (mm) between RESULT's and the new display's layer size and depths.
@@ -133,6 +133,12 @@ def pose_file(path: str, display: Display) -> PoseFile:
         raise UserError(f"--poses: {exc}") from None
 
 
+def pose_record(path: str, poses: tuple[LayerPose, ...] | None) -> dict:
+    """What ``result.json`` and ``simulate.json`` record of a ``--poses`` file: the file and
+    every layer's pose."""
+    return {"file": str(path), "layers": [p.to_dict() for p in poses or ()]}
+
+
 def assembled(spec: AssemblySpec, display: Display) -> Assembly:
     """The display of ``spec``'s stack as built and the layers it keeps (see the module
     docstring); ``display`` is the one the options describe.
@@ -148,7 +154,7 @@ def assembled(spec: AssemblySpec, display: Display) -> Assembly:
         found = pose_file(spec.poses, display)
         display = replace(display, poses=found.poses)
         notes.extend(found.notes)
-        record["poses"] = {"file": spec.poses, "layers": [p.to_dict() for p in found.poses]}
+        record["poses"] = pose_record(spec.poses, found.poses)
         for n in found.measured:
             notes.append(f"layer {n + 1} at its measured pose: {found.poses[n].describe()}")
     fixed = None

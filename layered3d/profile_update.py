@@ -89,18 +89,16 @@ def write_update(fit: ResponseFit, old: PrinterProfile, out: Path, result: str
     chans = [c.channel for c in fit.channels]
     lines: list[str] = []
     levels = sorted({*LEVELS, round(old.min_transmission, 4)})
+    probe = np.array(levels, np.float64)
+    grid = np.repeat(probe[:, None], len(chans), axis=1)  # every channel's values at once
+    values_old, values_new = old.tone_map(grid), new.tone_map(grid)
     for k, resp in enumerate(fit.channels):
         lo = resp.requested_range[0]
         lines.append(f"printer response, {resp.channel}: {resp.pixels} px of {len(fit.photos)} "
               f"photo(s), requests {lo:.3f}–1 seen, printed ≈ requested^{resp.slope:.3f}")
         lines.append("  requested  printed (± bootstrap σ)   printed value (of 255) old → new")
-        probe = np.array(levels, np.float64)
         got = resp.printed_for(probe)
-        cols = len(chans)
-        grid = np.repeat(probe[:, None], cols, axis=1)
-        v_old = old.tone_map(grid)[:, k]
-        v_new = new.tone_map(grid)[:, k]
-        for t, f, vo, vn in zip(levels, got, v_old, v_new, strict=True):
+        for t, f, vo, vn in zip(levels, got, values_old[:, k], values_new[:, k], strict=True):
             if t < lo - 1e-9:
                 meas = f"{f:.4f} (extrapolated)"
             else:

@@ -733,11 +733,6 @@ class AssemblySpec(_Options):
             raise UsageError("--fixed and --from go together: --fixed 1,2 --from RESULT keeps "
                              "layers 1 and 2 as RESULT printed them")
 
-    @property
-    def given(self) -> bool:
-        """``True`` if the solve is for the stack as built (any option given)."""
-        return any(v is not None for v in (self.poses, self.fixed, self.from_result))
-
     @classmethod
     def from_namespace(cls, ns: argparse.Namespace) -> AssemblySpec:
         """The assembly options of a parsed command line."""

@@ -37,7 +37,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from optimize.sidecar import Field, Float, Int, List, Schema, SidecarError, Str, Table, load
+from optimize.sidecar import (
+    Field,
+    Float,
+    Int,
+    List,
+    Schema,
+    SidecarError,
+    Str,
+    Table,
+    load,
+    read_document,
+)
 from optimize.validation import require_finite
 
 if TYPE_CHECKING:
@@ -145,10 +156,9 @@ def sheet_positions(poses: Sequence[LayerPose], y: np.ndarray, x: np.ndarray
 
 
 def axis_poses(poses: Sequence[LayerPose]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per layer ``(dy, dx, 1 / (1 + s))`` of unrotated poses: the printed position read at
-    display position ``y`` is ``(y − dy) / (1 + s)`` (and so for ``x``), each ``(N,)``."""
-    if any(p.rotated for p in poses):
-        raise PoseError("a rotated layer is not separable per axis (use the 2-D kernels)")
+    """Per layer ``(dy, dx, 1 / (1 + s))``, rotations left out: the printed position read at
+    display position ``y`` is ``(y − dy) / (1 + s)`` (and so for ``x``), each ``(N,)``; exact
+    for unrotated poses (a rotated layer needs the 2-D kernels)."""
     return (np.array([p.dy_mm for p in poses]), np.array([p.dx_mm for p in poses]),
             np.array([1.0 / (1.0 + p.scale) for p in poses]))
 
@@ -301,9 +311,7 @@ def load_poses(source: str | os.PathLike[str] | dict[str, Any], display: Display
     try:
         data = load(source if not isinstance(source, dict) else dict(source), POSE_SCHEMA,
                     name=name)
-    except FileNotFoundError:
-        raise
-    except SidecarError as exc:  # the reader's syntax errors
+    except SidecarError as exc:  # the reader's syntax errors (a missing file is an OSError)
         raise PoseError(str(exc)) from None
     record = data.get("display")
     if record is not None:
@@ -386,8 +394,6 @@ def _check_record(record: dict[str, Any], display: Display, source: str) -> None
 def _check_sidecar(path: Path, display: Display, source: str) -> None:
     """Compare the layer size of the fiducial sidecar an older ``alignment.json`` names, where
     that file can still be read."""
-    from optimize.sidecar import read_document
-
     try:
         meta = read_document(path)
         h, w = (float(v) for v in meta["layer_size_mm"])

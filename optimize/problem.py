@@ -160,9 +160,7 @@ def prepare_problem(projector: Projector, light_field: np.ndarray,
     held = None
     if fixed is not None:
         layers, held = _fixed(fixed, (*projector.layer_shape, lf.shape[4]), amax, dtype)
-        for n in layers:
-            inv[n] = 0
-    return Problem(
+    problem = Problem(
         projector=projector,
         linear=linear,
         max_absorbance=amax,
@@ -172,6 +170,8 @@ def prepare_problem(projector: Projector, light_field: np.ndarray,
         fixed_layers=layers,
         fixed_alpha=held,
     )
+    problem.hold_fixed(problem.inverse_column_sums)  # SART's steps never move a fixed layer
+    return problem
 
 
 def _fixed(fixed: tuple[tuple[int, ...], np.ndarray], shape: tuple[int, ...], amax: float,

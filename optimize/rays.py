@@ -13,7 +13,7 @@ Pixel centres map to pixel centres: image pixel ``k`` of ``S`` has its centre at
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -260,8 +260,7 @@ def posed_crossings(display: Display, y: np.ndarray, x: np.ndarray, fy: np.ndarr
     poses = display.poses
     if poses is None:
         return y, x, fy, fx
-    unrotated = [replace(p, rotation_deg=0.0) for p in poses]
-    dy, dx, k = axis_poses(unrotated)
+    dy, dx, k = axis_poses(poses)  # rotations left out
     y = (y - dy[None, :, None]) * k[None, :, None]
     x = (x - dx[None, :, None]) * k[None, :, None]
     if fy is not None and fx is not None:
@@ -284,8 +283,7 @@ def ray_layout(geometry: Geometry, display: Display, views: tuple[int, int],
     fy = fx = None
     if interpolation == "box":
         fy, fx = footprints(geometry, display, resolution)
-    if display.poses is not None:
-        y, x, fy, fx = posed_crossings(display, y, x, fy, fx)
+    y, x, fy, fx = posed_crossings(display, y, x, fy, fx)
     rows = axis_tables(y, display.height_mm, display.rows, interpolation, fy)
     cols = axis_tables(x, display.width_mm, display.cols, interpolation, fx)
     (u_count, v_count), (s_count, t_count) = views, resolution  # tuples even if given lists

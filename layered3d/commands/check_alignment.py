@@ -246,8 +246,9 @@ def run(args: argparse.Namespace) -> int:
             if args.no_compare or name not in report.fit.photos:
                 continue
             pose = report.fit.poses[report.fit.photos.index(name)]
+            linear = decode(img, args.encoding)  # once: the comparison and the response fit
             try:
-                cmp_ = compare_with_simulation(decode(img, args.encoding), camera, pose,
+                cmp_ = compare_with_simulation(linear, camera, pose,
                                                mounted, stored.transmittance,
                                                report.fit.misalignment)
             except CalibrationError as exc:
@@ -263,8 +264,7 @@ def run(args: argparse.Namespace) -> int:
             write_photo(out / f"compare_{stem}.png", side_by_side)
             comparisons.append({"photo": name, **cmp_.summary()})
             if update is not None:
-                shots.append(StackPhoto(name, decode(img, args.encoding),
-                                        saturated_pixels(img), pose, cmp_))
+                shots.append(StackPhoto(name, linear, saturated_pixels(img), pose, cmp_))
         data["comparison"] = comparisons
         if update is not None:
             try:

@@ -232,8 +232,9 @@ def run(args: argparse.Namespace) -> int:
         say(f"note: masks shown through another stack: {design.image_plane_description()}")
     posed = display is not design
     if posed:
-        summary["poses"] = {"file": str(args.poses),
-                            "layers": [p.to_dict() for p in display.poses or ()]}
+        from layered3d.closedloop import pose_record
+
+        summary["poses"] = pose_record(args.poses, display.poses)
     if note and not args.model:
         say(f"note: {note}")
     jobs: list[tuple] = []

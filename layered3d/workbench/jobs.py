@@ -98,14 +98,26 @@ class Job:
         d["plan"] = dict(self.plan)
         d["output"] = list(self.output) if self.output else None
         d["event_count"] = len(self.events)
-        # from the end: a long solve has hundreds of thousands of events, the list is polled
-        events = list(self.events)
-        d["last_step"] = next((e for e in reversed(events) if e.get("t") == "step"), None)
+        # one walk from the end, no copy: a long solve has hundreds of thousands of events,
+        # the list is polled (events are only appended, so the first n stay put)
+        events, n = self.events, len(self.events)
+        last_step = latest = stage = None
+        for k in range(n - 1, -1, -1):
+            e = events[k]
+            kind = e.get("t")
+            if kind in ("step", "progress"):
+                latest = latest or e
+                if kind == "step" and last_step is None:
+                    last_step = e
+            elif kind == "stage" and stage is None:
+                stage = e["text"]
+            if last_step is not None and stage is not None:
+                break
+        d["last_step"] = last_step
         # a heartbeat within the iteration under way (none once that iteration has ended)
-        latest = next((e for e in reversed(events) if e.get("t") in ("step", "progress")), None)
         under_way = self.state == "running" and latest is not None and latest["t"] == "progress"
         d["last_progress"] = latest if under_way else None
-        d["stage"] = next((e["text"] for e in reversed(events) if e.get("t") == "stage"), None)
+        d["stage"] = stage
         return d
 
 
